@@ -1,0 +1,63 @@
+"""Dataclass configs whose field docstrings become ``--help`` (as nerfstudio does)."""
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import textwrap
+
+
+def field_docs(cls) -> dict:
+    """``{field: docstring}`` from the string literal that follows each field in the class body."""
+    docs = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body
+        for a, b in zip(body, body[1:]):
+            if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr) \
+                    and isinstance(getattr(b, "value", None), ast.Constant) and isinstance(b.value.value, str):
+                docs[a.target.id] = " ".join(b.value.value.split())
+    return docs
+
+
+def _parse_k(s):
+    return s if s == "all" else int(s)
+
+
+def add_dataclass_args(parser, cls, prefix="", skip=()):
+    """Add ``--<field>`` options for every field of dataclass ``cls`` (defaults shown in help)."""
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else None
+        name = "--" + prefix + f.name.replace("_", "-")
+        typ = f.type if not isinstance(f.type, str) else f.type
+        help_ = f"{docs.get(f.name, '')} (default: {default})"
+        if typ in (bool, "bool"):
+            parser.add_argument(name, dest=prefix + f.name, action="store_true", default=None, help=help_)
+        elif "int | str" in str(typ):
+            parser.add_argument(name, dest=prefix + f.name, type=_parse_k, default=None, metavar="K", help=help_)
+        else:
+            conv = {"int": int, "float": float, "str": str}.get(str(typ).split()[0].replace("<class '", "").strip("'>"), str)
+            if isinstance(default, int) and not isinstance(default, bool):
+                conv = int
+            elif isinstance(default, float):
+                conv = float
+            parser.add_argument(name, dest=prefix + f.name, type=conv, default=None, help=help_)
+
+
+def dataclass_from_args(cls, args, prefix="", base=None):
+    """Build ``cls`` from parsed args (options left unset keep ``base``'s or the default value)."""
+    base = base if base is not None else cls()
+    changes = {}
+    for f in dataclasses.fields(cls):
+        v = getattr(args, prefix + f.name, None)
+        if v is not None:
+            changes[f.name] = v
+    return dataclasses.replace(base, **changes)

@@ -1,0 +1,91 @@
+"""Ray queries against triangle meshes with embreex, spread over a thread pool.
+
+embreex loops one ray at a time in C with the GIL released and has no threads of its own, so a
+batch is cut into chunks that run concurrently on ``threads`` workers (default: all cores).
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+#: rays per embreex call; large enough to amortise the Python overhead, small enough to balance
+CHUNK = 1 << 18
+
+
+def default_threads() -> int:
+    """Worker count: ``PRT_THREADS`` if set, else the number of usable cores."""
+    env = os.environ.get("PRT_THREADS")
+    if env:
+        return max(1, int(env))
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover
+        return max(1, os.cpu_count() or 1)
+
+
+class RayCaster:
+    """An Embree scene over several meshes; geometry ids follow the order of ``meshes``.
+
+    Parameters
+    ----------
+    meshes : sequence of (positions (n, 3) float, faces (m, 3) int)
+    threads : worker threads for batched queries
+    """
+
+    def __init__(self, meshes, threads: int | None = None):
+        from embreex import rtcore_scene as rtcs
+        from embreex.mesh_construction import TriangleMesh
+
+        self.threads = threads or default_threads()
+        self.scene = rtcs.EmbreeScene()
+        self.n_meshes = 0
+        self._keep = []
+        self.rays_cast = 0  #: running count of rays traced (for tests that count work)
+        for positions, faces in meshes:
+            v = np.ascontiguousarray(positions, dtype=np.float32)
+            f = np.ascontiguousarray(faces, dtype=np.int32)
+            if len(f) == 0:
+                continue
+            TriangleMesh(self.scene, v, f)
+            self._keep.append((v, f))
+            self.n_meshes += 1
+
+    def _map(self, fn, origins, directions):
+        n = len(origins)
+        self.rays_cast += n
+        if n == 0:
+            return []
+        bounds = list(range(0, n, CHUNK)) + [n]
+        parts = [(bounds[i], bounds[i + 1]) for i in range(len(bounds) - 1)]
+        if self.threads == 1 or len(parts) == 1:
+            return [fn(origins[a:b], directions[a:b]) for a, b in parts]
+        with ThreadPoolExecutor(self.threads) as pool:
+            return list(pool.map(lambda ab: fn(origins[ab[0]:ab[1]], directions[ab[0]:ab[1]]), parts))
+
+    def occluded(self, origins, directions) -> np.ndarray:
+        """``(n,) bool``: True where the ray from ``origins (n, 3)`` along ``directions (n, 3)`` hits anything."""
+        o = np.ascontiguousarray(origins, dtype=np.float32)
+        d = np.ascontiguousarray(directions, dtype=np.float32)
+        if self.n_meshes == 0:
+            self.rays_cast += len(o)
+            return np.zeros(len(o), dtype=bool)
+        res = self._map(lambda a, b: self.scene.run(a, b, query="OCCLUDED"), o, d)
+        if not res:
+            return np.zeros(0, dtype=bool)
+        return np.concatenate(res) != -1
+
+    def intersect(self, origins, directions):
+        """First hits: dict of ``geom (n,) int32`` (-1 on a miss), ``prim (n,) int32``,
+        ``u, v (n,) float32`` (barycentrics of vertices 1 and 2), ``t (n,) float32``."""
+        o = np.ascontiguousarray(origins, dtype=np.float32)
+        d = np.ascontiguousarray(directions, dtype=np.float32)
+        n = len(o)
+        if self.n_meshes == 0 or n == 0:
+            self.rays_cast += n
+            return {"geom": np.full(n, -1, np.int32), "prim": np.full(n, -1, np.int32),
+                    "u": np.zeros(n, np.float32), "v": np.zeros(n, np.float32), "t": np.full(n, np.inf, np.float32)}
+        res = self._map(lambda a, b: self.scene.run(a, b, output=1), o, d)
+        cat = lambda k: np.concatenate([r[k] for r in res])  # noqa: E731
+        return {"geom": cat("geomID"), "prim": cat("primID"), "u": cat("u"), "v": cat("v"), "t": cat("tfar")}
