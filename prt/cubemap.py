@@ -10,7 +10,7 @@ import functools
 
 import numpy as np
 
-from .envmap import lookup_uv, uv_to_directions
+from .envmap import lookup
 from .errors import InputError
 
 #: (6, 3, 3): for each face the rows N, U, V
@@ -87,21 +87,23 @@ def directions_to_index(dirs, R: int) -> np.ndarray:
     return face * R * R + j * R + i
 
 
-def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 4,
-                 chunk_rows: int = 64) -> np.ndarray:
+def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
+                 max_samples: int = 1 << 21) -> np.ndarray:
     """Project a lat-long map onto a cube map, conserving energy.
 
-    The continuous environment Mitsuba sees (bilinear interpolation of ``env``) is sampled on a grid
-    ``supersample`` times finer than the lat-long pixels; each sample carries radiance times its
-    exact solid angle into the cube texel that contains its (rotated) direction; each texel's sum is
-    divided by the texel's solid angle. A sun smaller than a lat-long pixel keeps its energy (it is
-    never skipped between cube texel centres).
+    Each cube texel is split into ``sub x sub`` sub-texels with exact solid angles; the continuous
+    environment Mitsuba sees (bilinear interpolation of ``env``, rotated) is evaluated at each
+    sub-texel centre and the texel holds the solid-angle-weighted mean. ``sub`` is chosen so that the
+    sub-texel spacing is about ``1/supersample`` of a lat-long pixel, so a sun smaller than a pixel
+    (whose bilinear footprint is two pixels wide) is integrated, not skipped between texel centres.
+    A constant environment gives exactly that constant (the partition of the sphere is exact).
 
     Parameters
     ----------
     env : (H, W, 3) float32 lat-long radiance
     R : cube face resolution, a power of two
     rotate_y : degrees about +y (the emitter's to_world)
+    supersample : sub-texel samples per lat-long pixel width
 
     Returns
     -------
@@ -110,23 +112,35 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 4,
     R = check_resolution(R)
     env = np.asarray(env, dtype=np.float32)
     H, W = env.shape[:2]
-    s = int(supersample)
-    nu, nv = W * s, H * s
-    u = (np.arange(nu) + 0.5) / nu
-    v_edges = np.arange(nv + 1) / nv
-    dphi = 2 * np.pi / nu
-    flux = np.zeros((6 * R * R, 3), dtype=np.float64)
-    for r0 in range(0, nv, chunk_rows):
-        r1 = min(nv, r0 + chunk_rows)
-        vc = (np.arange(r0, r1) + 0.5) / nv
-        w = (np.cos(np.pi * v_edges[r0:r1]) - np.cos(np.pi * v_edges[r0 + 1:r1 + 1])) * dphi  # (rows,)
-        uu, vv = np.meshgrid(u, vc)  # (rows, nu)
-        rad = lookup_uv(env, uu, vv).astype(np.float64) * w[:, None, None]
-        idx = directions_to_index(uv_to_directions(uu, vv, rotate_y), R).ravel()
-        for c in range(3):
-            flux[:, c] += np.bincount(idx, weights=rad[..., c].ravel(), minlength=6 * R * R)
-    cube = flux.reshape(6, R, R, 3) / solid_angles(R)[..., None]
-    return cube.astype(np.float32)
+    # texel angular width ~ (pi/2)/R ; lat-long pixel width 2 pi / W
+    sub = max(1, int(np.ceil(supersample * (np.pi / 2 / R) / (2 * np.pi / W))))
+    n = R * sub
+    e = np.arange(n + 1) / n * 2 - 1
+    A = _corner_term(e[None, :], e[:, None])
+    w_sub = A[1:, 1:] - A[:-1, 1:] - A[1:, :-1] + A[:-1, :-1]  # (n, n) exact sub-texel solid angles
+    c = (np.arange(n) + 0.5) / n * 2 - 1
+    out = np.zeros((6, R, R, 3), dtype=np.float64)
+    rows_per = max(1, max_samples // n)
+    for f in range(6):
+        N, U, V = FACE_FRAMES[f]
+        for r0 in range(0, n, rows_per):
+            r1 = min(n, r0 + rows_per)
+            y = c[r0:r1, None, None]
+            d = N + c[None, :, None] * U + y * V  # (rows, n, 3)
+            rad = lookup(env, d, rotate_y).astype(np.float64) * w_sub[r0:r1, :, None]
+            # sum sub-texels into texels: rows r0..r1 are whole texel rows when rows_per % sub == 0
+            out[f] += _block_sum(rad, r0, sub, R)
+    return (out / solid_angles(R)[..., None]).astype(np.float32)
+
+
+def _block_sum(rad, r0, sub, R):
+    """Sum a ``(rows, R*sub, 3)`` slab of sub-texel values into a ``(R, R, 3)`` texel array."""
+    rows = rad.shape[0]
+    j = (r0 + np.arange(rows)) // sub
+    col = rad.reshape(rows, R, sub, 3).sum(axis=2)  # (rows, R, 3)
+    acc = np.zeros((R, R, 3))
+    np.add.at(acc, j, col)
+    return acc
 
 
 def cube_flux(cube) -> np.ndarray:

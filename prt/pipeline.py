@@ -28,8 +28,8 @@ class PRTConfig:
     """transfer sparsification: drop coefficients below this fraction of the vertex's largest"""
     spp_side: int = 2
     """renderer supersampling: spp_side^2 jittered samples per pixel, box filtered"""
-    env_supersample: int = 4
-    """lat-long to cube projection: samples per lat-long pixel along each axis"""
+    env_supersample: int = 8
+    """lat-long to cube projection: sub-texel samples per lat-long pixel width (8: a sub-pixel sun keeps its flux to 0.1 %)"""
     seed: int = 0
     """renderer jitter seed"""
 
@@ -48,7 +48,7 @@ class Lighting:
 _LIGHTING_CACHE: dict = {}
 
 
-def lighting(environment, R: int, k="all", weighting="area", supersample=4) -> Lighting:
+def lighting(environment, R: int, k="all", weighting="area", supersample=8) -> Lighting:
     """Cube map and (truncated) wavelet lighting of an Environment (memoised on content)."""
     key = (environment.key(), R, supersample)
     t0 = time.perf_counter()
