@@ -1,0 +1,329 @@
+"""Uniform and adaptive subdivision of a scene object, integrated with the PRT precompute.
+
+Adaptive refinement (Nishimoto et al., Eq. 4; see :mod:`prt.subdivide` for the red-green machinery
+and :mod:`prt.criteria` for eps):
+
+1. base mesh (a grid object is rebuilt as ``base_vertices x base_vertices``; any other mesh is its
+   own base), transfer of its vertices;
+2. per pass: conforming mesh -> eps per triangle (edge terms cached by edge: a vertex's transfer
+   never changes, so only edges with a new end are evaluated) -> select -> plan the red splits and
+   the edges to split under 1-irregularity -> create the midpoints -> ray cast the new vertices only,
+   in one batch -> append their rows to the transfer.
+
+Modes:
+
+* threshold (the seed): every triangle with ``eps > threshold`` is refined (its red parent 1-to-4,
+  its neighbours closed 1-to-2 / 1-to-3); stops when no eps exceeds the threshold, or at the vertex
+  budget (``vertices``, else ``max_vertices``), taking the highest eps first when the budget cuts a pass.
+* budget (``threshold`` unset): refine in descending eps until exactly ``vertices`` vertices. Each
+  pass adds at most ``growth`` x the current vertex count, so later passes see the eps of the
+  vertices added before (a single greedy pass would spend the budget on the base mesh's ranking).
+  The pass that would overshoot takes the longest prefix of triangles (by eps) that fits, then
+  fills the remainder with single edges (highest adjacent eps first) that can be split alone; each
+  split edge is exactly one new vertex, so the count is exact.
+
+The RayCaster stays the one of the input scene: subdividing a planar receiver does not move its
+surface, and on a curved mesh the midpoints lie on the old flat triangles, which is the very
+geometry the caster holds. So no rebuild is needed during refinement (the renderer builds its own
+from the refined scene).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import criteria as _crit
+from .errors import InputError
+from .pipeline import PRTConfig, can_occlude, scene_caster
+from .scene import Scene, SceneObject
+from .subdivide import (RedGreenMesh, face_edge_keys, midpoint_levels, midpoint_vertex_counts, min_angle,
+                        resample_grid)
+from .transfer import Transfer, compute_transfer, ray_offset
+
+
+@dataclass
+class RefineConfig:
+    """Settings of the subdivision of the receiver object."""
+
+    method: str = "adaptive"
+    """"uniform" (N x N grid / midpoint levels) or "adaptive" (Eq. 4 red-green refinement)"""
+    criterion: str = "paper"
+    """adaptive eps: "paper" (Eq. 4, ||T_A - T_B||) or "lighting" (|(T_A - T_B) . L| radiance difference)"""
+    vertices: int | None = None
+    """budget: exact vertex count of the refined object (uniform: a square N^2 for a grid)"""
+    threshold: float | None = None
+    """threshold mode (the seed): refine until every eps <= threshold (or the vertex budget is reached)"""
+    alpha: float = 0.0
+    """Eq. 4 constant: eps is divided by 1 + alpha * angle(n_A, normalize(n_A + n_B + n_C)) (radians)"""
+    base_vertices: int = 11
+    """adaptive base grid N x N for a grid object: 11 nests in the uniform grids 21, 41, 81, 161 (two red
+    levels of 11 x 11 are exactly 41 x 41), so adaptive-1681 can reproduce uniform-41, and its 0.2 spacing
+    on the 2-unit default plane still samples the occluder's shadow core"""
+    growth: float = 0.5
+    """budget mode: a pass adds at most this fraction of the current vertex count"""
+    max_vertices: int = 200_000
+    """threshold mode without a budget: stop at this many vertices"""
+    max_passes: int = 100
+    """stop after this many passes"""
+
+
+@dataclass
+class RefineResult:
+    scene: Scene
+    """scene with the refined object replaced"""
+    index: int
+    """which object was refined"""
+    transfer: Transfer
+    """transfer of the refined object's vertices (rows = its vertices, in order)"""
+    stats: dict = field(default_factory=dict)
+    """passes, vertices, triangles, rays, raycast_s, transfer_s, bookkeeping_s, total_s, min_angle_deg, eps_max, ..."""
+
+
+class _TimedCaster:
+    """Wraps a RayCaster, timing its queries (for the ray-cast vs bookkeeping split)."""
+
+    def __init__(self, caster):
+        import threading
+
+        self.caster = caster
+        self.seconds = 0.0
+        """ray-query time summed over worker threads (compute_transfer overlaps rays with Haar)"""
+        self._lock = threading.Lock()
+
+    @property
+    def rays_cast(self):
+        return self.caster.rays_cast
+
+    @property
+    def threads(self):
+        return self.caster.threads
+
+    def occluded(self, origins, directions, **kw):
+        t0 = time.perf_counter()
+        try:
+            return self.caster.occluded(origins, directions, **kw)
+        finally:
+            dt = time.perf_counter() - t0
+            with self._lock:
+                self.seconds += dt
+
+
+def uniform_object(obj: SceneObject, n: int) -> SceneObject:
+    """Uniform mesh of an object: a grid object gets exactly ``n x n`` vertices (exact for any affine
+    placement of the plane); any other mesh gets ``n`` midpoint 1-to-4 levels."""
+    n = int(n)
+    if obj.grid is not None:
+        side = int(obj.grid[1])
+        p, f = resample_grid(obj.positions, side, n)
+        nrm = np.asarray(obj.normals, np.float64)
+        if np.allclose(nrm, nrm[0], atol=1e-12):
+            normals = np.tile(nrm[0], (len(p), 1))
+        else:
+            from .mesh import normalize
+
+            normals = normalize(resample_grid(nrm, side, n)[0])
+        return dataclasses.replace(obj, positions=p, faces=f, normals=normals, grid=(float(obj.grid[0]), n))
+    p, nrm, f = midpoint_levels(obj.positions, obj.normals, obj.faces, n)
+    return dataclasses.replace(obj, positions=p, faces=f, normals=nrm, grid=None)
+
+
+def _check(cfg: RefineConfig):
+    if cfg.method not in ("uniform", "adaptive"):
+        raise InputError(f"method: unknown {cfg.method!r}, choose uniform or adaptive")
+    _crit.get(cfg.criterion)
+    if cfg.vertices is not None and int(cfg.vertices) < 1:
+        raise InputError(f"vertices: must be a positive count, got {cfg.vertices}")
+    if cfg.threshold is not None and not (cfg.threshold >= 0 and np.isfinite(cfg.threshold)):
+        raise InputError(f"threshold: must be a finite number >= 0, got {cfg.threshold}")
+    if not (0 < cfg.growth):
+        raise InputError(f"growth: must be > 0, got {cfg.growth}")
+    _crit.combine(np.zeros(0), np.zeros((0, 3), np.int64), np.zeros((0, 3)), cfg.alpha)  # validates alpha
+
+
+def _transfer(positions, normals, prt_cfg, caster, offset):
+    return compute_transfer(positions, normals, prt_cfg.R, caster, offset, prt_cfg.rel_threshold)
+
+
+def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig(), index=None, caster=None,
+                 lighting=None, progress=False) -> RefineResult:
+    """Subdivide object ``index`` (default: the scene's receiver) and compute its transfer.
+
+    caster : RayCaster over the input scene (built when None and something can occlude);
+    lighting : ``prt.pipeline.Lighting`` or ``(M, 3)`` coefficients, needed by ``criterion="lighting"``
+        (computed from the scene's environment when None).
+    """
+    _check(cfg)
+    if cfg.method == "adaptive" and cfg.criterion == "lighting" and lighting is None:
+        from .pipeline import lighting as _lighting  # the scene's lighting, not refinement work: untimed
+
+        lighting = _lighting(scene.environment, prt_cfg.R, "all", prt_cfg.weighting, prt_cfg.env_supersample)
+    t_start = time.perf_counter()
+    index = scene.receiver_index() if index is None else int(index)
+    if not 0 <= index < len(scene.objects):
+        raise InputError(f"index: no object {index} in a scene of {len(scene.objects)}")
+    obj = scene.objects[index]
+    if caster is None and can_occlude(scene):
+        caster = scene_caster(scene)
+    timed = _TimedCaster(caster) if caster is not None else None
+    rays0 = caster.rays_cast if caster is not None else 0
+    offset = ray_offset(scene.scale())
+
+    if cfg.method == "uniform":
+        new = _uniform_for(obj, cfg)
+        T = _transfer(new.positions, new.normals, prt_cfg, timed, offset)
+        total = time.perf_counter() - t_start
+        stats = dict(method="uniform", passes=0, vertices=new.n_vertices, triangles=len(new.faces), rays=T.rays,
+                     raycast_s=timed.seconds if timed else 0.0, transfer_s=T.seconds,
+                     bookkeeping_s=total - T.seconds, total_s=total,
+                     min_angle_deg=min_angle(new.positions, new.faces))
+        return RefineResult(scene.replace_object(index, new), index, T, stats)
+
+    # ----- adaptive
+    base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
+    nb = base.n_vertices
+    if cfg.vertices is None and cfg.threshold is None:
+        raise InputError("adaptive: give a vertex budget (--vertices N) or a threshold (--threshold T)")
+    if cfg.vertices is not None and int(cfg.vertices) < nb:
+        raise InputError(f"vertices: {cfg.vertices} is below the base mesh's {nb} vertices; raise --vertices "
+                         f"or lower --base-vertices (grid objects)")
+    cap_total = int(cfg.vertices) if cfg.vertices is not None else int(cfg.max_vertices)
+    edge_fn = _crit.EDGE_TERMS[cfg.criterion]
+    L_Y = None
+    if cfg.criterion == "lighting":
+        L_Y = _crit.luminance_lighting(lighting)
+
+    rg = RedGreenMesh(base.positions, base.normals, base.faces)
+    T0 = _transfer(rg.positions, rg.normals, prt_cfg, timed, offset)
+    parts = [T0]
+    mat = T0.matrix
+    transfer_s = T0.seconds
+    sq = _crit.row_sqnorms(mat)
+    rad = np.asarray(mat @ L_Y, np.float64).ravel() if L_Y is not None else None
+    cache_k, cache_v = np.zeros(0, np.int64), np.zeros(0)
+    passes, added, stop = 0, [], "max_passes"
+
+    def eps_of(faces):
+        nonlocal cache_k, cache_v
+        keys = face_edge_keys(faces)
+        uk, inv = np.unique(keys.ravel(), return_inverse=True)
+        i = np.searchsorted(cache_k, uk).clip(0, max(len(cache_k) - 1, 0))
+        have = (cache_k[i] == uk) if len(cache_k) else np.zeros(len(uk), bool)
+        terms = np.empty(len(uk))
+        terms[have] = cache_v[i[have]]
+        miss = ~have
+        if miss.any():
+            a, b = uk[miss] >> 32, uk[miss] & ((1 << 32) - 1)
+            if cfg.criterion == "paper":
+                terms[miss] = _crit.paper_edge_terms(mat, a, b, sqnorms=sq)
+            else:
+                terms[miss] = _crit.lighting_edge_terms(mat, a, b, radiance=rad)
+            k2 = np.concatenate([cache_k, uk[miss]])
+            v2 = np.concatenate([cache_v, terms[miss]])
+            o = np.argsort(k2, kind="stable")
+            cache_k, cache_v = k2[o], v2[o]
+        eps = _crit.combine(terms[inv.ravel()].reshape(-1, 3).sum(axis=1), faces, rg.normals, cfg.alpha)
+        return eps, uk, inv.ravel()
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cap_total if cfg.vertices is not None else None, initial=nb, unit="vertex",
+                   desc=progress if isinstance(progress, str) else "refine", leave=False)
+    while passes < cfg.max_passes:
+        faces, parent = rg.conforming()
+        eps, uk, inv = eps_of(faces)
+        nv = rg.n_vertices
+        remaining = cap_total - nv
+        if remaining <= 0:
+            stop = "budget" if cfg.vertices is not None else "max_vertices"
+            break
+        cand = eps > cfg.threshold if cfg.threshold is not None else np.ones(len(faces), bool)
+        if not cand.any():
+            stop = "threshold"
+            break
+        cf = np.flatnonzero(cand)
+        order = cf[np.argsort(-eps[cf], kind="stable")]
+        lo = parent[order]
+        _, first = np.unique(lo, return_index=True)
+        leaves_ord = lo[np.sort(first)]
+        cap = remaining if cfg.threshold is not None else min(remaining, max(1, math.ceil(cfg.growth * nv)))
+        # prefix of leaves whose own new edges fit the cap, then shrink while forced splits overshoot
+        E = face_edge_keys(rg.leaves[leaves_ord])
+        miss = rg.mids.get(E) < 0
+        owner = np.repeat(np.arange(len(leaves_ord)), 3).reshape(-1, 3)[miss]
+        _, fi = np.unique(E[miss], return_index=True)
+        cum = np.cumsum(np.bincount(owner[fi], minlength=len(leaves_ord)))
+        K = int(np.searchsorted(cum, cap, side="right"))
+        refine = new = None
+        for _ in range(32):
+            if K <= 0:
+                break
+            refine, new = rg.plan(leaves_ord[:K])
+            if len(new) <= cap:
+                break
+            K = min(K - 1, int(K * cap / len(new)))
+        if K <= 0:
+            # fill the remainder with single edges that can be split alone, highest adjacent eps first
+            safe = rg.safe_edges()
+            pri = np.full(len(uk), -np.inf)
+            sel = np.repeat(cand, 3)
+            np.maximum.at(pri, inv[sel], np.repeat(eps, 3)[sel])
+            j = np.searchsorted(uk, safe).clip(0, len(uk) - 1)
+            ok = uk[j] == safe
+            sp_ = np.where(ok, pri[j], -np.inf)
+            good = np.flatnonzero(np.isfinite(sp_))
+            if len(good) == 0:
+                stop = "stalled"
+                break
+            take = good[np.argsort(-sp_[good], kind="stable")[:cap]]
+            refine, new = rg.plan(np.zeros(0, np.int64), np.sort(safe[take]))
+        ids = rg.apply(refine, new)
+        Tn = _transfer(rg.positions[ids], rg.normals[ids], prt_cfg, timed, offset)
+        parts.append(Tn)
+        transfer_s += Tn.seconds
+        mat = sp.vstack([mat, Tn.matrix], format="csr")
+        sq = np.concatenate([sq, _crit.row_sqnorms(Tn.matrix)])
+        if rad is not None:
+            rad = np.concatenate([rad, np.asarray(Tn.matrix @ L_Y, np.float64).ravel()])
+        passes += 1
+        added.append(len(ids))
+        if bar is not None:
+            bar.update(len(ids))
+    if bar is not None:
+        bar.close()
+    faces, _ = rg.conforming()
+    eps, _, _ = eps_of(faces)
+    new_obj = dataclasses.replace(obj, positions=rg.positions, faces=faces, normals=rg.normals, grid=None)
+    T = Transfer(mat.astype(np.float32), prt_cfg.R, prt_cfg.rel_threshold, sum(p.rays for p in parts), transfer_s)
+    total = time.perf_counter() - t_start
+    stats = dict(method="adaptive", criterion=cfg.criterion, passes=passes, added_per_pass=added,
+                 base_vertices=nb, vertices=rg.n_vertices, triangles=len(faces), rays=T.rays,
+                 caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
+                 raycast_s=timed.seconds if timed else 0.0, transfer_s=transfer_s,
+                 bookkeeping_s=total - transfer_s, total_s=total,
+                 bookkeeping_frac=(total - transfer_s) / total if total > 0 else 0.0,
+                 min_angle_deg=min_angle(rg.positions, faces), eps_max=float(eps.max(initial=0.0)), stop=stop)
+    return RefineResult(scene.replace_object(index, new_obj), index, T, stats)
+
+
+def _uniform_for(obj: SceneObject, cfg: RefineConfig) -> SceneObject:
+    if cfg.vertices is None:
+        raise InputError("uniform: give the vertex count (--vertices N, N = n^2 for a grid)")
+    v = int(cfg.vertices)
+    if obj.grid is not None:
+        n = math.isqrt(v)
+        if n * n != v or n < 2:
+            raise InputError(f"vertices: uniform on grid object {obj.name!r} needs a square count n x n "
+                             f"(e.g. {max(n, 2) ** 2} or {(max(n, 2) + 1) ** 2}), got {v}")
+        return uniform_object(obj, n)
+    counts = midpoint_vertex_counts(obj.faces, obj.n_vertices, 6)
+    if v not in counts:
+        raise InputError(f"vertices: uniform midpoint levels of {obj.name!r} give {', '.join(map(str, counts))} "
+                         f"vertices, got {v}")
+    return uniform_object(obj, counts.index(v))
