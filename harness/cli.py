@@ -12,6 +12,7 @@ import sys
 #: subcommand modules, in the order --help lists them
 COMMANDS = [
     "harness.cmd_render",
+    "harness.cmd_reproduce",
 ]
 
 

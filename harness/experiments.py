@@ -1,0 +1,347 @@
+"""The paper's experiments against Mitsuba ground truth (issue 4).
+
+For each scene: Fig. 2 (equal vertex count, 41 x 41 = 1,681), Fig. 3 (equal quality against uniform
+101 x 101 = 10,201, with the search reported), sweeps of error against vertex count, data size,
+precompute time and relight time, Mitsuba's own error against render time, and relighting
+robustness (a mesh refined under one environment evaluated under others).
+
+Conventions: ``vertices`` and ``data_bytes`` are those of the refined receiver (the paper's counts are
+of the plane); ``precompute_s`` is the receiver's transfer precompute (including refinement);
+``relight_ms`` is the relight of every object of the scene (best of a few repeats). Errors are over
+pixels fully covered by geometry in both renderers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: the paper's vertex counts
+PAPER_EQUAL_COUNT_SIDE = 41  # 41 x 41 = 1,681
+PAPER_UNIFORM_HQ_SIDE = 101  # 101 x 101 = 10,201
+PAPER_ADAPTIVE_HQ_VERTICES = 2154
+PAPER_UNIFORM_HQ_MB = 47.0
+PAPER_ADAPTIVE_HQ_MB = 18.8
+#: "about 20 % of the vertices" / "about 60 % less data" hold when the measured ratio is at most the
+#: paper's ratio times this slack (25 % more than the paper's ratio still reads as "about").
+CLAIM_RATIO_SLACK = 1.25
+
+CSV_COLUMNS = ["scene", "experiment", "method", "criterion", "setting", "environment", "vertices", "triangles",
+               "data_bytes", "rmse", "rel_rmse", "ssim", "flip", "precompute_s", "relight_ms", "render_s",
+               "reference_spp", "rays", "passes", "min_angle_deg"]
+
+
+@dataclass
+class ReproduceConfig:
+    """Settings of ``prt-harness reproduce-paper``."""
+
+    quick: bool = False
+    """smaller images, cube maps and spp; same experiments"""
+    width: int | None = None
+    """image width and height in pixels (default 256; quick 96)"""
+    R: int | None = None
+    """cube-map face resolution (default 32; quick 16)"""
+    k: int | str = "all"
+    """lighting wavelet terms kept, or "all" (the mesh comparison isolates mesh error with all terms)"""
+    spp: int | None = None
+    """Mitsuba reference samples per pixel (default 1024; quick 128)"""
+    criteria: str = "paper,lighting"
+    """comma-separated subdivision criteria to compare with uniform"""
+    alpha: float = 1.0
+    """Eq. 4's normal-angle constant alpha"""
+    sweep_sides: str | None = None
+    """comma-separated uniform grid sides for the sweeps (default 21,31,41,61,81,101; quick 21,41,71,101)"""
+    spp_sweep: str | None = None
+    """comma-separated spp for Mitsuba's error-vs-time curve (default 1,4,16,64,256; quick 1,4,16,64)"""
+    experiments: str = "fig2,fig3,sweep,mitsuba_time,robustness"
+    """comma-separated experiments to run"""
+    seed: int = 0
+    """seed of the reference and of the PRT renderer's jitter"""
+    cache_dir: str = ".cache"
+    """where references and other reusable results are cached"""
+
+    def resolved(self) -> "ReproduceConfig":
+        q = self.quick
+        return dataclasses.replace(
+            self, width=self.width or (96 if q else 256), R=self.R or (16 if q else 32),
+            spp=self.spp or (128 if q else 1024),
+            sweep_sides=self.sweep_sides or ("21,41,71,101" if q else "21,31,41,61,81,101"),
+            spp_sweep=self.spp_sweep or ("1,4,16,64" if q else "1,4,16,64,256"))
+
+    def list(self, name) -> list:
+        return [s.strip() for s in str(getattr(self, name)).split(",") if s.strip()]
+
+
+@dataclass
+class Variant:
+    """One mesh of the receiver with its transfer: what every experiment evaluates."""
+
+    method: str
+    criterion: str
+    setting: str
+    scene: object
+    transfers: list
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def receiver(self):
+        return self.scene.objects[self.scene.receiver_index()]
+
+
+class SceneRun:
+    """Everything computed for one scene, reused across experiments (transfers, lighting, references)."""
+
+    def __init__(self, scene, cfg: ReproduceConfig, log=print):
+        from prt.pipeline import PRTConfig
+
+        self.cfg = cfg
+        self.log = log
+        self.scene = scene
+        self.scene.camera = scene.camera.resized(cfg.width, cfg.width)
+        self.prt = PRTConfig(R=cfg.R, k=cfg.k, seed=cfg.seed)
+        self.index = scene.receiver_index()
+        self._variants: dict = {}
+        self._others = None
+        self._refs: dict = {}
+        self.rows: list = []
+        self.images: dict = {}
+        self.skipped: list = []
+        self.work = {"rays": 0, "references": 0, "variants": 0}
+
+    # ------------------------------------------------------------------ shared pieces
+    def other_transfers(self):
+        """Transfers of the objects that are not refined: computed once per scene."""
+        if self._others is None:
+            from prt.pipeline import can_occlude, object_transfer, scene_caster
+
+            caster = scene_caster(self.scene) if can_occlude(self.scene) else None
+            t0 = time.perf_counter()
+            self._others = {i: object_transfer(self.scene, i, self.prt, caster)
+                            for i in range(len(self.scene.objects)) if i != self.index}
+            self.work["rays"] += sum(t.rays for t in self._others.values())
+            self.others_s = time.perf_counter() - t0
+        return self._others
+
+    def reference(self, environment=None):
+        """Mitsuba reference (cached on disk) for the scene under ``environment`` (default: its own)."""
+        from harness.reference import reference_noise, render_reference
+
+        env = environment or self.scene.environment
+        key = env.key()
+        if key not in self._refs:
+            sc = dataclasses.replace(self.scene, environment=env)
+            ref = render_reference(sc, self.cfg.spp, self.cfg.seed, os.path.join(self.cfg.cache_dir, "reference"))
+            noise = reference_noise(sc, self.cfg.spp, self.cfg.seed, cache_dir=os.path.join(self.cfg.cache_dir, "reference"),
+                                    reference=ref)
+            self.work["references"] += 0 if ref.cached else 1
+            self._refs[key] = (ref, noise)
+        return self._refs[key]
+
+    def variant(self, method, criterion="-", vertices=None, lighting_env=None) -> Variant:
+        """The receiver meshed uniformly (``vertices`` = N^2 for a grid) or adaptively with ``criterion``
+        to exactly ``vertices`` (memoised)."""
+        from prt.pipeline import lighting
+        from prt.refine import RefineConfig, refine_scene
+
+        env = lighting_env or self.scene.environment
+        key = (method, criterion, int(vertices), env.key() if criterion == "lighting" else None)
+        if key in self._variants:
+            return self._variants[key]
+        others = self.other_transfers()
+        rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
+                          vertices=int(vertices), alpha=self.cfg.alpha)
+        light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
+        res = refine_scene(self.scene, rc, self.prt, index=self.index, lighting=light)
+        transfers = [others[i] if i != self.index else res.transfer for i in range(len(self.scene.objects))]
+        stats = dict(res.stats)
+        stats.setdefault("total_s", res.transfer.seconds)
+        setting = f"{int(vertices)} vertices"
+        v = Variant(method, criterion if method == "adaptive" else "-", setting, res.scene, transfers, stats)
+        self.work["rays"] += int(stats.get("rays", res.transfer.rays))
+        self.work["variants"] += 1
+        self._variants[key] = v
+        return v
+
+    def evaluate(self, v: Variant, experiment: str, environment=None, name=None, keep_image=False) -> dict:
+        """Relight and render ``v`` under ``environment``; metrics against the reference; one CSV row."""
+        from harness import metrics
+        from prt.pipeline import lighting, vertex_colors
+        from prt.render import render
+
+        env = environment or self.scene.environment
+        ref, noise = self.reference(env)
+        light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
+        scene = dataclasses.replace(v.scene, environment=env)
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            colors = vertex_colors(scene, v.transfers, light.kept)
+            best = min(best, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        rr = render(scene, colors, self.prt.spp_side, self.cfg.seed)
+        render_s = time.perf_counter() - t0
+        mask = (rr.coverage >= 1.0) & ref.mask
+        m = metrics.all_metrics(rr.image, ref.image, mask, metrics.exposure_from(ref.image, mask))
+        rec = v.receiver
+        row = {"scene": self.scene.name, "experiment": experiment, "method": v.method, "criterion": v.criterion,
+               "setting": v.setting, "environment": env.name, "vertices": rec.n_vertices,
+               "triangles": len(rec.faces), "data_bytes": v.transfers[self.index].nbytes,
+               "rmse": m["rmse"], "rel_rmse": m["rel_rmse"], "ssim": m["ssim"], "flip": m["flip"],
+               "precompute_s": float(v.stats.get("total_s", 0.0)), "relight_ms": 1e3 * best, "render_s": render_s,
+               "reference_spp": ref.spp, "rays": int(v.stats.get("rays", 0)),
+               "passes": v.stats.get("passes", ""), "min_angle_deg": v.stats.get("min_angle_deg", "")}
+        self.rows.append(row)
+        if keep_image:
+            self.images[name or f"{experiment}-{v.method}-{v.criterion}-{rec.n_vertices}"] = (rr, v, mask, ref)
+        return row
+
+
+def _search_equal_quality(run: SceneRun, criterion, target, metric, lo, hi, log, max_evals=7):
+    """Smallest adaptive vertex count in [lo, hi] whose ``metric`` is no worse than ``target``
+    (bisection on the vertex count, assuming error falls as vertices grow). Returns
+    ``(vertices or None, [(vertices, value), ...])``."""
+    better = (lambda x: x <= target) if metric != "ssim" else (lambda x: x >= target)
+    trail = []
+
+    def val(n):
+        row = run.evaluate(run.variant("adaptive", criterion, n), "fig3_search")
+        trail.append((n, row[metric]))
+        return row[metric]
+
+    if not better(val(hi)):
+        return None, trail
+    if better(val(lo)):
+        return lo, trail
+    for _ in range(max_evals):
+        if hi - lo <= max(8, lo // 50):
+            break
+        mid = int(round(math.sqrt(lo * hi)))
+        if better(val(mid)):
+            hi = mid
+        else:
+            lo = mid
+    return hi, trail
+
+
+def run_scene(scene, cfg: ReproduceConfig, log=print, progress=None) -> SceneRun:
+    """All requested experiments on one scene."""
+    cfg = cfg.resolved()
+    run = SceneRun(scene, cfg, log)
+    exps = set(cfg.list("experiments"))
+    criteria = cfg.list("criteria")
+    grid = run.scene.objects[run.index].grid is not None
+    n41 = PAPER_EQUAL_COUNT_SIDE ** 2
+    n101 = PAPER_UNIFORM_HQ_SIDE ** 2
+    step = (lambda s: progress.set_postfix_str(s)) if progress is not None else (lambda s: None)
+    if not grid:
+        run.skipped.append("uniform N x N meshes need a grid receiver: uniform uses midpoint levels instead")
+
+    run.reference()
+    if "fig2" in exps:
+        step("fig2")
+        run.evaluate(run.variant("uniform", "-", n41), "fig2", keep_image=True, name="fig2-uniform")
+        for c in criteria:
+            run.evaluate(run.variant("adaptive", c, n41), "fig2", keep_image=True, name=f"fig2-adaptive-{c}")
+    if "fig3" in exps:
+        step("fig3")
+        u = run.evaluate(run.variant("uniform", "-", n101), "fig3", keep_image=True, name="fig3-uniform")
+        run.fig3 = {"uniform": u, "search": {}}
+        for c in criteria:
+            for metric in ("rmse", "ssim"):
+                n, trail = _search_equal_quality(run, c, u[metric], metric, n41, n101, log)
+                run.fig3["search"][(c, metric)] = (n, trail)
+                if n is not None and metric == "rmse":
+                    run.evaluate(run.variant("adaptive", c, n), "fig3", keep_image=True, name=f"fig3-adaptive-{c}")
+    if "sweep" in exps:
+        step("sweep")
+        for s in (int(x) for x in cfg.list("sweep_sides")):
+            run.evaluate(run.variant("uniform", "-", s * s), "sweep")
+            for c in criteria:
+                run.evaluate(run.variant("adaptive", c, s * s), "sweep")
+    if "mitsuba_time" in exps:
+        step("mitsuba time")
+        run.mitsuba_curve = mitsuba_error_vs_time(run, [int(x) for x in cfg.list("spp_sweep")])
+    if "robustness" in exps:
+        step("robustness")
+        envs = list(getattr(run.scene, "extra_environments", []) or [])
+        base = run.scene.environment
+        for deg in (90.0, 180.0):
+            envs.append(dataclasses.replace(base, rotate_y=base.rotate_y + deg, name=f"{base.name} rotated {deg:g}"))
+        for env in envs:
+            run.evaluate(run.variant("uniform", "-", n41), "robustness", environment=env)
+            for c in criteria:
+                # refined under the scene's own environment, evaluated under another one
+                run.evaluate(run.variant("adaptive", c, n41), "robustness", environment=env)
+            if "lighting" in criteria:
+                v = run.variant("adaptive", "lighting", n41, lighting_env=env)
+                v2 = dataclasses.replace(v, setting=v.setting + " (refined under this environment)")
+                run.evaluate(v2, "robustness", environment=env)
+    return run
+
+
+def mitsuba_error_vs_time(run: SceneRun, spps) -> list:
+    """Mitsuba's own error against its render time: renders at each spp (fresh seed, not cached)
+    compared with the scene's high-spp reference. Returns ``[{spp, seconds, rmse, rel_rmse, ssim}]``."""
+    from harness import metrics
+    from harness.reference import render_image
+
+    ref, _ = run.reference()
+    mask = ref.mask
+    out = []
+    for spp in spps:
+        img, seconds, _, _ = render_image(run.scene, spp, run.cfg.seed + 7919, cache_dir=None)
+        m = metrics.all_metrics(img, ref.image, mask, metrics.exposure_from(ref.image, mask))
+        out.append({"spp": spp, "seconds": seconds, **m})
+        run.rows.append({"scene": run.scene.name, "experiment": "mitsuba_time", "method": "mitsuba",
+                         "criterion": "-", "setting": f"{spp} spp", "environment": run.scene.environment.name,
+                         "vertices": "", "triangles": "", "data_bytes": "", "rmse": m["rmse"],
+                         "rel_rmse": m["rel_rmse"], "ssim": m["ssim"], "flip": m["flip"], "precompute_s": "",
+                         "relight_ms": "", "render_s": seconds, "reference_spp": ref.spp, "rays": "",
+                         "passes": "", "min_angle_deg": ""})
+    return out
+
+
+def claims(run: SceneRun) -> list:
+    """Rows of claims.csv for one scene: claim, criterion, paper value, measured value, holds."""
+    out = []
+    rows = [r for r in run.rows if r["experiment"] == "fig2"]
+    u = next((r for r in rows if r["method"] == "uniform"), None)
+    for r in rows:
+        if r["method"] != "adaptive" or u is None:
+            continue
+        holds = r["rmse"] < u["rmse"] and r["ssim"] >= u["ssim"]
+        out.append({"scene": run.scene.name, "claim": "adaptive better than uniform at 1,681 vertices",
+                    "criterion": r["criterion"], "paper_value": "adaptive smoother shadows than uniform",
+                    "measured_value": f"RMSE {r['rmse']:.4g} vs {u['rmse']:.4g}; SSIM {r['ssim']:.4f} vs {u['ssim']:.4f}",
+                    "holds": "yes" if holds else "no"})
+    f3 = getattr(run, "fig3", None)
+    if f3:
+        nu = f3["uniform"]["vertices"]
+        bu = f3["uniform"]["data_bytes"]
+        for (c, metric), (n, trail) in f3["search"].items():
+            if metric != "rmse":
+                continue
+            paper_ratio = PAPER_ADAPTIVE_HQ_VERTICES / (PAPER_UNIFORM_HQ_SIDE ** 2)
+            if n is None:
+                meas, holds = f"no adaptive mesh up to {nu} vertices reached uniform's RMSE {f3['uniform']['rmse']:.4g}", False
+                dmeas, dholds = "n/a (no equal-quality mesh)", False
+            else:
+                ratio = n / nu
+                meas, holds = f"{n} / {nu} vertices = {100 * ratio:.1f} %", ratio <= paper_ratio * CLAIM_RATIO_SLACK
+                row = next(r for r in run.rows if r["experiment"] == "fig3" and r["criterion"] == c)
+                dr = row["data_bytes"] / bu
+                dmeas = f"{row['data_bytes'] / 1e6:.2f} MB / {bu / 1e6:.2f} MB = {100 * dr:.1f} % ({100 * (1 - dr):.0f} % less)"
+                dholds = dr <= (PAPER_ADAPTIVE_HQ_MB / PAPER_UNIFORM_HQ_MB) * CLAIM_RATIO_SLACK
+            ns = f3["search"].get((c, "ssim"), (None, []))[0]
+            out.append({"scene": run.scene.name, "claim": "equal quality (RMSE) with about 20 % of the vertices",
+                        "criterion": c, "paper_value": f"2,154 / 10,201 = {100 * paper_ratio:.1f} %",
+                        "measured_value": meas + (f"; by SSIM: {ns} vertices" if ns else "; by SSIM: not reached"),
+                        "holds": "yes" if holds else "no"})
+            out.append({"scene": run.scene.name, "claim": "about 60 % less precomputed data at equal quality",
+                        "criterion": c, "paper_value": "18.8 MB / 47.0 MB = 40.0 % (60 % less)",
+                        "measured_value": dmeas, "holds": "yes" if dholds else "no"})
+    return out
