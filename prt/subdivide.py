@@ -311,7 +311,7 @@ def edge_face_counts(faces):
     return np.stack([a, b], 1), c
 
 
-def hanging_vertices(positions, faces, rel_tol: float = 1e-9, chunk: int = 2048) -> np.ndarray:
+def hanging_vertices(positions, faces, rel_tol: float = 1e-9, work: int = 1 << 21) -> np.ndarray:
     """Vertices lying strictly inside another face's edge (T-junctions): ``(k, 2) int64`` rows of
     ``(vertex, edge index into unique_edges(faces))``. Brute force O(n E) in chunks (for tests)."""
     p = np.asarray(positions, np.float64)
@@ -322,6 +322,7 @@ def hanging_vertices(positions, faces, rel_tol: float = 1e-9, chunk: int = 2048)
     L2 = np.einsum("ij,ij->i", d, d)
     scale = np.sqrt(L2.max(initial=0.0)) or 1.0
     hits = []
+    chunk = max(1, work // max(len(e), 1))  # vertices per chunk: about `work` vertex-edge pairs at a time
     for s in range(0, len(used), chunk):
         v = used[s:s + chunk]
         x = p[v][:, None, :] - a[None]                     # (c, E, 3)
