@@ -150,3 +150,28 @@ def test_stats_split_timing():
     s = r.stats
     assert s["total_s"] == pytest.approx(s["transfer_s"] + s["bookkeeping_s"])
     assert 0 < s["raycast_s"] and s["min_angle_deg"] >= np.degrees(np.arctan(1 / 3)) - 1e-9
+
+
+def test_render_command_refined(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    out = tmp_path / "r"
+    p = subprocess.run([sys.executable, "-m", "harness.cli", "render", "default", "--out", str(out), "--width", "32",
+                        "--R", "8", "--method", "adaptive", "--criterion", "lighting", "--vertices", "200",
+                        "--base-vertices", "7"], capture_output=True, text=True, cwd=repo, timeout=300)
+    assert p.returncode == 0, p.stderr
+    for f in ("prt.exr", "prt.png", "mesh.ply", "wireframe.png"):
+        assert (out / f).stat().st_size > 0
+    assert "200 vertices" in p.stdout and "bookkeeping" in p.stdout
+    import trimesh
+
+    m = trimesh.load(out / "mesh.ply", process=False)
+    assert len(m.vertices) == 200 and m.visual.vertex_colors.shape == (200, 4)
+    bad = subprocess.run([sys.executable, "-m", "harness.cli", "render", "default", "--out", str(tmp_path / "b"),
+                          "--method", "uniform", "--vertices", "1000"], capture_output=True, text=True, cwd=repo,
+                         timeout=120)
+    lines = [ln for ln in bad.stderr.splitlines() if ln.strip() and "vertex/s" not in ln and "it/s" not in ln]
+    assert bad.returncode == 2 and "square" in lines[-1] and "Traceback" not in bad.stderr
