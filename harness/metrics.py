@@ -144,8 +144,7 @@ def write_heatmap(path, test, ref, mask=None, relative: bool = True, title: str 
         vmax = float(np.percentile(err[m], 99.5)) or 1e-6
     H, W = err.shape
     fig, ax = plt.subplots(figsize=(max(3.0, W / 80 + 1.2), max(2.5, H / 80)), dpi=100)
-    cmap = matplotlib.colormaps["inferno"].copy()
-    cmap.set_bad((0.5, 0.5, 0.5))
+    cmap = matplotlib.colormaps["inferno"].with_extremes(bad=(0.5, 0.5, 0.5))
     im = ax.imshow(shown, cmap=cmap, vmin=0.0, vmax=vmax, interpolation="nearest")
     ax.set_axis_off()
     if title:
