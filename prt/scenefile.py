@@ -46,8 +46,8 @@ from .errors import InputError
 
 #: largest image side accepted (pixels)
 MAX_RESOLUTION = 8192
-#: largest procedural grid side (vertices); 4097^2 is about 16.8 M vertices
-MAX_GRID_VERTICES = 4097
+#: largest procedural grid side (vertices); 1025^2 is about 1.05 M vertices (hours of precompute)
+MAX_GRID_VERTICES = 1025
 #: largest icosphere subdivision level (level 7: 163,842 vertices)
 MAX_ICOSPHERE_SUBDIVISIONS = 7
 #: the environment variable that overrides the ``assets`` key (what ``${ASSETS}`` expands to)
@@ -87,7 +87,9 @@ def _vec3(lo: float = -math.inf, hi: float = math.inf, what: str = "finite numbe
     return BeforeValidator(check)
 
 
-Vec3 = Annotated[tuple[float, float, float], _vec3()]
+#: largest coordinate magnitude accepted for positions and offsets
+MAX_COORD = 1e9
+Vec3 = Annotated[tuple[float, float, float], _vec3(-MAX_COORD, MAX_COORD, f"finite numbers in [-{MAX_COORD:g}, {MAX_COORD:g}]")]
 Color = Annotated[tuple[float, float, float], _vec3(0.0, 1.0, "numbers in [0, 1]")]
 Radiance = Annotated[tuple[float, float, float], _vec3(0.0, math.inf, "finite numbers >= 0")]
 Extents = Annotated[tuple[float, float, float], _vec3(0.0, math.inf, "finite numbers > 0", positive=True)]
@@ -261,11 +263,11 @@ class SceneSpec(_Model):
     def _objects(self):
         refined = [i for i, o in enumerate(self.object) if o.refine]
         if len(refined) > 1:
-            raise ValueError(f"only one object may have refine = true (the receiver), got objects {refined}")
+            raise ValueError(f"object: only one object may have refine = true (the receiver), got objects {refined}")
         names = [self.object_name(i) for i in range(len(self.object))]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise ValueError(f"object names must be unique, {dup[0]!r} is used twice")
+            raise ValueError(f"object: names must be unique, {dup[0]!r} is used twice")
         return self
 
     def object_name(self, i: int) -> str:
@@ -316,7 +318,8 @@ def _describe(err) -> str:
     elif typ in _TYPE_WORDS:
         text = f"{_TYPE_WORDS[typ]}, got {_short(err['input'])}"
     else:
-        text = f"{msg[0].lower() + msg[1:]}, got {_short(err['input'])}"
+        text = msg.replace("Input should be", "must be")
+        text = f"{text}, got {_short(err['input'])}"
     return f"{where}: {text}" if where else text
 
 
@@ -459,12 +462,21 @@ def _read_env_cached(path: Path) -> np.ndarray:
     return _ENV_CACHE[key].copy()
 
 
+def _sky_cached(params: tuple) -> np.ndarray:
+    key = ("sky", params)
+    if key not in _ENV_CACHE:
+        _ENV_CACHE[key] = procedural_sky(**dict(params))
+        while len(_ENV_CACHE) > 8:
+            _ENV_CACHE.pop(next(iter(_ENV_CACHE)))
+    return _ENV_CACHE[key].copy()
+
+
 def _build_env(src: EnvSourceSpec, spec, base, where, field):
     from .scene import Environment
 
     if src.sky is not None:
         given = src.sky.model_dump(exclude_unset=True)
-        img = procedural_sky(**src.sky.model_dump())
+        img = _sky_cached(tuple(sorted(src.sky.model_dump().items())))
         name = "sky(" + ", ".join(f"{k}={_fmt(v)}" for k, v in given.items()) + ")"
     else:
         p, uses = _resolve(src.file, spec, base, where, f"{field}.file")
@@ -498,6 +510,19 @@ def _load_mesh_file(p: Path, weld: bool, where: str, field: str):
     if ext not in MESH_EXTENSIONS:
         raise InputError(f"{where}: {field}: unsupported mesh format {ext or '(none)'!r} "
                          f"(use {', '.join(MESH_EXTENSIONS)})")
+    if ext in (".obj", ".off"):
+        try:
+            with open(p, "rb") as fh:
+                head = fh.read(1 << 20)
+        except OSError as exc:
+            raise InputError(_one_line(f"{where}: {field}: cannot read {p} ({exc.strerror or exc})")) from None
+        if b"\0" in head:
+            raise InputError(f"{where}: {field}: {p} is not a text {ext[1:].upper()} file (it holds binary data)")
+        try:
+            head.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            if len(head) < (1 << 20) or exc.start < len(head) - 4:  # not a character cut at the read limit
+                raise InputError(f"{where}: {field}: {p} is not UTF-8 text (bad byte at offset {exc.start})") from None
     try:
         m = trimesh.load(os.fspath(p), force="mesh", process=False)
         v = np.asarray(getattr(m, "vertices", np.zeros((0, 3))), dtype=np.float64)
@@ -511,7 +536,7 @@ def _load_mesh_file(p: Path, weld: bool, where: str, field: str):
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise InputError(f"{where}: {field}: {p} has no triangle faces (points or lines only, or empty)")
     try:
-        v, f = _mesh.validate_mesh(v, f, f"{field} {p.name}")
+        v, f = _mesh.validate_mesh(v, f, f"{field}: {p}")
     except InputError as exc:
         raise InputError(f"{where}: {exc}") from None
     if weld:
