@@ -82,12 +82,12 @@ def _summary(runs, out, path, seconds):
     from harness.report import crossover
 
     print()
-    print(f"{'scene':<20} {'experiment':<10} {'method':<9} {'criterion':<9} {'vertices':>8} {'MB':>7} {'RMSE':>9} {'SSIM':>7}")
+    print(f"{'scene':<20} {'experiment':<10} {'method':<9} {'criterion':<9} {'vertices':>8} {'MB':>7} {'RMSE':>9} {'SSIM':>7} {'meshRMSE':>9}")
     for run in runs:
         for r in run.rows:
             if r["experiment"] in ("fig2", "fig3"):
                 print(f"{r['scene']:<20} {r['experiment']:<10} {r['method']:<9} {r['criterion']:<9} {r['vertices']:>8} "
-                      f"{r['data_bytes'] / 1e6:>7.2f} {r['rmse']:>9.4g} {r['ssim']:>7.4f}")
+                      f"{r['data_bytes'] / 1e6:>7.2f} {r['rmse']:>9.4g} {r['ssim']:>7.4f} {r['mesh_rmse']:>9.4g}")
     print()
     for run in runs:
         for c in claims(run):

@@ -8,7 +8,12 @@ robustness (a mesh refined under one environment evaluated under others).
 Conventions: ``vertices`` and ``data_bytes`` are those of the refined receiver (the paper's counts are
 of the plane); ``precompute_s`` is the receiver's transfer precompute (including refinement);
 ``relight_ms`` is the relight of every object of the scene (best of a few repeats). Errors are over
-pixels fully covered by geometry in both renderers.
+pixels fully covered by geometry in both renderers (``rmse``, ``rel_rmse``, ``ssim``, ``flip`` against
+Mitsuba). Two more columns isolate what subdivision can change: ``receiver_rmse`` is the error against
+Mitsuba on the receiver's pixels only, and ``mesh_rmse`` / ``mesh_rel_rmse`` compare the mesh's
+Gouraud-interpolated PRT with PRT evaluated at every pixel's own hit point (same cube map, same
+lighting terms), on the receiver's pixels: the mesh interpolation error alone, free of the reference's
+noise and of the cube-map resolution that both share.
 """
 from __future__ import annotations
 
@@ -31,8 +36,8 @@ PAPER_ADAPTIVE_HQ_MB = 18.8
 CLAIM_RATIO_SLACK = 1.25
 
 CSV_COLUMNS = ["scene", "experiment", "method", "criterion", "setting", "environment", "vertices", "triangles",
-               "data_bytes", "rmse", "rel_rmse", "ssim", "flip", "precompute_s", "relight_ms", "render_s",
-               "reference_spp", "rays", "passes", "min_angle_deg"]
+               "data_bytes", "rmse", "rel_rmse", "ssim", "flip", "mesh_rmse", "mesh_rel_rmse", "receiver_rmse",
+               "precompute_s", "relight_ms", "render_s", "reference_spp", "rays", "passes", "min_angle_deg"]
 
 
 @dataclass
@@ -111,6 +116,7 @@ class SceneRun:
         self.images: dict = {}
         self.skipped: list = []
         self.work = {"rays": 0, "references": 0, "variants": 0}
+        self._truth: dict = {}
 
     # ------------------------------------------------------------------ shared pieces
     def other_transfers(self):
@@ -166,6 +172,36 @@ class SceneRun:
         self._variants[key] = v
         return v
 
+    def pixel_truth(self, environment=None):
+        """PRT at each pixel-centre hit point (the limit of an infinitely fine mesh): ``(hits, (H*W, 3))``."""
+        from harness.agreement import per_pixel_transfer_samples, pixel_hits
+        from prt.pipeline import lighting
+
+        env = environment or self.scene.environment
+        key = env.key()
+        if key not in self._truth:
+            sc = dataclasses.replace(self.scene, environment=env)
+            hits = pixel_hits(sc, 1, self.cfg.seed)
+            light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
+            sel = hits["geom"] == self.index
+            self.work["rays"] += int(sel.sum()) * 3 * self.prt.R ** 2  # about half of 6 R^2 per point
+            self._truth[key] = (hits, per_pixel_transfer_samples(sc, self.prt.R, light.kept, hits))
+        return self._truth[key]
+
+    def mesh_error(self, v: Variant, colors, environment=None) -> tuple[float, float]:
+        """RMSE and relative RMSE of the mesh's interpolated PRT against per-pixel PRT, receiver pixels."""
+        from harness.agreement import mesh_at_hits, pixel_hits
+
+        hits0, truth = self.pixel_truth(environment)
+        hits = pixel_hits(v.scene, 1, self.cfg.seed)
+        mine = mesh_at_hits(v.scene, colors, hits)
+        sel = (hits0["geom"] == self.index) & (hits["geom"] == self.index)
+        if not sel.any():
+            return float("nan"), float("nan")
+        d = mine[sel] - truth[sel]
+        r = float(np.sqrt(np.mean(d * d)))
+        return r, r / float(np.mean(truth[sel]))
+
     def evaluate(self, v: Variant, experiment: str, environment=None, name=None, keep_image=False) -> dict:
         """Relight and render ``v`` under ``environment``; metrics against the reference; one CSV row."""
         from harness import metrics
@@ -186,11 +222,15 @@ class SceneRun:
         render_s = time.perf_counter() - t0
         mask = (rr.coverage >= 1.0) & ref.mask
         m = metrics.all_metrics(rr.image, ref.image, mask, metrics.exposure_from(ref.image, mask))
+        rmask = mask & (rr.object_id == self.index) & (ref.aov["shape_index"] == self.index)
+        receiver_rmse = metrics.rmse(rr.image, ref.image, rmask) if rmask.any() else float("nan")
+        mesh_rmse, mesh_rel = self.mesh_error(v, colors, env)
         rec = v.receiver
         row = {"scene": self.scene.name, "experiment": experiment, "method": v.method, "criterion": v.criterion,
                "setting": v.setting, "environment": env.name, "vertices": rec.n_vertices,
                "triangles": len(rec.faces), "data_bytes": v.transfers[self.index].nbytes,
                "rmse": m["rmse"], "rel_rmse": m["rel_rmse"], "ssim": m["ssim"], "flip": m["flip"],
+               "mesh_rmse": mesh_rmse, "mesh_rel_rmse": mesh_rel, "receiver_rmse": receiver_rmse,
                "precompute_s": float(v.stats.get("total_s", 0.0)), "relight_ms": 1e3 * best, "render_s": render_s,
                "reference_spp": ref.spp, "rays": int(v.stats.get("rays", 0)),
                "passes": v.stats.get("passes", ""), "min_angle_deg": v.stats.get("min_angle_deg", "")}
@@ -205,6 +245,8 @@ def _search_equal_quality(run: SceneRun, criterion, target, metric, lo, hi, log,
     (bisection on the vertex count, assuming error falls as vertices grow). Returns
     ``(vertices or None, [(vertices, value), ...])``."""
     better = (lambda x: x <= target) if metric != "ssim" else (lambda x: x >= target)
+    if not np.isfinite(target):
+        return None, []
     trail = []
 
     def val(n):
@@ -251,11 +293,14 @@ def run_scene(scene, cfg: ReproduceConfig, log=print, progress=None) -> SceneRun
         u = run.evaluate(run.variant("uniform", "-", n101), "fig3", keep_image=True, name="fig3-uniform")
         run.fig3 = {"uniform": u, "search": {}}
         for c in criteria:
-            for metric in ("rmse", "ssim"):
+            for metric in ("rmse", "ssim", "mesh_rmse"):
                 n, trail = _search_equal_quality(run, c, u[metric], metric, n41, n101, log)
                 run.fig3["search"][(c, metric)] = (n, trail)
-                if n is not None and metric == "rmse":
-                    run.evaluate(run.variant("adaptive", c, n), "fig3", keep_image=True, name=f"fig3-adaptive-{c}")
+                if n is not None and metric in ("rmse", "mesh_rmse"):
+                    tag = "" if metric == "rmse" else "-mesh"
+                    v = run.variant("adaptive", c, n)
+                    v = dataclasses.replace(v, setting=f"{v.setting}, equal {metric}")
+                    run.evaluate(v, "fig3", keep_image=True, name=f"fig3-adaptive-{c}{tag}")
     if "sweep" in exps:
         step("sweep")
         for s in (int(x) for x in cfg.list("sweep_sides")):
@@ -306,7 +351,11 @@ def mitsuba_error_vs_time(run: SceneRun, spps) -> list:
 
 
 def claims(run: SceneRun) -> list:
-    """Rows of claims.csv for one scene: claim, criterion, paper value, measured value, holds."""
+    """Rows of claims.csv for one scene: claim, criterion, paper value, measured value, holds.
+
+    Each claim is judged twice: against Mitsuba (``rmse``; SSIM reported beside it) and by the mesh
+    error alone (``mesh_rmse``, against per-pixel PRT), which is what subdivision can change.
+    """
     out = []
     rows = [r for r in run.rows if r["experiment"] == "fig2"]
     u = next((r for r in rows if r["method"] == "uniform"), None)
@@ -314,34 +363,42 @@ def claims(run: SceneRun) -> list:
         if r["method"] != "adaptive" or u is None:
             continue
         holds = r["rmse"] < u["rmse"] and r["ssim"] >= u["ssim"]
-        out.append({"scene": run.scene.name, "claim": "adaptive better than uniform at 1,681 vertices",
+        out.append({"scene": run.scene.name, "claim": "adaptive better than uniform at 1,681 vertices (vs Mitsuba)",
                     "criterion": r["criterion"], "paper_value": "adaptive smoother shadows than uniform",
                     "measured_value": f"RMSE {r['rmse']:.4g} vs {u['rmse']:.4g}; SSIM {r['ssim']:.4f} vs {u['ssim']:.4f}",
                     "holds": "yes" if holds else "no"})
+        out.append({"scene": run.scene.name, "claim": "adaptive better than uniform at 1,681 vertices (mesh error)",
+                    "criterion": r["criterion"], "paper_value": "adaptive smoother shadows than uniform",
+                    "measured_value": f"mesh RMSE {r['mesh_rmse']:.4g} vs {u['mesh_rmse']:.4g}",
+                    "holds": "yes" if r["mesh_rmse"] < u["mesh_rmse"] else "no"})
     f3 = getattr(run, "fig3", None)
     if f3:
         nu = f3["uniform"]["vertices"]
         bu = f3["uniform"]["data_bytes"]
+        paper_ratio = PAPER_ADAPTIVE_HQ_VERTICES / (PAPER_UNIFORM_HQ_SIDE ** 2)
         for (c, metric), (n, trail) in f3["search"].items():
-            if metric != "rmse":
+            if metric == "ssim":
                 continue
-            paper_ratio = PAPER_ADAPTIVE_HQ_VERTICES / (PAPER_UNIFORM_HQ_SIDE ** 2)
+            what = "vs Mitsuba RMSE" if metric == "rmse" else "mesh error"
             if n is None:
-                meas, holds = f"no adaptive mesh up to {nu} vertices reached uniform's RMSE {f3['uniform']['rmse']:.4g}", False
+                meas, holds = (f"no adaptive mesh up to {nu} vertices reached uniform 101x101's {metric} "
+                               f"{f3['uniform'][metric]:.4g}"), False
                 dmeas, dholds = "n/a (no equal-quality mesh)", False
             else:
                 ratio = n / nu
                 meas, holds = f"{n} / {nu} vertices = {100 * ratio:.1f} %", ratio <= paper_ratio * CLAIM_RATIO_SLACK
-                row = next(r for r in run.rows if r["experiment"] == "fig3" and r["criterion"] == c)
+                row = next(r for r in run.rows if r["experiment"] == "fig3" and r["criterion"] == c
+                           and r["setting"].endswith(f"equal {metric}"))
                 dr = row["data_bytes"] / bu
                 dmeas = f"{row['data_bytes'] / 1e6:.2f} MB / {bu / 1e6:.2f} MB = {100 * dr:.1f} % ({100 * (1 - dr):.0f} % less)"
                 dholds = dr <= (PAPER_ADAPTIVE_HQ_MB / PAPER_UNIFORM_HQ_MB) * CLAIM_RATIO_SLACK
-            ns = f3["search"].get((c, "ssim"), (None, []))[0]
-            out.append({"scene": run.scene.name, "claim": "equal quality (RMSE) with about 20 % of the vertices",
+            if metric == "rmse":
+                ns = f3["search"].get((c, "ssim"), (None, []))[0]
+                meas += f"; by SSIM: {ns} vertices" if ns else "; by SSIM: not reached"
+            out.append({"scene": run.scene.name, "claim": f"equal quality with about 20 % of the vertices ({what})",
                         "criterion": c, "paper_value": f"2,154 / 10,201 = {100 * paper_ratio:.1f} %",
-                        "measured_value": meas + (f"; by SSIM: {ns} vertices" if ns else "; by SSIM: not reached"),
-                        "holds": "yes" if holds else "no"})
-            out.append({"scene": run.scene.name, "claim": "about 60 % less precomputed data at equal quality",
+                        "measured_value": meas, "holds": "yes" if holds else "no"})
+            out.append({"scene": run.scene.name, "claim": f"about 60 % less precomputed data at equal quality ({what})",
                         "criterion": c, "paper_value": "18.8 MB / 47.0 MB = 40.0 % (60 % less)",
                         "measured_value": dmeas, "holds": "yes" if dholds else "no"})
     return out

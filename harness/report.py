@@ -75,6 +75,7 @@ def scene_plots(run, out_dir) -> list:
         groups.setdefault(label, []).append(r)
     plots = []
     specs = [("rmse", "vertices", "RMSE vs vertex count", "vertices of the receiver", True, True),
+             ("mesh_rmse", "vertices", "mesh error (vs per-pixel PRT) vs vertex count", "vertices of the receiver", True, True),
              ("ssim", "vertices", "SSIM vs vertex count", "vertices of the receiver", True, False),
              ("rmse", "data_bytes", "RMSE vs precomputed data", "transfer data (bytes)", True, True),
              ("rmse", "precompute_s", "RMSE vs precompute time", "precompute (s)", True, True),
@@ -83,7 +84,7 @@ def scene_plots(run, out_dir) -> list:
     for metric, x, title, xl, lx, ly in specs:
         series = {lab: ([r[x] for r in g], [r[metric] for r in g]) for lab, g in groups.items()}
         hl = None
-        if fig3 and metric in ("rmse", "ssim"):
+        if fig3 and metric in ("rmse", "ssim", "mesh_rmse"):
             hl = (fig3["uniform"][metric], "uniform 101x101")
         fn = f"{name}/plot_{metric}_vs_{x}.png"
         sweep_plot(os.path.join(out_dir, fn), series, xl, metric.upper(), f"{name}: {title}", lx, ly, hl)
@@ -130,7 +131,7 @@ def scene_images(run, out_dir) -> list:
         wireframe_png(os.path.join(out_dir, base + "_wire.png"), run.scene.camera, img01, rec.positions, rec.faces,
                       title=f"{rec.n_vertices} vertices")
         row = next((x for x in run.rows if x["method"] == v.method and x["criterion"] == v.criterion
-                    and x["vertices"] == rec.n_vertices and x["experiment"] in ("fig2", "fig3")), {})
+                    and x["setting"] == v.setting and x["experiment"] in ("fig2", "fig3")), {})
         items.append({"key": key, "png": base + ".png", "err": base + "_error.png", "wire": base + "_wire.png",
                       "row": row})
     return items
@@ -161,6 +162,7 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     page = env.from_string(TEMPLATE).render(scenes=scenes, claims=all_claims, skipped=skipped, meta=meta,
                                             columns=["experiment", "method", "criterion", "vertices", "triangles",
                                                      "data_bytes", "rmse", "rel_rmse", "ssim", "flip",
+                                                     "receiver_rmse", "mesh_rmse", "mesh_rel_rmse",
                                                      "precompute_s", "relight_ms"])
     from prt.io import atomic_path
 
@@ -234,7 +236,7 @@ Work done: {{ s.work.rays }} visibility rays, {{ s.work.variants }} meshes, {{ s
 <figure><img src="{{ s.name }}/reference.png" alt="reference"><figcaption>Mitsuba reference</figcaption></figure>
 {% for im in s.images %}
 <figure><img src="{{ im.png }}" alt="{{ im.key }}"><figcaption>{{ im.key }}: {{ im.row.vertices }} v,
-RMSE {{ im.row.rmse|g(3) }}, SSIM {{ im.row.ssim|g(4) }}</figcaption></figure>
+RMSE {{ im.row.rmse|g(3) }}, SSIM {{ im.row.ssim|g(4) }}, mesh RMSE {{ im.row.mesh_rmse|g(3) }}</figcaption></figure>
 <figure><img src="{{ im.err }}" alt="{{ im.key }} error"><figcaption>error heat map</figcaption></figure>
 <figure><img src="{{ im.wire }}" alt="{{ im.key }} wireframe"><figcaption>mesh</figcaption></figure>
 {% endfor %}
