@@ -11,6 +11,7 @@ import sys
 
 #: subcommand modules, in the order --help lists them
 COMMANDS = [
+    "harness.cmd_bench",
     "harness.cmd_render",
     "harness.cmd_reproduce",
 ]

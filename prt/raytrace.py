@@ -6,6 +6,7 @@ batch is cut into chunks that run concurrently on ``threads`` workers (default: 
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -43,6 +44,7 @@ class RayCaster:
         self.n_meshes = 0
         self._keep = []
         self.rays_cast = 0  #: running count of rays traced (for tests that count work)
+        self._count_lock = threading.Lock()
         for positions, faces in meshes:
             v = np.ascontiguousarray(positions, dtype=np.float32)
             f = np.ascontiguousarray(faces, dtype=np.int32)
@@ -52,26 +54,36 @@ class RayCaster:
             self._keep.append((v, f))
             self.n_meshes += 1
 
-    def _map(self, fn, origins, directions):
+    def _count(self, n):
+        with self._count_lock:
+            self.rays_cast += n
+
+    def _map(self, fn, origins, directions, threads=None):
         n = len(origins)
-        self.rays_cast += n
+        self._count(n)
         if n == 0:
             return []
-        bounds = list(range(0, n, CHUNK)) + [n]
+        threads = threads or self.threads
+        # at least one piece per thread so every core works, at most CHUNK rays a piece
+        step = max(1, min(CHUNK, -(-n // threads)))
+        bounds = list(range(0, n, step)) + [n]
         parts = [(bounds[i], bounds[i + 1]) for i in range(len(bounds) - 1)]
-        if self.threads == 1 or len(parts) == 1:
+        if threads == 1 or len(parts) == 1:
             return [fn(origins[a:b], directions[a:b]) for a, b in parts]
-        with ThreadPoolExecutor(self.threads) as pool:
+        with ThreadPoolExecutor(threads) as pool:
             return list(pool.map(lambda ab: fn(origins[ab[0]:ab[1]], directions[ab[0]:ab[1]]), parts))
 
-    def occluded(self, origins, directions) -> np.ndarray:
-        """``(n,) bool``: True where the ray from ``origins (n, 3)`` along ``directions (n, 3)`` hits anything."""
+    def occluded(self, origins, directions, threads: int | None = None) -> np.ndarray:
+        """``(n,) bool``: True where the ray from ``origins (n, 3)`` along ``directions (n, 3)`` hits anything.
+
+        ``threads`` overrides the caster's worker count for this call (1: run in the calling thread,
+        as the pipelined transfer precompute does from its own workers)."""
         o = np.ascontiguousarray(origins, dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
         if self.n_meshes == 0:
-            self.rays_cast += len(o)
+            self._count(len(o))
             return np.zeros(len(o), dtype=bool)
-        res = self._map(lambda a, b: self.scene.run(a, b, query="OCCLUDED"), o, d)
+        res = self._map(lambda a, b: self.scene.run(a, b, query="OCCLUDED"), o, d, threads)
         if not res:
             return np.zeros(0, dtype=bool)
         return np.concatenate(res) != -1
@@ -83,7 +95,7 @@ class RayCaster:
         d = np.ascontiguousarray(directions, dtype=np.float32)
         n = len(o)
         if self.n_meshes == 0 or n == 0:
-            self.rays_cast += n
+            self._count(n)
             return {"geom": np.full(n, -1, np.int32), "prim": np.full(n, -1, np.int32),
                     "u": np.zeros(n, np.float32), "v": np.zeros(n, np.float32), "t": np.full(n, np.inf, np.float32)}
         res = self._map(lambda a, b: self.scene.run(a, b, output=1), o, d)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -44,6 +44,21 @@ class Transfer:
     """visibility rays cast to compute it"""
     seconds: float = 0.0
     """wall time of its precompute"""
+    _layout: object = field(default=None, repr=False, compare=False)
+    """cached :class:`ColumnLayout` for relighting (built on first use; rebuild if matrix changes)"""
+
+    def columns(self) -> "ColumnLayout":
+        """The transfer laid out by lighting coefficient (Ng 2003), built once and cached."""
+        if self._layout is None or self._layout.shape != self.matrix.shape:
+            self._layout = ColumnLayout(self.matrix)
+        return self._layout
+
+    def layout_nbytes(self) -> int:
+        return self.columns().nbytes
+
+    def touched_bytes(self, cols) -> int:
+        """Bytes of the column layout a relight with lighting coefficients ``cols`` reads."""
+        return self.columns().touched_bytes(cols)
 
     @property
     def n(self) -> int:
@@ -90,6 +105,54 @@ class Transfer:
             raise InputError(f"{os.fspath(path)}: not a readable transfer cache ({type(exc).__name__})") from None
 
 
+#: a column is stored dense (4 bytes a row) when at least this fraction of its rows are non-zero
+#: (sparse storage costs 8 bytes a non-zero: value and row index)
+DENSE_FILL = 0.5
+
+
+class ColumnLayout:
+    """Transfer stored by lighting coefficient, so a relight reads only the kept columns.
+
+    Columns with fill >= :data:`DENSE_FILL` form a dense block ``dense (Kd, n) float32`` (one
+    contiguous row per column); the rest stay in CSC (``indptr, indices int32, data float32``).
+
+    matrix : csr (n, M) float32
+    """
+
+    def __init__(self, matrix):
+        csc = sp.csc_matrix(matrix, dtype=np.float32)
+        csc.sort_indices()
+        self.shape = matrix.shape
+        n, M = self.shape
+        counts = np.diff(csc.indptr)
+        is_dense = counts >= DENSE_FILL * max(n, 1)
+        self.dense_cols = np.flatnonzero(is_dense)
+        self.pos = np.full(M, -1, dtype=np.int64)
+        self.pos[self.dense_cols] = np.arange(len(self.dense_cols))
+        self.dense = np.zeros((len(self.dense_cols), n), dtype=np.float32)
+        for a in range(0, len(self.dense_cols), 256):  # bounded temporaries
+            cols = self.dense_cols[a:a + 256]
+            self.dense[a:a + len(cols)] = csc[:, cols].toarray().T
+        keep = ~is_dense
+        sp_counts = np.where(keep, counts, 0)
+        self.indptr = np.zeros(M + 1, dtype=np.int32)
+        np.cumsum(sp_counts, out=self.indptr[1:])
+        mask = np.repeat(keep, counts)
+        self.indices = csc.indices[mask].astype(np.int32)
+        self.data = csc.data[mask]
+        self.counts = counts
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.dense.nbytes + self.indptr.nbytes + self.indices.nbytes + self.data.nbytes)
+
+    def touched_bytes(self, cols) -> int:
+        cols = np.asarray(cols, dtype=np.int64)
+        d = self.pos[cols] >= 0
+        s = cols[~d]
+        return int(d.sum()) * self.shape[0] * 4 + int((self.indptr[s + 1] - self.indptr[s]).sum()) * 8
+
+
 def sparsify(coeffs, rel_threshold: float = DEFAULT_REL_THRESHOLD) -> sp.csr_matrix:
     """Drop coefficients with ``|c| < rel_threshold * max_m |c_m|`` per row.
 
@@ -132,10 +195,82 @@ def dense_transfer(positions, normals, R: int, caster=None, offset: float = 1e-4
     return T.astype(np.float32).reshape(len(p), 6, R, R), rays
 
 
+def haar_cube_f32(x) -> np.ndarray:
+    """Fast float32 orthonormal Haar of cube signals, same layout as :func:`prt.wavelet.haar_forward`.
+
+    x : (B, 6, R, R) float32 -> (B, 6 R^2) float32. Pure numpy pyramid (sum/difference of pairs,
+    along columns then rows, per level); about 4x faster than PyWavelets plus ``coeffs_to_array`` on
+    small batches, and it releases the GIL in every ufunc so worker threads overlap.
+    """
+    a = np.asarray(x, dtype=np.float32)
+    B, R = a.shape[0], a.shape[-1]
+    out = np.empty((B, 6, R, R), np.float32)
+    n = R
+    while n > 1:
+        h = n // 2
+        a5 = a.reshape(B, 6, n, h, 2)
+        s = (a5[..., 0] + a5[..., 1]).reshape(B, 6, h, 2, h)  # pairs along x summed
+        d = (a5[..., 0] - a5[..., 1]).reshape(B, 6, h, 2, h)  # pairs along x differenced
+        s0, s1, d0, d1 = s[:, :, :, 0], s[:, :, :, 1], d[:, :, :, 0], d[:, :, :, 1]
+        np.multiply(s0 - s1, 0.5, out=out[:, :, h:n, 0:h])
+        np.multiply(d0 + d1, 0.5, out=out[:, :, 0:h, h:n])
+        np.multiply(d0 - d1, 0.5, out=out[:, :, h:n, h:n])
+        a = (s0 + s1) * np.float32(0.5)
+        n = h
+    out[:, :, 0, 0] = a[:, :, 0, 0]
+    return out.reshape(B, 6 * R * R)
+
+
+def _sparsify_parts(c, rel_threshold):
+    """Row-wise thresholding of dense ``c (B, M) float32`` into CSR pieces (data, indices int32, counts).
+
+    Keeps ``|c| >= rel_threshold * max_row |c|`` and ``c != 0`` (as :func:`sparsify`), in few passes.
+    """
+    M = c.shape[1]
+    ac = np.abs(c)
+    thr = ac.max(axis=1, keepdims=True)
+    thr *= np.float32(rel_threshold)
+    np.maximum(thr, np.finfo(np.float32).tiny, out=thr)  # never keep exact zeros (nor all-zero rows)
+    keep = ac >= thr
+    flat = np.flatnonzero(keep)
+    return (np.take(c.reshape(-1), flat), (flat % M).astype(np.int32),
+            np.count_nonzero(keep, axis=1))
+
+
+def _chunk_transfer(p, n, dT, d32, caster, offset, rel_threshold):
+    """Rays, Haar and sparsification of one vertex chunk (runs in a worker thread).
+
+    p, n : (c, 3) float64; dT : (3, M) float32 texel directions; d32 : (M, 3) float32.
+    """
+    n32 = n.astype(np.float32)
+    cos = n32[:, 0:1] * dT[0]
+    cos += n32[:, 1:2] * dT[1]
+    cos += n32[:, 2:3] * dT[2]  # (c, M) float32
+    T = np.maximum(cos, 0.0, out=cos)
+    rays = 0
+    if caster is not None:
+        flat = np.flatnonzero(T)
+        if len(flat):
+            M = dT.shape[1]
+            origins = np.repeat((p + offset * n).astype(np.float32), np.count_nonzero(T, axis=1), axis=0)
+            hit = caster.occluded(origins, np.take(d32, flat % M, axis=0), threads=1)
+            T.reshape(-1)[flat[hit]] = 0.0
+            rays = len(flat)
+    T *= np.float32(1.0 / np.pi)
+    R = int(round(np.sqrt(dT.shape[1] / 6)))
+    return _sparsify_parts(haar_cube_f32(T.reshape(len(p), 6, R, R)), rel_threshold) + (rays,)
+
+
 def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float = 1e-4,
                      rel_threshold: float = DEFAULT_REL_THRESHOLD, chunk: int = VERTEX_CHUNK,
-                     progress: bool | str = False) -> Transfer:
+                     progress: bool | str = False, threads: int | None = None) -> Transfer:
     """Precompute the sparse wavelet transfer of vertices.
+
+    Same numbers as ``sparsify(haar_forward(dense_transfer(...)))`` (to float32 rounding), but
+    pipelined: a pool of ``threads`` workers each takes a chunk of ``chunk`` vertices and does its
+    rays (one single-threaded embreex call), Haar and sparsification, so the non-ray work of one
+    chunk overlaps the rays of another and every core stays busy. The CSR matrix is assembled
+    directly from the per-chunk pieces (no COO intermediate).
 
     Parameters
     ----------
@@ -144,23 +279,59 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
     caster : RayCaster over every mesh that can occlude, or None for V = 1 (no rays cast)
     offset : ray origin offset along the normal (see :func:`ray_offset`)
     rel_threshold : sparsification (see :func:`sparsify`)
+    chunk : vertices per work item (working set about chunk * 6R^2 * 30 bytes)
     progress : False, True, or a label for a tqdm progress bar
+    threads : worker threads (default: the caster's, else all cores)
     """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .raytrace import default_threads
+
     R = check_resolution(R)
+    if rel_threshold < 0:
+        raise InputError(f"rel_threshold: must be >= 0, got {rel_threshold}")
     t0 = time.perf_counter()
-    p = np.asarray(positions, dtype=np.float64)
-    n = np.asarray(normals, dtype=np.float64)
-    parts, rays = [], 0
-    starts = range(0, len(p), chunk)
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    M = 6 * R * R
+    d32 = np.ascontiguousarray(texel_directions(R).reshape(-1, 3), dtype=np.float32)
+    dT = np.ascontiguousarray(d32.T)
+    threads = threads or getattr(caster, "threads", None) or default_threads()
+    chunk = max(1, int(chunk))
+    starts = list(range(0, len(p), chunk))
+    work = lambda s: _chunk_transfer(p[s:s + chunk], n[s:s + chunk], dT, d32, caster, offset,  # noqa: E731
+                                     rel_threshold)
+    bar = None
     if progress and len(p) > chunk:
         from tqdm.auto import tqdm
 
-        starts = tqdm(starts, desc=progress if isinstance(progress, str) else "transfer", unit="chunk",
-                      leave=False)
-    for s in starts:
-        T, r = dense_transfer(p[s:s + chunk], n[s:s + chunk], R, caster, offset)
-        rays += r
-        parts.append(sparsify(haar_forward(T), rel_threshold))
-    M = 6 * R * R
-    mat = sp.vstack(parts, format="csr") if parts else sp.csr_matrix((0, M), dtype=np.float32)
-    return Transfer(mat.astype(np.float32), R, rel_threshold, rays, time.perf_counter() - t0)
+        bar = tqdm(total=len(p), desc=progress if isinstance(progress, str) else "transfer", unit="vertex",
+                   leave=False)
+    parts = []
+    try:
+        if threads == 1 or len(starts) <= 1:
+            it = map(work, starts)
+            pool = None
+        else:
+            pool = ThreadPoolExecutor(threads)
+            it = pool.map(work, starts)
+        for s, part in zip(starts, it):
+            parts.append(part)
+            if bar is not None:
+                bar.update(min(chunk, len(p) - s))
+    finally:
+        if bar is not None:
+            bar.close()
+        if pool is not None:
+            pool.shutdown()
+    rays = sum(q[3] for q in parts)
+    counts = np.concatenate([q[2] for q in parts]) if parts else np.zeros(0, np.int64)
+    indptr = np.zeros(len(p) + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    idx_dtype = np.int32 if indptr[-1] < np.iinfo(np.int32).max else np.int64
+    data = np.concatenate([q[0] for q in parts]) if parts else np.zeros(0, np.float32)
+    indices = np.concatenate([q[1] for q in parts]) if parts else np.zeros(0, np.int32)
+    del parts
+    mat = sp.csr_matrix((data, indices.astype(idx_dtype, copy=False), indptr.astype(idx_dtype)),
+                        shape=(len(p), M))
+    return Transfer(mat, R, rel_threshold, rays, time.perf_counter() - t0)

@@ -1,0 +1,287 @@
+"""Benchmarks against the machine's own limits (figures printed, never asserted).
+
+Every figure is printed beside a baseline measured in the same run on the same data:
+
+- transfer precompute rays/s against a raw embreex OCCLUDED batch over the very same rays with the
+  same thread count (ratio goal >= 0.9);
+- relights/s at k = 200 and k = all, and the transfer bytes touched per relight / time against a
+  numpy copy's bandwidth (goals >= 1,000/s and >= 50/s);
+- the adaptive refinement's bookkeeping share of its precompute (goal <= 15 %);
+- Mitsuba reference time per sample per pixel for the variant in use;
+- peak memory of a precompute (tracemalloc, in a subprocess) against its transfer's bytes (goal <= 3x);
+- scaling: precompute time at four sizes of vertices x texels with the fitted log-log exponent
+  (goal ~1), and relight time against the number of non-zeros.
+
+The last line is ``key=value`` pairs for scripts.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+
+def _line(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def _best(f, repeat: int, min_time: float = 0.0) -> float:
+    """Best wall time of ``f()`` over ``repeat`` runs (and at least ``min_time`` seconds in all)."""
+    f()
+    best, spent, i = np.inf, 0.0, 0
+    while i < repeat or spent < min_time:
+        t0 = time.perf_counter()
+        f()
+        dt = time.perf_counter() - t0
+        best, spent, i = min(best, dt), spent + dt, i + 1
+    return best
+
+
+def receiver_setup(grid: int):
+    """Default scene with a ``grid x grid`` ground receiver, its caster and ray offset."""
+    from prt.pipeline import scene_caster
+    from prt.scene import default_scene
+    from prt.transfer import ray_offset
+
+    scene = default_scene(grid)
+    return scene, scene.objects[0], scene_caster(scene), ray_offset(scene.scale())
+
+
+def raw_occluded_seconds(caster, positions, normals, R: int, offset: float, threads: int,
+                         block: int = 1024) -> tuple[float, int]:
+    """Wall time of bare embreex OCCLUDED calls over exactly the rays the precompute casts.
+
+    Rays (upper hemisphere of each normal, origins offset along it) are generated in blocks of
+    ``block`` vertices outside the timer; each block's batch is split evenly over ``threads``
+    workers calling ``EmbreeScene.run`` directly. Returns (seconds, rays).
+    """
+    from prt.cubemap import texel_directions
+
+    d = np.ascontiguousarray(texel_directions(R).reshape(-1, 3), dtype=np.float32)
+    dT = np.ascontiguousarray(d.T)
+    run = caster.scene.run
+    total, rays = 0.0, 0
+    with ThreadPoolExecutor(threads) as pool:
+        for s in range(0, len(positions), block):
+            p, n = positions[s:s + block], normals[s:s + block].astype(np.float32)
+            cos = n[:, 0:1] * dT[0] + n[:, 1:2] * dT[1] + n[:, 2:3] * dT[2]
+            flat = np.flatnonzero(cos > 0)
+            o = np.repeat((p + offset * normals[s:s + block]).astype(np.float32),
+                          np.count_nonzero(cos > 0, axis=1), axis=0)
+            dd = np.take(d, flat % d.shape[0], axis=0)
+            b = np.linspace(0, len(o), threads + 1).astype(int)
+            t0 = time.perf_counter()
+            list(pool.map(lambda i: run(o[b[i]:b[i + 1]], dd[b[i]:b[i + 1]], query="OCCLUDED"), range(threads)))
+            total += time.perf_counter() - t0
+            rays += len(o)
+    return total, rays
+
+
+def bench_transfer(grid: int, R: int) -> dict:
+    from prt.transfer import compute_transfer
+
+    scene, obj, caster, offset = receiver_setup(grid)
+    threads = caster.threads
+    caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))  # build the BVH outside the timers
+    cpu0 = time.process_time()
+    t0 = time.perf_counter()
+    tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    raw_s, raw_rays = raw_occluded_seconds(caster, obj.positions, obj.normals, R, offset, threads)
+    out = dict(vertices=obj.n_vertices, R=R, threads=threads, rays=tr.rays, precompute_s=wall,
+               cores_busy=cpu / wall, precompute_rays_per_s=tr.rays / wall, raw_s=raw_s, raw_rays=raw_rays,
+               raw_rays_per_s=raw_rays / raw_s, nnz=tr.nnz, nbytes=tr.nbytes)
+    out["ray_ratio"] = out["precompute_rays_per_s"] / out["raw_rays_per_s"]
+    _line(f"transfer precompute: {obj.n_vertices:,} vertices x 6x{R}x{R}, {threads} threads: "
+          f"{wall:.2f} s, {tr.rays:,} rays, {tr.rays / wall / 1e6:.2f} M rays/s, {cpu / wall:.2f} cores busy")
+    _line(f"  raw embreex OCCLUDED, same {raw_rays:,} rays, {threads} threads: {raw_s:.2f} s, "
+          f"{raw_rays / raw_s / 1e6:.2f} M rays/s -> ratio {out['ray_ratio']:.2f} (goal >= 0.9); "
+          f"floor: {wall:.1f} s {'<' if wall < 60 else '>='} 60 s")
+    _line(f"  transfer data {tr.nbytes / 1e6:.1f} MB, {tr.nnz / max(tr.n, 1):.0f} non-zeros/vertex")
+    return out, tr, scene
+
+
+def copy_bandwidth(nbytes: int = 256 << 20) -> float:
+    """numpy copy bandwidth in bytes/s, counting read + write."""
+    a = np.ones(nbytes // 8)
+    b = np.empty_like(a)
+    return 2 * a.nbytes / _best(lambda: np.copyto(b, a), 5)
+
+
+def bench_relight(tr, scene, quick: bool) -> dict:
+    from prt.pipeline import lighting
+    from prt.relight import relight, relight_simple
+
+    obj = scene.objects[0]
+    light = lighting(scene.environment, tr.R, "all")
+    bw = copy_bandwidth()
+    out = dict(copy_GBps=bw / 1e9)
+    _line(f"relight: {tr.n:,} vertices, 6x{tr.R}x{tr.R}, nnz {tr.nnz:,}; numpy copy bandwidth {bw / 1e9:.1f} GB/s")
+    from prt.wavelet import truncate
+
+    t0 = time.perf_counter()
+    relight(tr, light.coeffs, obj.albedo)  # builds the column layout once
+    out["layout_s"] = time.perf_counter() - t0
+    for k in (200, "all"):
+        L = truncate(light.coeffs, k)
+        touched = tr.touched_bytes(np.flatnonzero(np.any(L != 0, axis=1)))
+        t = _best(lambda: relight(tr, L, obj.albedo), 5 if quick else 20, 0.3 if quick else 1.0)
+        ts = _best(lambda: relight_simple(tr, L, obj.albedo), 2, 0.0)
+        fast, simple = relight(tr, L, obj.albedo), relight_simple(tr, L, obj.albedo)
+        err = float(np.abs(fast - simple).max() / max(np.abs(simple).max(), 1e-30))
+        key = "200" if k == 200 else "all"
+        out[f"relight_per_s_k{key}"] = 1 / t
+        out[f"relight_simple_per_s_k{key}"] = 1 / ts
+        out[f"relight_bw_frac_k{key}"] = touched / t / bw
+        _line(f"  k={k}: {1 / t:,.0f} relights/s ({t * 1e3:.2f} ms; goal >= {1000 if k == 200 else 50}/s), "
+              f"{touched / 1e6:.1f} MB touched -> {touched / t / 1e9:.1f} GB/s = {touched / t / bw:.2f} of copy "
+              f"bandwidth; simple csr @ L {1 / ts:,.0f}/s; max rel diff {err:.1e}")
+    _line(f"  column layout built once in {out['layout_s']:.2f} s ({tr.layout_nbytes() / 1e6:.1f} MB)")
+    return out
+
+
+def bench_refine(quick: bool) -> dict:
+    try:
+        from prt.refine import RefineConfig, refine_scene
+    except ImportError:
+        _line("adaptive refinement: not available yet")
+        return {}
+    from prt.pipeline import PRTConfig
+    from prt.scene import default_scene
+
+    budget = 1681 if quick else 2154
+    res = refine_scene(default_scene(41), RefineConfig(method="adaptive", vertices=budget), PRTConfig(R=32))
+    s = res.stats
+    book, total = float(s.get("bookkeeping_s", 0.0)), float(s.get("total_s", 0.0)) or 1e-30
+    out = dict(refine_bookkeeping_frac=book / total, refine_total_s=total)
+    _line(f"adaptive refinement to {s.get('vertices')} vertices in {s.get('passes')} passes: {total:.2f} s, "
+          f"bookkeeping {book:.2f} s = {100 * book / total:.1f} % (goal <= 15 %), ray queries "
+          f"{float(s.get('raycast_s', 0.0)):.2f} thread-s, transfer {float(s.get('transfer_s', 0.0)):.2f} s")
+    return out
+
+
+def bench_reference(quick: bool) -> dict:
+    from prt.scene import default_scene
+
+    size, spp = (64, 16) if quick else (128, 32)
+    scene = default_scene(41, size, size)
+    try:
+        from harness.reference import render_reference
+
+        render_reference(scene, 2, cache_dir=None, aov=False)  # JIT warm-up
+        res = render_reference(scene, spp, cache_dir=None, aov=False)
+        variant, seconds = res.variant, res.seconds
+    except ImportError:
+        import mitsuba as mi
+
+        variant = "llvm_ad_rgb" if "llvm_ad_rgb" in mi.variants() else "scalar_rgb"
+        mi.set_variant(variant)
+        d = {"type": "scene", "integrator": {"type": "direct"},
+             "sensor": {"type": "perspective", "fov": 45, "film": {"type": "hdrfilm", "width": size, "height": size,
+                                                                    "rfilter": {"type": "box"}}},
+             "env": {"type": "constant"}, "s": {"type": "sphere"}}
+        msc = mi.load_dict(d)
+        mi.render(msc, spp=2)
+        t0 = time.perf_counter()
+        mi.render(msc, spp=spp)
+        seconds = time.perf_counter() - t0
+    ns = seconds / (spp * size * size) * 1e9
+    _line(f"mitsuba reference ({variant}, direct, {size}x{size}, {spp} spp): {seconds:.2f} s = "
+          f"{ns:.1f} ns per sample per pixel")
+    return dict(mitsuba_ns_per_sample=ns)
+
+
+def memory_probe(grid: int, R: int) -> dict:
+    """Peak traced memory of one precompute (run in a fresh process by :func:`bench_memory`)."""
+    import resource
+    import tracemalloc
+
+    from prt.transfer import compute_transfer
+
+    scene, obj, caster, offset = receiver_setup(grid)
+    caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    tracemalloc.start()
+    tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return dict(peak=peak, nbytes=tr.nbytes, rss_delta=(rss1 - rss0) * 1024, vertices=obj.n_vertices)
+
+
+def bench_memory(grid: int, R: int) -> dict:
+    code = f"import json; from harness.bench import memory_probe; print(json.dumps(memory_probe({grid}, {R})))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                       cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    ratio = m["peak"] / m["nbytes"]
+    _line(f"precompute memory: {m['vertices']:,} vertices x 6x{R}x{R}: peak {m['peak'] / 1e6:.1f} MB traced "
+          f"(max RSS grew {m['rss_delta'] / 1e6:.1f} MB) vs transfer data {m['nbytes'] / 1e6:.1f} MB -> "
+          f"{ratio:.2f}x (goal <= 3x)")
+    return dict(memory_ratio=ratio)
+
+
+def bench_scaling(sizes, tr_big=None) -> dict:
+    from prt.relight import relight
+    from prt.transfer import compute_transfer
+
+    xs, ts = [], []
+    rel = []
+    for grid, R in sizes:
+        scene, obj, caster, offset = receiver_setup(grid)
+        caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))
+        t0 = time.perf_counter()
+        tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+        dt = time.perf_counter() - t0
+        work = obj.n_vertices * 6 * R * R
+        xs.append(work)
+        ts.append(dt)
+        L = np.random.default_rng(0).normal(size=(6 * R * R, 3))
+        relight(tr, L)
+        rt = _best(lambda: relight(tr, L), 5, 0.2)
+        rel.append((tr.nnz, rt))
+        _line(f"  {obj.n_vertices:>6,} vertices x {6 * R * R:>5,} texels = {work / 1e6:7.1f} M: precompute "
+              f"{dt:6.2f} s ({dt / work * 1e9:.1f} ns per vertex-texel); relight all terms, nnz {tr.nnz:>11,}: "
+              f"{rt * 1e3:7.2f} ms ({rt / max(tr.nnz, 1) * 1e9:.2f} ns per non-zero)")
+    slope = float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
+    rslope = float(np.polyfit(np.log([a for a, _ in rel]), np.log([b for _, b in rel]), 1)[0])
+    _line(f"  fitted exponent: precompute time ~ (vertices x texels)^{slope:.2f} (goal ~1); "
+          f"relight time ~ nnz^{rslope:.2f}")
+    return dict(scaling_exponent=slope, relight_nnz_exponent=rslope)
+
+
+def run_bench(quick: bool = False) -> dict:
+    t_start = time.perf_counter()
+    grid = 51 if quick else 101
+    R = 32
+    _line(f"prt-harness bench ({'quick' if quick else 'full'}): {os.cpu_count()} cores, "
+          f"PRT_THREADS={os.environ.get('PRT_THREADS', 'unset')}")
+    res, tr, scene = bench_transfer(grid, R)
+    if quick:  # the relight figures are defined at 10,201 vertices: reuse a 101 x 101 transfer
+        from prt.transfer import compute_transfer
+
+        scene, obj, caster, offset = receiver_setup(101)
+        tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+    res.update(bench_relight(tr, scene, quick))
+    del tr
+    res.update(bench_refine(quick))
+    try:
+        res.update(bench_reference(quick))
+    except Exception as exc:  # Mitsuba missing or no working variant: say so, keep the rest
+        _line(f"mitsuba reference: not available ({type(exc).__name__}: {exc})")
+    res.update(bench_memory(grid, R))
+    _line("scaling:")
+    sizes = [(21, 16), (41, 16), (41, 32), (61, 32)] if quick else [(41, 16), (41, 32), (81, 32), (101, 32)]
+    res.update(bench_scaling(sizes))
+    _line(f"bench took {time.perf_counter() - t_start:.1f} s")
+    keys = ["ray_ratio", "cores_busy", "precompute_s", "relight_per_s_k200", "relight_per_s_kall",
+            "relight_bw_frac_k200", "relight_bw_frac_kall", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
+            "memory_ratio", "scaling_exponent", "relight_nnz_exponent"]
+    _line(" ".join(f"{k}={res[k]:.4g}" for k in keys if k in res))
+    return res
