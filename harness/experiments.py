@@ -120,17 +120,39 @@ class SceneRun:
 
     # ------------------------------------------------------------------ shared pieces
     def other_transfers(self):
-        """Transfers of the objects that are not refined: computed once per scene."""
+        """Transfers of the objects that are not refined: computed once per scene, and cached on disk
+        (``cfg.cache_dir/transfer``, :mod:`harness.cache`) across runs."""
         if self._others is None:
+            from harness.cache import transfer_key
             from prt.pipeline import can_occlude, object_transfer, scene_caster
 
-            caster = scene_caster(self.scene) if can_occlude(self.scene) else None
+            cache = self._transfer_cache()
+            caster = None
             t0 = time.perf_counter()
-            self._others = {i: object_transfer(self.scene, i, self.prt, caster)
-                            for i in range(len(self.scene.objects)) if i != self.index}
-            self.work["rays"] += sum(t.rays for t in self._others.values())
+            self._others = {}
+            for i in range(len(self.scene.objects)):
+                if i == self.index:
+                    continue
+                t = cache.get_transfer(transfer_key(self.scene, i, self.prt))
+                if t is None:
+                    if caster is None and can_occlude(self.scene):
+                        caster = scene_caster(self.scene)
+                    t = object_transfer(self.scene, i, self.prt, caster)
+                    cache.put_transfer(transfer_key(self.scene, i, self.prt), t)
+                    self.work["rays"] += t.rays
+                    self.work["transfers"] = self.work.get("transfers", 0) + 1
+                else:
+                    self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
+                self._others[i] = t
             self.others_s = time.perf_counter() - t0
         return self._others
+
+    def _transfer_cache(self):
+        from harness.cache import TransferCache
+
+        if getattr(self, "_tcache", None) is None:
+            self._tcache = TransferCache(os.path.join(self.cfg.cache_dir, "transfer"))
+        return self._tcache
 
     def reference(self, environment=None):
         """Mitsuba reference (cached on disk) for the scene under ``environment`` (default: its own)."""
@@ -160,15 +182,35 @@ class SceneRun:
         others = self.other_transfers()
         rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
                           vertices=int(vertices), alpha=self.cfg.alpha)
-        light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
-        res = refine_scene(self.scene, rc, self.prt, index=self.index, lighting=light)
-        transfers = [others[i] if i != self.index else res.transfer for i in range(len(self.scene.objects))]
-        stats = dict(res.stats)
-        stats.setdefault("total_s", res.transfer.seconds)
+        from harness.cache import refined_key
+
+        cache = self._transfer_cache()
+        ckey = refined_key(self.scene, self.index, rc, self.prt, env)
+        hit = cache.get_refined(ckey)
+        if hit is not None:  # same mesh, transfer and stats as the run that stored it
+            pos, faces, normals, T, stats = hit
+            new_scene = self.scene.replace_object(
+                self.index, self.scene.objects[self.index].with_mesh(pos, faces, normals))
+            if rc.method == "uniform" and self.scene.objects[self.index].grid is not None:
+                obj = dataclasses.replace(new_scene.objects[self.index],
+                                          grid=(self.scene.objects[self.index].grid[0], math.isqrt(len(pos))))
+                new_scene = new_scene.replace_object(self.index, obj)
+            elif rc.method == "adaptive":
+                new_scene = new_scene.replace_object(
+                    self.index, dataclasses.replace(new_scene.objects[self.index], grid=None))
+            self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
+        else:
+            light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
+            res = refine_scene(self.scene, rc, self.prt, index=self.index, lighting=light)
+            T, new_scene, stats = res.transfer, res.scene, dict(res.stats)
+            stats.setdefault("total_s", res.transfer.seconds)
+            r = res.scene.objects[self.index]
+            cache.put_refined(ckey, r.positions, r.faces, r.normals, T, stats)
+            self.work["rays"] += int(stats.get("rays", res.transfer.rays))
+            self.work["variants"] += 1
+        transfers = [others[i] if i != self.index else T for i in range(len(self.scene.objects))]
         setting = f"{int(vertices)} vertices"
-        v = Variant(method, criterion if method == "adaptive" else "-", setting, res.scene, transfers, stats)
-        self.work["rays"] += int(stats.get("rays", res.transfer.rays))
-        self.work["variants"] += 1
+        v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats)
         self._variants[key] = v
         return v
 

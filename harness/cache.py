@@ -1,0 +1,207 @@
+"""Atomic on-disk cache of precomputed transfers and refined meshes (``<cache_dir>/transfer``).
+
+Two kinds of entry, each one ``.npz`` file written through :func:`prt.io.atomic_path` (a temporary
+``.tmp-*`` file renamed over the final name), so a run killed at any instant leaves either the
+complete entry or none, never half of one:
+
+* ``<key>.transfer.npz``: a :class:`prt.transfer.Transfer` (:meth:`Transfer.save` / ``load``);
+* ``<key>.refined.npz``: a refined object (``positions (n, 3) float64``, ``faces (m, 3) int64``,
+  ``normals (n, 3) float64``), its transfer, and the refinement stats as JSON.
+
+Keys hash everything the result depends on: the scene's geometry (positions, faces, normals and
+albedo of every object, since any of them may occlude), the object index, the PRT fields that change
+a transfer (R, rel_threshold), the :class:`prt.refine.RefineConfig`, the lighting for the
+``lighting`` criterion (environment content, R, env_supersample) and :func:`code_version`, a hash of
+the source of every prt module a transfer or a refinement runs through (so a code change never
+reuses a stale entry). The camera is not part of the key: a transfer does not depend on it.
+
+A corrupt or unreadable entry (e.g. written by an older format) is treated as a miss and
+recomputed; stray ``.tmp-*`` files from a killed run are ignored (and removed by :func:`sweep_tmp`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+#: bump when the layout of an entry changes
+FORMAT_VERSION = 1
+
+#: prt modules whose code determines a transfer or a refinement
+_CODE_MODULES = ("transfer", "refine", "subdivide", "criteria", "cubemap", "wavelet", "raytrace", "mesh",
+                 "pipeline", "relight", "envmap")
+
+#: a ``.tmp-*`` file older than this (seconds) is a leftover of a killed run, not a write in progress
+STALE_TMP_S = 3600.0
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """Hash of the source of the prt modules that compute transfers and refinements."""
+    import prt
+
+    root = Path(prt.__file__).resolve().parent
+    h = hashlib.sha256(str(FORMAT_VERSION).encode())
+    for m in _CODE_MODULES:
+        p = root / f"{m}.py"
+        h.update(m.encode())
+        h.update(p.read_bytes() if p.exists() else b"")
+    return h.hexdigest()[:16]
+
+
+def geometry_key(scene) -> str:
+    """Hash of every object's positions, faces, normals and albedo (not the camera, not the lights)."""
+    h = hashlib.sha256()
+    for o in scene.objects:
+        for a in (o.positions, o.faces, o.normals, o.albedo):
+            a = np.ascontiguousarray(a)
+            h.update(repr((a.dtype.str, a.shape)).encode())
+            h.update(a.tobytes())
+        h.update(repr((o.refine, o.grid)).encode())
+    return h.hexdigest()[:16]
+
+
+def _prt_fields(prt_cfg) -> tuple:
+    return (int(prt_cfg.R), float(prt_cfg.rel_threshold))
+
+
+def transfer_key(scene, index: int, prt_cfg) -> str:
+    """Key of the transfer of object ``index`` of ``scene`` (its own vertices)."""
+    parts = ("transfer", geometry_key(scene), int(index), _prt_fields(prt_cfg), code_version())
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
+
+
+def refined_key(scene, index: int, refine_cfg, prt_cfg, environment=None) -> str:
+    """Key of ``refine_scene(scene, refine_cfg, prt_cfg, index)``; ``environment`` matters only for the
+    adaptive ``lighting`` criterion (its content hash, with R and env_supersample)."""
+    rc = dataclasses.asdict(refine_cfg)
+    light = None
+    if refine_cfg.method == "adaptive" and refine_cfg.criterion == "lighting":
+        if environment is None:
+            environment = scene.environment
+        light = (environment.key(), int(prt_cfg.R), int(prt_cfg.env_supersample))
+    parts = ("refined", geometry_key(scene), int(index), sorted(rc.items()), _prt_fields(prt_cfg), light,
+             code_version())
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
+
+
+class TransferCache:
+    """Transfers and refined meshes under ``root`` (created on the first write)."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+        self.hits = 0
+        self.misses = 0
+
+    # ------------------------------------------------------------------ transfers
+    def _tpath(self, key) -> Path:
+        return self.root / f"{key}.transfer.npz"
+
+    def get_transfer(self, key):
+        """The cached :class:`Transfer` or None (absent or unreadable)."""
+        from prt.errors import InputError
+        from prt.transfer import Transfer
+
+        p = self._tpath(key)
+        if not p.is_file():
+            self.misses += 1
+            return None
+        try:
+            t = Transfer.load(p)
+        except InputError:
+            self.misses += 1
+            return None
+        self.hits += 1
+        return t
+
+    def put_transfer(self, key, transfer) -> None:
+        transfer.save(self._tpath(key))
+
+    def transfer(self, key, compute):
+        """``(Transfer, cached)``: the entry under ``key``, else ``compute()`` stored under it."""
+        t = self.get_transfer(key)
+        if t is not None:
+            return t, True
+        t = compute()
+        self.put_transfer(key, t)
+        return t, False
+
+    # ------------------------------------------------------------------ refined meshes
+    def _rpath(self, key) -> Path:
+        return self.root / f"{key}.refined.npz"
+
+    def get_refined(self, key):
+        """``(positions, faces, normals, Transfer, stats)`` or None."""
+        import scipy.sparse as sp
+
+        from prt.transfer import Transfer
+
+        p = self._rpath(key)
+        if not p.is_file():
+            self.misses += 1
+            return None
+        try:
+            with np.load(p) as z:
+                m = sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(int(x) for x in z["shape"]))
+                T = Transfer(m, int(z["R"]), float(z["rel_threshold"]), int(z["rays"]), float(z["seconds"]))
+                out = (np.array(z["positions"], np.float64), np.array(z["faces"], np.int64),
+                       np.array(z["normals"], np.float64), T, json.loads(str(z["stats"])))
+        except Exception:  # corrupt or foreign entry: recompute
+            self.misses += 1
+            return None
+        if len(out[0]) != T.n or out[2].shape != out[0].shape:
+            self.misses += 1
+            return None
+        self.hits += 1
+        return out
+
+    def put_refined(self, key, positions, faces, normals, transfer, stats) -> None:
+        from prt.io import save_npz_atomic
+
+        m = transfer.matrix
+        save_npz_atomic(self._rpath(key), positions=np.asarray(positions, np.float64),
+                        faces=np.asarray(faces, np.int64), normals=np.asarray(normals, np.float64),
+                        data=m.data, indices=m.indices, indptr=m.indptr, shape=np.array(m.shape),
+                        R=np.array(transfer.R), rel_threshold=np.array(transfer.rel_threshold),
+                        rays=np.array(transfer.rays), seconds=np.array(transfer.seconds),
+                        stats=np.array(json.dumps(_jsonable(stats))))
+
+    def entries(self) -> list:
+        """Complete entries on disk (``.tmp-*`` files excluded)."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p for p in self.root.iterdir() if p.suffix == ".npz" and not p.name.startswith(".tmp-"))
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def sweep_tmp(root, older_than_s: float = STALE_TMP_S) -> int:
+    """Remove ``.tmp-*`` leftovers of killed runs under ``root`` older than ``older_than_s``; returns how many."""
+    import time
+
+    root = Path(root)
+    if not root.is_dir():
+        return 0
+    n = 0
+    now = time.time()
+    for p in root.rglob(".tmp-*"):
+        try:
+            if now - p.stat().st_mtime > older_than_s:
+                os.remove(p)
+                n += 1
+        except OSError:
+            pass
+    return n
