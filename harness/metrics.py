@@ -1,7 +1,8 @@
 """Image metrics between a test image and a reference, over a mask of pixels covered by geometry.
 
 Mask convention: the default mask of the harness is :func:`coverage_mask` of the PRT render, the
-pixels whose every sub-sample hits geometry (``RenderResult.coverage == 1``). Silhouette pixels,
+pixels whose every sub-sample hits geometry (``RenderResult.coverage == 1``), eroded by one pixel
+(``DEFAULT_ERODE``). Silhouette pixels,
 part geometry and part environment, are left out: there PRT's box-filtered jittered samples and
 Mitsuba's differ by where each sample lands, not by shading. Environment pixels are left out
 because both renderers show the same lat-long lookup there.
@@ -39,12 +40,25 @@ def _pair(test, ref, mask, name):
     return a.astype(np.float64), b.astype(np.float64), m
 
 
-def coverage_mask(render_result, full: bool = True) -> np.ndarray:
+#: pixels of erosion of the full-coverage mask: PRT's few jittered samples can all hit a pixel that
+#: geometry covers only in part (measured: the ground plane's near and far edges showed 10-30 %
+#: errors against Mitsuba's many-sample box filter); one pixel of erosion removes them
+DEFAULT_ERODE = 1
+
+
+def coverage_mask(render_result, full: bool = True, erode: int = DEFAULT_ERODE) -> np.ndarray:
     """``(H, W) bool`` pixels covered by geometry in a PRT :class:`prt.render.RenderResult`:
-    every sub-sample hits (``coverage == 1``) when ``full``, else the pixel-centre ray hits."""
+    every sub-sample hits (``coverage == 1``) when ``full``, else the pixel-centre ray hits;
+    then eroded by ``erode`` pixels (3 x 3 neighbourhood), so silhouette-adjacent pixels are out."""
     if full:
-        return np.asarray(render_result.coverage) >= 1.0
-    return np.asarray(render_result.object_id) >= 0
+        m = np.asarray(render_result.coverage) >= 1.0
+    else:
+        m = np.asarray(render_result.object_id) >= 0
+    if erode:
+        from scipy.ndimage import binary_erosion
+
+        m = binary_erosion(m, np.ones((3, 3), bool), iterations=int(erode), border_value=0)
+    return m
 
 
 def squared_error_map(test, ref) -> np.ndarray:
