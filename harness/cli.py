@@ -13,6 +13,8 @@ import sys
 COMMANDS = [
     "harness.cmd_bench",
     "harness.cmd_render",
+    "harness.cmd_reference",
+    "harness.cmd_compare",
     "harness.cmd_reproduce",
 ]
 
