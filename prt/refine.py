@@ -205,10 +205,10 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     sq = _crit.row_sqnorms(mat)
     rad = np.asarray(mat @ L_Y, np.float64).ravel() if L_Y is not None else None
     cache_k, cache_v = np.zeros(0, np.int64), np.zeros(0)
-    passes, added, stop = 0, [], "max_passes"
+    passes, added, stop, n_eval = 0, [], "max_passes", 0
 
     def eps_of(faces):
-        nonlocal cache_k, cache_v
+        nonlocal cache_k, cache_v, n_eval
         keys = face_edge_keys(faces)
         uk, inv = np.unique(keys.ravel(), return_inverse=True)
         i = np.searchsorted(cache_k, uk).clip(0, max(len(cache_k) - 1, 0))
@@ -216,6 +216,7 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         terms = np.empty(len(uk))
         terms[have] = cache_v[i[have]]
         miss = ~have
+        n_eval += int(miss.sum())
         if miss.any():
             a, b = uk[miss] >> 32, uk[miss] & ((1 << 32) - 1)
             if cfg.criterion == "paper":
@@ -287,7 +288,7 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         Tn = _transfer(rg.positions[ids], rg.normals[ids], prt_cfg, timed, offset)
         parts.append(Tn)
         transfer_s += Tn.seconds
-        mat = sp.vstack([mat, Tn.matrix], format="csr")
+        mat = _append_rows(mat, Tn.matrix)
         sq = np.concatenate([sq, _crit.row_sqnorms(Tn.matrix)])
         if rad is not None:
             rad = np.concatenate([rad, np.asarray(Tn.matrix @ L_Y, np.float64).ravel()])
@@ -308,8 +309,19 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
                  raycast_s=timed.seconds if timed else 0.0, transfer_s=transfer_s,
                  bookkeeping_s=total - transfer_s, total_s=total,
                  bookkeeping_frac=(total - transfer_s) / total if total > 0 else 0.0,
-                 min_angle_deg=min_angle(rg.positions, faces), eps_max=float(eps.max(initial=0.0)), stop=stop)
+                 edges_evaluated=n_eval, min_angle_deg=min_angle(rg.positions, faces), eps_max=float(eps.max(initial=0.0)), stop=stop)
     return RefineResult(scene.replace_object(index, new_obj), index, T, stats)
+
+
+def _append_rows(A, B):
+    """``vstack([A, B])`` of CSR matrices by concatenating their arrays (no format round trip)."""
+    idx = np.result_type(A.indices.dtype, B.indices.dtype, A.indptr.dtype, B.indptr.dtype)
+    if A.nnz + B.nnz >= np.iinfo(np.int32).max:
+        idx = np.int64
+    data = np.concatenate([A.data, B.data])
+    indices = np.concatenate([A.indices, B.indices]).astype(idx, copy=False)
+    indptr = np.concatenate([A.indptr, B.indptr[1:] + A.indptr[-1]]).astype(idx, copy=False)
+    return sp.csr_matrix((data, indices, indptr), shape=(A.shape[0] + B.shape[0], A.shape[1]), copy=False)
 
 
 def _uniform_for(obj: SceneObject, cfg: RefineConfig) -> SceneObject:
