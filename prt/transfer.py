@@ -18,10 +18,13 @@ from .errors import InputError
 from .wavelet import haar_forward
 
 #: Default sparsification: a wavelet coefficient is dropped when its magnitude is below this
-#: fraction of the largest coefficient magnitude of the same vertex. Chosen by measurement
-#: (tests/test_transfer.py::test_default_threshold_error, bench): it adds < 0.1 % relative error
-#: to the relit image of the default scene.
-DEFAULT_REL_THRESHOLD = 1e-3
+#: fraction of the largest coefficient magnitude of the same vertex. Chosen by measurement on the
+#: default scene at R = 32 with all lighting terms (tests/test_transfer.py::test_default_threshold_error):
+#: threshold -> relit-image relative RMSE added, bytes per vertex:
+#: 1e-3 -> 1.4e-2, 7.7 KB; 3e-4 -> 1.2e-3, 12.2 KB; 1e-4 -> 1.0e-3, 14.4 KB; 3e-5 -> 1.4e-4, 15.8 KB.
+#: 3e-5 is the largest tried that adds < 0.1 %. (A sharp sun multiplies the fine-scale transfer
+#: coefficients around it by very large lighting coefficients, so they cannot be dropped freely.)
+DEFAULT_REL_THRESHOLD = 3e-5
 
 #: Ray origins are offset along the normal by this fraction of the scene's bounding-box diagonal.
 RAY_OFFSET_FRACTION = 1e-4
