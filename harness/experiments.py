@@ -53,13 +53,13 @@ class ReproduceConfig:
     k: int | str = "all"
     """lighting wavelet terms kept, or "all" (the mesh comparison isolates mesh error with all terms)"""
     spp: int | None = None
-    """Mitsuba reference samples per pixel (default 1024; quick 128)"""
+    """Mitsuba reference samples per pixel (default 512; quick 128)"""
     criteria: str = "paper,lighting"
     """comma-separated subdivision criteria to compare with uniform"""
     alpha: float = 1.0
     """Eq. 4's normal-angle constant alpha"""
     sweep_sides: str | None = None
-    """comma-separated uniform grid sides for the sweeps (default 21,31,41,61,81,101; quick 21,41,71,101)"""
+    """comma-separated uniform grid sides for the sweeps (default 21,31,41,71,101; quick 21,41,71,101)"""
     spp_sweep: str | None = None
     """comma-separated spp for Mitsuba's error-vs-time curve (default 1,4,16,64,256; quick 1,4,16,64)"""
     experiments: str = "fig2,fig3,sweep,mitsuba_time,robustness"
@@ -73,8 +73,8 @@ class ReproduceConfig:
         q = self.quick
         return dataclasses.replace(
             self, width=self.width or (96 if q else 256), R=self.R or (16 if q else 32),
-            spp=self.spp or (128 if q else 1024),
-            sweep_sides=self.sweep_sides or ("21,41,71,101" if q else "21,31,41,61,81,101"),
+            spp=self.spp or (128 if q else 512),
+            sweep_sides=self.sweep_sides or ("21,41,71,101" if q else "21,31,41,71,101"),
             spp_sweep=self.spp_sweep or ("1,4,16,64" if q else "1,4,16,64,256"))
 
     def list(self, name) -> list:
@@ -155,17 +155,23 @@ class SceneRun:
         return self._tcache
 
     def reference(self, environment=None):
-        """Mitsuba reference (cached on disk) for the scene under ``environment`` (default: its own)."""
+        """Mitsuba reference (cached on disk) for the scene under ``environment`` (default: its own).
+
+        The scene's own environment gets ``cfg.spp`` and a noise estimate from a second seed; the
+        robustness environments get ``cfg.spp // 4`` and no noise estimate (their rows compare
+        methods with each other under the same reference)."""
         from harness.reference import reference_noise, render_reference
 
         env = environment or self.scene.environment
         key = env.key()
         if key not in self._refs:
+            own = key == self.scene.environment.key()
+            spp = self.cfg.spp if own else max(16, self.cfg.spp // 4)
             sc = dataclasses.replace(self.scene, environment=env)
-            ref = render_reference(sc, self.cfg.spp, self.cfg.seed, os.path.join(self.cfg.cache_dir, "reference"))
-            noise = reference_noise(sc, self.cfg.spp, self.cfg.seed, cache_dir=os.path.join(self.cfg.cache_dir, "reference"),
-                                    reference=ref)
+            cache = os.path.join(self.cfg.cache_dir, "reference")
+            ref = render_reference(sc, spp, self.cfg.seed, cache)
             self.work["references"] += 0 if ref.cached else 1
+            noise = reference_noise(sc, spp, self.cfg.seed, cache_dir=cache, reference=ref) if own else float("nan")
             self._refs[key] = (ref, noise)
         return self._refs[key]
 
@@ -266,7 +272,10 @@ class SceneRun:
         m = metrics.all_metrics(rr.image, ref.image, mask, metrics.exposure_from(ref.image, mask))
         rmask = mask & (rr.object_id == self.index) & (ref.aov["shape_index"] == self.index)
         receiver_rmse = metrics.rmse(rr.image, ref.image, rmask) if rmask.any() else float("nan")
-        mesh_rmse, mesh_rel = self.mesh_error(v, colors, env)
+        if env.key() == self.scene.environment.key():
+            mesh_rmse, mesh_rel = self.mesh_error(v, colors, env)
+        else:  # per-pixel truth under every robustness environment would cost a full precompute each
+            mesh_rmse = mesh_rel = float("nan")
         rec = v.receiver
         row = {"scene": self.scene.name, "experiment": experiment, "method": v.method, "criterion": v.criterion,
                "setting": v.setting, "environment": env.name, "vertices": rec.n_vertices,
@@ -282,7 +291,7 @@ class SceneRun:
         return row
 
 
-def _search_equal_quality(run: SceneRun, criterion, target, metric, lo, hi, log, max_evals=7):
+def _search_equal_quality(run: SceneRun, criterion, target, metric, lo, hi, log, max_evals=5):
     """Smallest adaptive vertex count in [lo, hi] whose ``metric`` is no worse than ``target``
     (bisection on the vertex count, assuming error falls as vertices grow). Returns
     ``(vertices or None, [(vertices, value), ...])``."""
@@ -335,7 +344,7 @@ def run_scene(scene, cfg: ReproduceConfig, log=print, progress=None) -> SceneRun
         u = run.evaluate(run.variant("uniform", "-", n101), "fig3", keep_image=True, name="fig3-uniform")
         run.fig3 = {"uniform": u, "search": {}}
         for c in criteria:
-            for metric in ("rmse", "ssim", "mesh_rmse"):
+            for metric in ("rmse", "mesh_rmse"):
                 n, trail = _search_equal_quality(run, c, u[metric], metric, n41, n101, log)
                 run.fig3["search"][(c, metric)] = (n, trail)
                 if n is not None and metric in ("rmse", "mesh_rmse"):
@@ -356,8 +365,9 @@ def run_scene(scene, cfg: ReproduceConfig, log=print, progress=None) -> SceneRun
         step("robustness")
         envs = list(getattr(run.scene, "extra_environments", []) or [])
         base = run.scene.environment
-        for deg in (90.0, 180.0):
-            envs.append(dataclasses.replace(base, rotate_y=base.rotate_y + deg, name=f"{base.name} rotated {deg:g}"))
+        if not envs:
+            for deg in (90.0, 180.0):
+                envs.append(dataclasses.replace(base, rotate_y=base.rotate_y + deg, name=f"{base.name} rotated {deg:g}"))
         for env in envs:
             run.evaluate(run.variant("uniform", "-", n41), "robustness", environment=env)
             for c in criteria:
@@ -434,9 +444,7 @@ def claims(run: SceneRun) -> list:
                 dr = row["data_bytes"] / bu
                 dmeas = f"{row['data_bytes'] / 1e6:.2f} MB / {bu / 1e6:.2f} MB = {100 * dr:.1f} % ({100 * (1 - dr):.0f} % less)"
                 dholds = dr <= (PAPER_ADAPTIVE_HQ_MB / PAPER_UNIFORM_HQ_MB) * CLAIM_RATIO_SLACK
-            if metric == "rmse":
-                ns = f3["search"].get((c, "ssim"), (None, []))[0]
-                meas += f"; by SSIM: {ns} vertices" if ns else "; by SSIM: not reached"
+                meas += f"; SSIM {row['ssim']:.4f} vs uniform's {f3['uniform']['ssim']:.4f}"
             out.append({"scene": run.scene.name, "claim": f"equal quality with about 20 % of the vertices ({what})",
                         "criterion": c, "paper_value": f"2,154 / 10,201 = {100 * paper_ratio:.1f} %",
                         "measured_value": meas, "holds": "yes" if holds else "no"})
