@@ -60,10 +60,12 @@ class RefineConfig:
     """threshold mode (the seed): refine until every eps <= threshold (or the vertex budget is reached)"""
     alpha: float = 0.0
     """Eq. 4 constant: eps is divided by 1 + alpha * angle(n_A, normalize(n_A + n_B + n_C)) (radians)"""
-    base_vertices: int = 11
-    """adaptive base grid N x N for a grid object: 11 nests in the uniform grids 21, 41, 81, 161 (two red
-    levels of 11 x 11 are exactly 41 x 41), so adaptive-1681 can reproduce uniform-41, and its 0.2 spacing
-    on the 2-unit default plane still samples the occluder's shadow core"""
+    base_vertices: int = 21
+    """adaptive base grid N x N for a grid object. 21 nests in the uniform grids 41, 81, 161 (one red level
+    of 21 x 21 is exactly 41 x 41, so adaptive-1681 could reproduce uniform-41) and leaves 3/4 of a 1,681
+    budget to adapt. Measured on the default scene (R=16, k=200, image RMSE on the ground against uniform
+    161 x 161): lighting criterion 0.012 with base 21 against 0.086 with base 11 (uniform 41 x 41: 0.090);
+    the 0.2 spacing of 11 x 11 misses the thin end of the sun's shadow, which no vertex criterion can see"""
     growth: float = 0.5
     """budget mode: a pass adds at most this fraction of the current vertex count"""
     max_vertices: int = 200_000
