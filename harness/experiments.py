@@ -291,6 +291,16 @@ class SceneRun:
         return row
 
 
+def _base_vertex_count(run) -> int:
+    """Vertices of the adaptive refinement's base mesh (the smallest adaptive mesh there is)."""
+    from prt.refine import RefineConfig
+
+    rec = run.scene.objects[run.index]
+    if rec.grid is not None:
+        return int(RefineConfig().base_vertices) ** 2
+    return rec.n_vertices
+
+
 def _search_equal_quality(run: SceneRun, criterion, target, metric, lo, hi, log, max_evals=5):
     """Smallest adaptive vertex count in [lo, hi] whose ``metric`` is no worse than ``target``
     (bisection on the vertex count, assuming error falls as vertices grow). Returns
@@ -345,7 +355,9 @@ def run_scene(scene, cfg: ReproduceConfig, log=print, progress=None) -> SceneRun
         run.fig3 = {"uniform": u, "search": {}}
         for c in criteria:
             for metric in ("rmse", "mesh_rmse"):
-                n, trail = _search_equal_quality(run, c, u[metric], metric, n41, n101, log)
+                # search from the adaptive base mesh (RefineConfig.base_vertices^2) up to 10,201
+                lo = _base_vertex_count(run)
+                n, trail = _search_equal_quality(run, c, u[metric], metric, lo, n101, log)
                 run.fig3["search"][(c, metric)] = (n, trail)
                 if n is not None and metric in ("rmse", "mesh_rmse"):
                     tag = "" if metric == "rmse" else "-mesh"
