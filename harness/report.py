@@ -207,7 +207,9 @@ td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
 th{background:#f0f0f0} td.l,th.l{text-align:left}
 .yes{background:#d9f2d9}.no{background:#f7d4d4}
 .grid{display:flex;flex-wrap:wrap;gap:10px}
-figure{margin:0;font-size:11px} figure img{display:block;max-width:300px;image-rendering:pixelated}
+figure{margin:0;font-size:11px} figure img{display:block;max-width:300px}
+table.imgs img{width:256px;height:auto;image-rendering:pixelated;display:block}
+table.imgs td{vertical-align:top}
 .plots img{max-width:460px}
 code{background:#f4f4f4;padding:0 3px}
 </style></head><body>
@@ -232,15 +234,14 @@ on Ng et al. 2003's Haar-wavelet PRT; every number below was measured in this ru
 after {{ s.crossover.mitsuba_seconds|g(3) }} s of rendering ({{ s.crossover.how }}).{% endif %}
 Work done: {{ s.work.rays }} visibility rays, {{ s.work.variants }} meshes, {{ s.work.references }} Mitsuba renders (cache misses).</p>
 {% if s.skipped %}<p>Skipped: {% for x in s.skipped %}{{ x }}; {% endfor %}</p>{% endif %}
-<div class="grid">
-<figure><img src="{{ s.name }}/reference.png" alt="reference"><figcaption>Mitsuba reference</figcaption></figure>
+<table class="imgs"><tr><th class="l">setting</th><th>PRT image</th><th>|PRT - Mitsuba| / mean</th><th>mesh over the image</th></tr>
+<tr><td class="l">Mitsuba reference<br>{{ s.spp }} spp</td><td><img src="{{ s.name }}/reference.png" alt="reference"></td><td></td><td></td></tr>
 {% for im in s.images %}
-<figure><img src="{{ im.png }}" alt="{{ im.key }}"><figcaption>{{ im.key }}: {{ im.row.vertices }} v,
-RMSE {{ im.row.rmse|g(3) }}, SSIM {{ im.row.ssim|g(4) }}, mesh RMSE {{ im.row.mesh_rmse|g(3) }}</figcaption></figure>
-<figure><img src="{{ im.err }}" alt="{{ im.key }} error"><figcaption>error heat map</figcaption></figure>
-<figure><img src="{{ im.wire }}" alt="{{ im.key }} wireframe"><figcaption>mesh</figcaption></figure>
-{% endfor %}
-</div>
+<tr><td class="l"><b>{{ im.key }}</b><br>{{ im.row.vertices }} vertices<br>{{ (im.row.data_bytes / 1e6)|g(3) }} MB<br>
+RMSE {{ im.row.rmse|g(3) }}<br>SSIM {{ im.row.ssim|g(4) }}<br>mesh RMSE {{ im.row.mesh_rmse|g(3) }}</td>
+<td><img src="{{ im.png }}" alt="{{ im.key }}"></td><td><img src="{{ im.err }}" alt="{{ im.key }} error"></td>
+<td><img src="{{ im.wire }}" alt="{{ im.key }} wireframe"></td></tr>
+{% endfor %}</table>
 <h3>Fig. 2 and Fig. 3</h3>
 <table><tr>{% for c in columns %}<th>{{ c }}</th>{% endfor %}</tr>
 {% for r in s.rows %}<tr>{% for c in columns %}<td>{{ r[c]|g(4) }}</td>{% endfor %}</tr>{% endfor %}</table>
