@@ -1,6 +1,7 @@
 """Fast paths give the same numbers as the simple ones (speed itself is measured by `prt-harness bench`)."""
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from prt.pipeline import scene_caster
 from prt.relight import relight, relight_columns, relight_simple
@@ -46,21 +47,99 @@ def test_pipelined_transfer_equals_simple(small, threads, chunk):
     assert _rel(tr.matrix.toarray(), ref) < REL
 
 
-def test_column_layout_relight_equals_dense(small):
+#: lighting truncations checked: one term, a few, 200 (issue 6's figure), all, and none (empty L)
+KS = (1, 5, 40, 200, "all", 0)
+
+
+def _numba_or_skip():
+    from prt.relight import numba_kernel
+
+    if numba_kernel() is None:
+        pytest.skip("numba not importable (or PRT_NO_NUMBA set): only the scipy fallback is exercised")
+
+
+@pytest.fixture(scope="module")
+def small_transfer(small):
     scene, g, caster, off, T, rays = small
-    tr = compute_transfer(g.positions, g.normals, 8, caster, off)
-    lay = tr.columns()
-    assert len(lay.dense_cols) > 0 and lay.indptr[-1] > 0  # both storage kinds are exercised
-    L = np.random.default_rng(2).normal(size=(tr.matrix.shape[1], 3))
+    return compute_transfer(g.positions, g.normals, 8, caster, off)
+
+
+def _cases(tr, seed=2):
+    """(k, Lk, float64 reference T @ Lk) with L from a normal distribution (signs of both kinds)."""
+    L = np.random.default_rng(seed).normal(size=(tr.matrix.shape[1], 3))
     dense = tr.matrix.toarray().astype(np.float64)
-    for k in (5, 40, "all"):
+    for k in KS:
         Lk = truncate(L, k)
-        ref = dense @ Lk
+        yield k, Lk, dense @ Lk
+
+
+def _check(got, ref, what):
+    if not np.abs(ref).max():
+        assert np.array_equal(got, np.zeros_like(got)), what
+    else:
+        assert _rel(got, ref) < REL, what
+
+
+@pytest.mark.parametrize("block", [1024, 16])
+def test_column_layout_relight_equals_dense(small_transfer, block):
+    """Fallback and numba kernel over one vertex block and over many (block 16: 11 blocks)."""
+    from prt.transfer import ColumnLayout
+
+    tr = small_transfer
+    lay = ColumnLayout(tr.matrix, block=block)
+    assert len(lay.dense_cols) > 0 and len(lay.sval) > 0  # both storage kinds are exercised
+    for k, Lk, ref in _cases(tr):
         for threads in (1, 2):
-            assert _rel(relight_columns(lay, Lk, threads=threads), ref) < REL
-        alb = np.array([0.5, 0.7, 0.9])
-        assert _rel(relight(tr, Lk, alb, layout=True), ref * alb) < REL
-        assert _rel(relight_simple(tr, Lk, alb), ref * alb) < REL
+            _check(relight_columns(lay, Lk, threads=threads, use_numba=False), ref, f"fallback k={k}")
+        _check(relight_simple(tr, Lk), ref, f"simple k={k}")
+
+
+@pytest.mark.parametrize("block", [1024, 16])
+def test_numba_kernel_equals_dense_and_simple(small_transfer, block):
+    from prt.relight import relight_numba
+    from prt.transfer import ColumnLayout
+
+    _numba_or_skip()
+    tr = small_transfer
+    lay = ColumnLayout(tr.matrix, block=block)
+    alb = np.array([0.5, 0.7, 0.9])
+    alb_v = np.random.default_rng(5).random((tr.n, 3))
+    for k, Lk, ref in _cases(tr):
+        for threads in (1, 2):
+            got = relight_numba(lay, Lk, None, threads)
+            assert got.dtype == np.float32 and got.shape == (tr.n, 3)
+            _check(got, ref, f"numba k={k} threads={threads}")
+        _check(relight_numba(lay, Lk, alb), ref * alb, f"numba albedo k={k}")
+        _check(relight_numba(lay, Lk, alb_v), ref * alb_v, f"numba per-vertex albedo k={k}")
+        _check(relight(tr, Lk, alb, layout=True), relight_simple(tr, Lk, alb).astype(np.float64), f"vs simple k={k}")
+
+
+def test_relight_falls_back_without_numba(small_transfer, monkeypatch):
+    import prt.relight as rl
+
+    tr = small_transfer
+    monkeypatch.setitem(rl._NUMBA, "kernel", None)  # as if numba failed to import
+    alb = np.array([0.5, 0.7, 0.9])
+    for k, Lk, ref in _cases(tr, seed=4):
+        _check(relight(tr, Lk, alb, layout=True), ref * alb, f"fallback relight k={k}")
+    with pytest.raises(RuntimeError, match="numba"):
+        rl.relight_numba(tr.columns(), np.zeros((tr.matrix.shape[1], 3)))
+
+
+def test_layout_storage_roundtrip(small_transfer):
+    """The blocked sparse part (uint16 local rows) plus the dense block give back the matrix."""
+    from prt.transfer import ColumnLayout
+
+    tr = small_transfer
+    lay = ColumnLayout(tr.matrix, block=16)
+    assert lay.srow.dtype == np.uint16 and lay.srow.max() < 16
+    indptr, indices, data = lay.sparse_csc()
+    back = sp.csc_matrix((data, indices, indptr), shape=lay.shape).toarray()
+    back[:, lay.dense_cols] = lay.dense.T
+    assert np.array_equal(back, tr.matrix.toarray())
+    cols = np.arange(lay.shape[1])
+    assert lay.touched_bytes(cols) >= 4 * tr.nnz  # every value read at least once
+    assert lay.touched_bytes(cols[:0]) == 0
 
 
 def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small):
