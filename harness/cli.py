@@ -19,8 +19,15 @@ COMMANDS = [
 ]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line on stderr (``prog: error: message``), exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="prt-harness",
+    p = _Parser(prog="prt-harness",
                                 description="All-frequency wavelet PRT with adaptive mesh subdivision, "
                                             "validated against Mitsuba 3.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")

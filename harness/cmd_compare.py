@@ -38,6 +38,8 @@ def run(args) -> int:
     from prt.pipeline import PRTConfig, render_prt
 
     k = args.k if args.k == "all" else _int(args.k, "--k")
+    if k != "all" and k < 0:
+        raise InputError(f"--k: must be >= 0 or 'all', got {k}")
     R = 16 if args.quick and args.R == 32 else args.R
     check_resolution(R, "--R")
     spp = args.spp or (64 if args.quick else 256)
@@ -45,8 +47,11 @@ def run(args) -> int:
         raise InputError(f"--spp: must be >= 1, got {spp}")
     if args.vertices < 2:
         raise InputError(f"--vertices: need at least 2 per side, got {args.vertices}")
-    width = args.width or (96 if args.quick else None)
+    width = args.width if args.width is not None else (96 if args.quick else None)
     scene = load_scene(args.scene, width)
+    from harness.cmd_reproduce import check_camera_sees_geometry
+
+    check_camera_sees_geometry(scene, scene.camera.width)  # before the reference is rendered and cached
     ref = render_reference(scene, spp, 0, args.cache or None)
     s = uniform_receiver(scene, args.vertices)
     res = render_prt(s, PRTConfig(R=R, k=k), progress=True)

@@ -38,13 +38,20 @@ def run(args) -> int:
     from prt.pipeline import PRTConfig, can_occlude, object_transfer, render_prt, scene_caster
     from prt.refine import RefineConfig, refine_scene
 
-    cfg = dataclass_from_args(PRTConfig, args)
+    from prt.pipeline import check_config
+
+    cfg = check_config(dataclass_from_args(PRTConfig, args))
     check_resolution(cfg.R, "--R")
     scene = load_scene(args.scene, args.width, args.height)
     refining = any(getattr(args, k, None) is not None for k in _REFINE_TRIGGERS)
     rr = None
     if refining:
         rcfg = dataclass_from_args(RefineConfig, args)
+        from prt.errors import InputError
+
+        if rcfg.max_vertices < 1 or rcfg.max_passes < 0:
+            raise InputError(f"--max-vertices / --max-passes: must be >= 1 / >= 0, got {rcfg.max_vertices} / "
+                             f"{rcfg.max_passes}")
         light = None
         t_l = time.perf_counter()
         if rcfg.criterion == "lighting":  # memoised: render_prt below reuses it

@@ -46,6 +46,7 @@ def run(args) -> int:
     from prt.errors import InputError
 
     cfg = dataclass_from_args(ReproduceConfig, args)
+    check_config(cfg)  # before resolved(): 0 would read as "unset"
     cfg = cfg.__class__(**{**vars(cfg), "quick": bool(args.quick)}).resolved()
     from prt.cubemap import check_resolution
 
@@ -62,6 +63,8 @@ def run(args) -> int:
         specs = default_scene_specs()
         skipped = [f"{s}: {why}" for s, why in specs if why]
         scenes = [load_scene(s) for s, why in specs if not why]
+    for scene in scenes:
+        check_camera_sees_geometry(scene, cfg.width)
     for s in skipped:
         print(f"skipped {s}", file=sys.stderr)
     t0 = time.perf_counter()
@@ -75,6 +78,85 @@ def run(args) -> int:
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))
     _summary(runs, out, path, seconds)
     return 0
+
+
+#: experiments reproduce-paper knows
+EXPERIMENTS = ("fig2", "fig3", "sweep", "mitsuba_time", "robustness")
+
+
+def check_config(cfg) -> None:
+    """Every option of ``reproduce-paper`` checked before anything runs (one InputError naming it)."""
+    import math
+
+    from harness.scenes import check_size
+    from prt.cubemap import check_resolution
+    from prt.errors import InputError
+
+    check_size(cfg.width, "--width")
+    if cfg.R is not None:
+        check_resolution(cfg.R, "--R")
+    if cfg.spp is not None and int(cfg.spp) < 1:
+        raise InputError(f"--spp: must be >= 1, got {cfg.spp}")
+    k = cfg.k
+    if (isinstance(k, str) and k != "all") or (not isinstance(k, str) and int(k) < 0):
+        raise InputError(f"--k: expected a count >= 0 or 'all', got {k!r}")
+    if not (math.isfinite(cfg.alpha) and cfg.alpha >= 0):
+        raise InputError(f"--alpha: must be a finite number >= 0, got {cfg.alpha}")
+    unknown = [e for e in cfg.list("experiments") if e not in EXPERIMENTS]
+    if unknown or not cfg.list("experiments"):
+        raise InputError(f"--experiments: unknown experiment {unknown[0] if unknown else '(none)'!r} "
+                         f"(choose from {', '.join(EXPERIMENTS)})")
+    for name, lo in (("sweep_sides", 2), ("spp_sweep", 1)):
+        if getattr(cfg, name) is None:
+            continue
+        opt = "--" + name.replace("_", "-")
+        vals = cfg.list(name)
+        if not vals:
+            raise InputError(f"{opt}: expected comma-separated integers, got {getattr(cfg, name)!r}")
+        for v in vals:
+            try:
+                iv = int(v)
+            except ValueError:
+                raise InputError(f"{opt}: expected comma-separated integers, got {v!r}") from None
+            if iv < lo:
+                raise InputError(f"{opt}: each value must be >= {lo}, got {iv}")
+    if os.path.exists(cfg.cache_dir) and not os.path.isdir(cfg.cache_dir):
+        raise InputError(f"--cache-dir: {cfg.cache_dir} exists and is not a directory")
+
+
+def check_camera_sees_geometry(scene, width: int) -> None:
+    """A camera that sees no geometry leaves every metric empty: an error for reproduce-paper.
+
+    Casts one ray per pixel of a ``min(width, 64)``-wide view (no Mitsuba, nothing written). A camera
+    inside a closed object (every hit seen from behind, i.e. against the geometric normal) is an error too.
+    """
+    import numpy as np
+
+    from prt.camera import primary_rays
+    from prt.errors import InputError
+    from prt.raytrace import RayCaster
+
+    cam = scene.camera.resized(min(int(width), 64))
+    o, d = primary_rays(cam, 1, 0, jitter=False)[:2]
+    hit = RayCaster(scene.meshes(), threads=1).intersect(o, d)
+    g = hit["geom"]
+    if not (g >= 0).any():
+        raise InputError(f"{scene.path or scene.name}: camera: sees no geometry (origin {list(cam.origin)}, target "
+                         f"{list(cam.target)}): every metric would be empty; point it at the objects")
+    sel = np.flatnonzero(g >= 0)
+    back = np.zeros(len(sel), bool)
+    for gi in np.unique(g[sel]):
+        ob = scene.objects[int(gi)]
+        m = g[sel] == gi
+        f = ob.faces[hit["prim"][sel[m]]]
+        p = ob.positions
+        n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+        back[m] = np.einsum("ij,ij->i", n, d[sel[m]]) > 0
+    if back.all():
+        names = sorted({scene.objects[int(i)].name for i in np.unique(g[sel])})
+        raise InputError(f"{scene.path or scene.name}: camera: origin {list(cam.origin)} sees only "
+                         f"the back of {', '.join(names)} (it is inside an object or behind a one-sided surface); "
+                         f"move it outside")
 
 
 def _summary(runs, out, path, seconds):

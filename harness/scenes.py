@@ -41,6 +41,8 @@ def load_scene(spec: str, width: int | None = None, height: int | None = None):
     scene's name). Raises :class:`InputError` for anything wrong, missing assets included."""
     from prt.scene import default_scene
 
+    check_size(width, "--width")
+    check_size(height, "--height")
     path = scene_path(spec)
     if path in BUILTIN:
         scene = default_scene()
@@ -48,9 +50,19 @@ def load_scene(spec: str, width: int | None = None, height: int | None = None):
         from prt.scenefile import load_scene_file
 
         scene = load_scene_file(path)
-    if width:
-        scene.camera = scene.camera.resized(width, height)
+    if width is not None or height is not None:
+        scene.camera = scene.camera.resized(width if width is not None else scene.camera.width, height)
     return scene
+
+
+def check_size(v, where: str) -> None:
+    """An image size from the command line: None (keep the scene's) or an integer in [1, MAX_RESOLUTION]."""
+    from prt.scenefile import MAX_RESOLUTION
+
+    if v is None:
+        return
+    if isinstance(v, bool) or int(v) != v or not 1 <= int(v) <= MAX_RESOLUTION:
+        raise InputError(f"{where}: must be an integer in [1, {MAX_RESOLUTION}] pixels, got {v}")
 
 
 def resolve_many(specs) -> list:

@@ -34,6 +34,31 @@ class PRTConfig:
     """renderer jitter seed"""
 
 
+def check_config(cfg: PRTConfig, prefix: str = "--") -> PRTConfig:
+    """Raise :class:`InputError` naming the option (``prefix`` + field) for any bad setting; return ``cfg``.
+
+    Run before anything is computed or written, so bad input leaves no output behind.
+    """
+    from .errors import InputError
+
+    cubemap.check_resolution(cfg.R, f"{prefix}R")
+    k = cfg.k
+    if isinstance(k, str):
+        if k != "all":
+            raise InputError(f"{prefix}k: expected a count >= 0 or 'all', got {k!r}")
+    elif isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
+        raise InputError(f"{prefix}k: expected a count >= 0 or 'all', got {k!r}")
+    if cfg.weighting not in ("area", "magnitude"):
+        raise InputError(f"{prefix}weighting: expected 'area' or 'magnitude', got {cfg.weighting!r}")
+    if not (np.isfinite(cfg.rel_threshold) and 0 <= cfg.rel_threshold <= 1):
+        raise InputError(f"{prefix}rel-threshold: must be a fraction in [0, 1], got {cfg.rel_threshold}")
+    for name in ("spp_side", "env_supersample"):
+        v = getattr(cfg, name)
+        if int(v) < 1:
+            raise InputError(f"{prefix}{name.replace('_', '-')}: must be >= 1, got {v}")
+    return cfg
+
+
 @dataclass
 class Lighting:
     cube: np.ndarray

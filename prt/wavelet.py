@@ -13,6 +13,7 @@ import numpy as np
 import pywt
 
 from .cubemap import check_resolution
+from .errors import InputError
 
 
 def haar_forward(x) -> np.ndarray:
@@ -91,11 +92,11 @@ def truncate(coeffs, k="all", weighting: str = "area") -> np.ndarray:
     M = coeffs.shape[0]
     if isinstance(k, str):
         if k != "all":
-            raise ValueError(f"k: expected an integer or 'all', got {k!r}")
+            raise InputError(f"k: expected an integer or 'all', got {k!r}")
         return coeffs.copy()
     k = int(k)
     if k < 0:
-        raise ValueError(f"k: must be >= 0, got {k}")
+        raise InputError(f"k: must be >= 0, got {k}")
     if k >= M:
         return coeffs.copy()
     score = np.abs(coeffs).reshape(M, -1).sum(axis=1).astype(np.float64)
@@ -103,7 +104,7 @@ def truncate(coeffs, k="all", weighting: str = "area") -> np.ndarray:
         R = int(round(np.sqrt(M / 6)))
         score = score * support_area(R)
     elif weighting != "magnitude":
-        raise ValueError(f"weighting: expected 'magnitude' or 'area', got {weighting!r}")
+        raise InputError(f"weighting: expected 'magnitude' or 'area', got {weighting!r}")
     keep = np.argsort(-score, kind="stable")[:k]
     out = np.zeros_like(coeffs)
     out[keep] = coeffs[keep]
