@@ -31,7 +31,7 @@ from tests.helpers import REPO
 #: metrics.csv columns that measure wall time (they differ between runs by nature)
 TIMING_COLUMNS = ("precompute_s", "relight_ms", "render_s")
 #: tiny reproduce-paper settings for the CLI runs (about 10 s a run on 2 cores)
-TINY = ["--quick", "--scene", "default", "--experiments", "fig2", "--width", "32", "--R", "8", "--spp", "16"]
+TINY = ["reproduce-paper", "--quick", "--scene", "default", "--experiments", "fig2", "--width", "32", "--R", "8", "--spp", "16"]
 
 
 def _cfg(tmp_path, **kw):
