@@ -221,34 +221,45 @@ class SceneRun:
         return v
 
     def pixel_truth(self, environment=None):
-        """PRT at each pixel-centre hit point (the limit of an infinitely fine mesh): ``(hits, (H*W, 3))``."""
-        from harness.agreement import per_pixel_transfer_samples, pixel_hits
-        from prt.pipeline import lighting
+        """PRT at each pixel-centre hit point on the receiver (the limit of an infinitely fine mesh):
+        ``(hits, sel (H*W,) bool receiver pixels, (n_sel, 3) radiance)``. The per-pixel transfer is
+        lighting-independent: computed once, relit under each environment."""
+        from harness.agreement import pixel_hits
+        from prt.pipeline import can_occlude, lighting, scene_caster
+        from prt.relight import relight
+        from prt.transfer import compute_transfer, ray_offset
 
+        if getattr(self, "_pixel_T", None) is None:
+            hits = pixel_hits(self.scene, 1, self.cfg.seed)
+            sel = hits["geom"] == self.index
+            caster = scene_caster(self.scene) if can_occlude(self.scene) else None
+            T = compute_transfer(hits["position"][sel], hits["normal"][sel], self.prt.R, caster,
+                                 ray_offset(self.scene.scale()), self.prt.rel_threshold)
+            self.work["rays"] += T.rays
+            self._pixel_T = (hits, sel, T)
+        hits, sel, T = self._pixel_T
         env = environment or self.scene.environment
         key = env.key()
         if key not in self._truth:
-            sc = dataclasses.replace(self.scene, environment=env)
-            hits = pixel_hits(sc, 1, self.cfg.seed)
             light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
-            sel = hits["geom"] == self.index
-            self.work["rays"] += int(sel.sum()) * 3 * self.prt.R ** 2  # about half of 6 R^2 per point
-            self._truth[key] = (hits, per_pixel_transfer_samples(sc, self.prt.R, light.kept, hits))
-        return self._truth[key]
+            self._truth[key] = relight(T, light.kept, self.scene.objects[self.index].albedo).astype(np.float64)
+        return hits, sel, self._truth[key]
 
     def mesh_error(self, v: Variant, colors, environment=None) -> tuple[float, float]:
         """RMSE and relative RMSE of the mesh's interpolated PRT against per-pixel PRT, receiver pixels."""
         from harness.agreement import mesh_at_hits, pixel_hits
 
-        hits0, truth = self.pixel_truth(environment)
+        hits0, sel0, truth = self.pixel_truth(environment)
         hits = pixel_hits(v.scene, 1, self.cfg.seed)
         mine = mesh_at_hits(v.scene, colors, hits)
-        sel = (hits0["geom"] == self.index) & (hits["geom"] == self.index)
-        if not sel.any():
+        both = sel0 & (hits["geom"] == self.index)
+        if not both.any():
             return float("nan"), float("nan")
-        d = mine[sel] - truth[sel]
+        full = np.zeros_like(mine)
+        full[sel0] = truth
+        d = mine[both] - full[both]
         r = float(np.sqrt(np.mean(d * d)))
-        return r, r / float(np.mean(truth[sel]))
+        return r, r / float(np.mean(full[both]))
 
     def evaluate(self, v: Variant, experiment: str, environment=None, name=None, keep_image=False) -> dict:
         """Relight and render ``v`` under ``environment``; metrics against the reference; one CSV row."""
@@ -272,10 +283,7 @@ class SceneRun:
         m = metrics.all_metrics(rr.image, ref.image, mask, metrics.exposure_from(ref.image, mask))
         rmask = mask & (rr.object_id == self.index) & (ref.aov["shape_index"] == self.index)
         receiver_rmse = metrics.rmse(rr.image, ref.image, rmask) if rmask.any() else float("nan")
-        if env.key() == self.scene.environment.key():
-            mesh_rmse, mesh_rel = self.mesh_error(v, colors, env)
-        else:  # per-pixel truth under every robustness environment would cost a full precompute each
-            mesh_rmse = mesh_rel = float("nan")
+        mesh_rmse, mesh_rel = self.mesh_error(v, colors, env)
         rec = v.receiver
         row = {"scene": self.scene.name, "experiment": experiment, "method": v.method, "criterion": v.criterion,
                "setting": v.setting, "environment": env.name, "vertices": rec.n_vertices,

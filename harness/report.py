@@ -250,9 +250,11 @@ RMSE {{ im.row.rmse|g(3) }}<br>SSIM {{ im.row.ssim|g(4) }}<br>mesh RMSE {{ im.ro
 {% for c, m, n, trail in s.search %}<tr><td class="l">{{ c }}</td><td class="l">{{ m }}</td><td>{{ n if n else "not reached" }}</td>
 <td class="l">{% for v, x in trail %}{{ v }}: {{ x|g(4) }}; {% endfor %}</td></tr>{% endfor %}</table>{% endif %}
 {% if s.robust %}<h3>Relighting robustness (meshes refined under the scene's environment)</h3>
-<table><tr><th class="l">environment</th><th>method</th><th>criterion</th><th class="l">setting</th><th>vertices</th><th>RMSE</th><th>SSIM</th></tr>
+<table><tr><th class="l">environment</th><th>method</th><th>criterion</th><th class="l">setting</th><th>vertices</th><th>RMSE</th><th>SSIM</th><th>mesh RMSE</th><th>reference spp</th></tr>
 {% for r in s.robust %}<tr><td class="l">{{ r.environment }}</td><td>{{ r.method }}</td><td>{{ r.criterion }}</td><td class="l">{{ r.setting }}</td>
-<td>{{ r.vertices }}</td><td>{{ r.rmse|g(4) }}</td><td>{{ r.ssim|g(4) }}</td></tr>{% endfor %}</table>{% endif %}
+<td>{{ r.vertices }}</td><td>{{ r.rmse|g(4) }}</td><td>{{ r.ssim|g(4) }}</td><td>{{ r.mesh_rmse|g(4) }}</td><td>{{ r.reference_spp }}</td></tr>{% endfor %}</table>
+<p>The mesh RMSE (against PRT evaluated at every pixel, free of the reference's noise) is the fair comparison here:
+the references of these environments use a quarter of the spp.</p>{% endif %}
 <div class="grid plots">{% for t, p in s.plots %}<figure><img src="{{ p }}" alt="{{ t }}"><figcaption>{{ t }}</figcaption></figure>{% endfor %}</div>
 {% endfor %}
 
