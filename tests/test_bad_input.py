@@ -1,0 +1,226 @@
+"""Bad input through the command line: every case exits 2 with exactly one line on stderr that names
+the option, file or field, no traceback, no output directory, and the cache tree (``.cache`` in the
+working directory, hashed before and after) left as it was.
+
+tests/test_scenefile.py covers the scene-file table (syntax, keys, types, assets, corrupt meshes and
+images) at the loader; here each kind of input goes through each command that takes it.
+
+========================  ==================================================  ==============================
+command                   input                                               message names
+========================  ==================================================  ==============================
+(any)                     unparsable option value (--width abc), unknown      ``argument --width: invalid
+                          option (bench --foo)                                int value`` (argparse, 1 line)
+render                    --width 0 / -5 / 100000, --height 0                 ``--width``, ``--height``
+render                    --R 12, --R 0                                       ``--R: must be a power of two``
+render                    --k -3, --weighting foo, --rel-threshold -1,        the option
+                          --spp-side 0, --env-supersample 0
+render                    --method foo, --criterion foo, --threshold -1 /     ``method``, ``criterion``,
+                          nan, --vertices 0, budget below the base mesh,      ``threshold``, ``vertices``,
+                          --alpha -1 / nan, --growth 0, --max-vertices 0,     ``alpha``, ``growth``,
+                          uniform count not a square                          ``--max-vertices``
+render                    missing scene file, corrupt EXR / HDR, NaN or       the file and the field
+                          negative pixels, corrupt or empty mesh
+reference                 --spp 0, --width 0                                  the option
+compare                   --k -1, --width 0, camera that sees no geometry     the option / ``camera``
+reproduce-paper           --width 0 / 100000, --R 12, --spp 0, --k -1,        the option
+                          --alpha nan, --criteria foo, --experiments foo,
+                          --sweep-sides abc / 1, --spp-sweep 0,
+                          --cache-dir naming a file
+reproduce-paper           camera looking at nothing, camera inside the        ``camera: sees no geometry``,
+                          sphere                                              ``camera: ... sees only the
+                                                                              back``
+reproduce-paper           corrupt EXR, NaN pixel, corrupt mesh, missing       the file and the field
+                          scene
+========================  ==================================================  ==============================
+
+Decision: ``render`` of a camera that sees no geometry is valid (the image is the environment);
+``compare`` and ``reproduce-paper`` reject it, since every metric would be over no pixels.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.helpers import REPO
+
+PAPER_TEXT = (REPO / "scenes" / "paper.toml").read_text()
+SPHERE = "icosphere = { radius = 0.3, subdivisions = 3 }"
+SKY = "sky = { sun_elevation = 30.0, sun_azimuth = 60.0 }"
+#: small settings so a case that wrongly runs finishes quickly instead of hanging the suite
+R = ["--R", "4", "--width", "8"]
+
+
+def _tree_hash(root) -> str:
+    h = hashlib.sha256()
+    for dirpath, dirnames, files in sorted(os.walk(root)):
+        dirnames.sort()
+        for f in sorted(files):
+            p = os.path.join(dirpath, f)
+            h.update(os.path.relpath(p, root).encode())
+            with open(p, "rb") as fh:
+                h.update(fh.read())
+    return h.hexdigest()
+
+
+def _files(tmp):
+    """Bad input files in ``tmp``: scenes that use them."""
+    from prt.envmap import write_exr
+
+    (tmp / "corrupt.exr").write_bytes(b"\x76\x2f\x31\x01" + bytes(500))
+    (tmp / "corrupt.hdr").write_bytes(b"#?RADIANCE\ngarbage")
+    img = np.ones((8, 16, 3), np.float32)
+    img[3, 4, 1] = np.nan
+    write_exr(tmp / "nan.exr", img)
+    img[3, 4, 1] = -1.0
+    write_exr(tmp / "negative.exr", img)
+    img[3, 4, 1] = np.inf
+    write_exr(tmp / "inf.exr", img)
+    (tmp / "garbage.ply").write_bytes(bytes(range(256)) * 8)
+    (tmp / "empty.obj").write_bytes(b"")
+    scenes = {
+        "env_corrupt_exr": PAPER_TEXT.replace(SKY, 'file = "corrupt.exr"'),
+        "env_corrupt_hdr": PAPER_TEXT.replace(SKY, 'file = "corrupt.hdr"'),
+        "env_nan": PAPER_TEXT.replace(SKY, 'file = "nan.exr"'),
+        "env_negative": PAPER_TEXT.replace(SKY, 'file = "negative.exr"'),
+        "env_inf": PAPER_TEXT.replace(SKY, 'file = "inf.exr"'),
+        "mesh_corrupt": PAPER_TEXT.replace(SPHERE, 'file = "garbage.ply"'),
+        "mesh_empty": PAPER_TEXT.replace(SPHERE, 'file = "empty.obj"'),
+        "look_at_nothing": PAPER_TEXT.replace("target = [0.0, 0.0, 0.0]", "target = [0.0, 2.2, 10.0]"),
+        "inside_sphere": PAPER_TEXT.replace("origin = [0.0, 2.2, 2.6]", "origin = [0.0, 0.32, 0.0]")
+                                   .replace("target = [0.0, 0.0, 0.0]", "target = [0.0, 0.32, 1.0]"),
+    }
+    for k, v in scenes.items():
+        (tmp / f"{k}.toml").write_text(v)
+
+
+#: (argv with {tmp} for the scene folder, substring of the one stderr line)
+CASES = {
+    "render width 0": (["render", "default", "--width", "0", "--R", "4"], "--width: must be an integer in [1, 8192]"),
+    "render width negative": (["render", "default", "--width", "-5", "--R", "4"], "--width: must be an integer"),
+    "render width huge": (["render", "default", "--width", "100000", "--R", "4"], "--width: must be an integer"),
+    "render height 0": (["render", "default", "--height", "0", *R], "--height: must be an integer"),
+    "render width text": (["render", "default", "--width", "abc"], "argument --width: invalid int value: 'abc'"),
+    "render R 12": (["render", "default", "--R", "12", "--width", "8"], "--R: must be a power of two"),
+    "render R 0": (["render", "default", "--R", "0", "--width", "8"], "--R: must be a power of two"),
+    "render k negative": (["render", "default", "--k", "-3", *R], "--k: expected a count >= 0 or 'all'"),
+    "render k text": (["render", "default", "--k", "lots", *R], "argument --k: invalid"),
+    "render weighting": (["render", "default", "--weighting", "foo", *R], "--weighting: expected 'area'"),
+    "render rel threshold": (["render", "default", "--rel-threshold", "-1", *R], "--rel-threshold: must be"),
+    "render spp side 0": (["render", "default", "--spp-side", "0", *R], "--spp-side: must be >= 1"),
+    "render env supersample 0": (["render", "default", "--env-supersample", "0", *R], "--env-supersample: must"),
+    "render method": (["render", "default", "--method", "foo", *R], "method: unknown 'foo'"),
+    "render criterion": (["render", "default", "--criterion", "foo", "--vertices", "500", *R],
+                         "criterion: unknown 'foo'"),
+    "render threshold negative": (["render", "default", "--threshold", "-1", *R], "threshold: must be a finite"),
+    "render threshold nan": (["render", "default", "--threshold", "nan", *R], "threshold: must be a finite"),
+    "render vertices 0": (["render", "default", "--vertices", "0", *R], "vertices: must be a positive count"),
+    "render budget below base": (["render", "default", "--vertices", "50", *R], "is below the base mesh's"),
+    "render alpha negative": (["render", "default", "--vertices", "500", "--alpha", "-1", *R], "alpha: must be"),
+    "render alpha nan": (["render", "default", "--vertices", "500", "--alpha", "nan", *R], "alpha: must be"),
+    "render growth 0": (["render", "default", "--vertices", "500", "--growth", "0", *R], "growth: must be > 0"),
+    "render max vertices 0": (["render", "default", "--threshold", "0.1", "--max-vertices", "0", *R],
+                              "--max-vertices"),
+    "render uniform not square": (["render", "default", "--method", "uniform", "--vertices", "50", *R],
+                                  "needs a square count"),
+    "render scene missing": (["render", "{tmp}/absent.toml", *R], "absent.toml: scene file not found"),
+    "render env corrupt exr": (["render", "{tmp}/env_corrupt_exr.toml", *R], "environment.file: "),
+    "render env corrupt hdr": (["render", "{tmp}/env_corrupt_hdr.toml", *R], "environment.file: "),
+    "render env nan": (["render", "{tmp}/env_nan.toml", *R], "nan.exr: "),
+    "render env inf": (["render", "{tmp}/env_inf.toml", *R], "inf.exr: "),
+    "render env negative": (["render", "{tmp}/env_negative.toml", *R], "negative.exr: "),
+    "render mesh corrupt": (["render", "{tmp}/mesh_corrupt.toml", *R], "object[1].file: "),
+    "render mesh empty": (["render", "{tmp}/mesh_empty.toml", *R], "has no triangle faces"),
+    "reference spp 0": (["reference", "default", "--spp", "0", "--width", "8"], "--spp: must be >= 1"),
+    "reference width 0": (["reference", "default", "--width", "0"], "--width: must be an integer"),
+    "compare k negative": (["compare", "default", "--k", "-1", "--width", "8", "--R", "4"], "--k: must be >= 0"),
+    "compare width 0": (["compare", "default", "--width", "0"], "--width: must be an integer"),
+    "compare looks at nothing": (["compare", "{tmp}/look_at_nothing.toml", "--width", "8", "--R", "4"],
+                                 "camera: sees no geometry"),
+    "reproduce width 0": (["reproduce-paper", "--scene", "default", "--width", "0"], "--width: must be"),
+    "reproduce width huge": (["reproduce-paper", "--scene", "default", "--width", "100000"], "--width: must be"),
+    "reproduce R 12": (["reproduce-paper", "--scene", "default", "--R", "12"], "--R: must be a power of two"),
+    "reproduce spp 0": (["reproduce-paper", "--scene", "default", "--spp", "0"], "--spp: must be >= 1"),
+    "reproduce k negative": (["reproduce-paper", "--scene", "default", "--k", "-1"], "--k: expected a count"),
+    "reproduce alpha nan": (["reproduce-paper", "--scene", "default", "--alpha", "nan"], "--alpha: must be"),
+    "reproduce criteria": (["reproduce-paper", "--scene", "default", "--criteria", "paper,foo"],
+                           "--criteria: unknown criterion 'foo'"),
+    "reproduce experiments": (["reproduce-paper", "--scene", "default", "--experiments", "fig2,fig9"],
+                              "--experiments: unknown experiment 'fig9'"),
+    "reproduce sweep text": (["reproduce-paper", "--scene", "default", "--sweep-sides", "21,abc"],
+                             "--sweep-sides: expected comma-separated integers, got 'abc'"),
+    "reproduce sweep 1": (["reproduce-paper", "--scene", "default", "--sweep-sides", "1"], "--sweep-sides: each"),
+    "reproduce spp sweep 0": (["reproduce-paper", "--scene", "default", "--spp-sweep", "0,4"], "--spp-sweep: each"),
+    "reproduce cache dir is a file": (["reproduce-paper", "--scene", "default", "--cache-dir", "{tmp}/nan.exr"],
+                                      "--cache-dir: "),
+    "reproduce looks at nothing": (["reproduce-paper", "--scene", "{tmp}/look_at_nothing.toml"],
+                                   "camera: sees no geometry"),
+    "reproduce camera inside": (["reproduce-paper", "--scene", "{tmp}/inside_sphere.toml"],
+                                "camera: origin [0.0, 0.32, 0.0] sees only the back of sphere"),
+    "reproduce env corrupt": (["reproduce-paper", "--scene", "{tmp}/env_corrupt_exr.toml"], "environment.file: "),
+    "reproduce env nan": (["reproduce-paper", "--scene", "{tmp}/env_nan.toml"], "nan.exr: "),
+    "reproduce mesh corrupt": (["reproduce-paper", "--scene", "{tmp}/mesh_corrupt.toml"], "object[1].file: "),
+    "reproduce scene missing": (["reproduce-paper", "--scene", "{tmp}/absent.toml"], "scene file not found"),
+    "bench unknown option": (["bench", "--foo"], "unrecognized arguments: --foo"),
+}
+
+
+@pytest.fixture
+def workdir(tmp_path, monkeypatch):
+    """A working directory with the bad files and a non-empty .cache tree."""
+    _files(tmp_path)
+    (tmp_path / ".cache" / "transfer").mkdir(parents=True)
+    (tmp_path / ".cache" / "transfer" / "entry.npz").write_bytes(b"kept as it was")
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def _check(rc, err, out_dir, expected, before, tmp):
+    lines = [l for l in err.splitlines() if l.strip()]
+    assert rc == 2, err
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert expected in lines[0], lines[0]
+    assert not out_dir.exists()
+    assert _tree_hash(tmp / ".cache") == before
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_input_in_process(workdir, capsys, case):
+    from harness.cli import main
+
+    argv, expected = CASES[case]
+    argv = [a.replace("{tmp}", os.fspath(workdir)) for a in argv]
+    out_dir = workdir / "out"
+    before = _tree_hash(workdir / ".cache")
+    try:
+        rc = main([*argv, "--out", os.fspath(out_dir)] if argv[0] != "bench" else argv)
+    except SystemExit as e:  # argparse
+        rc = e.code
+    err = capsys.readouterr().err
+    err = "\n".join(l for l in err.splitlines() if not l.startswith("  mitsuba "))  # variant notice
+    _check(rc, err, out_dir, expected, before, workdir)
+
+
+@pytest.mark.parametrize("case", ["render width text", "reproduce looks at nothing", "render env nan"])
+def test_bad_input_subprocess(workdir, case):
+    """The same through ``python -m harness.cli`` (import-time path, real stderr)."""
+    argv, expected = CASES[case]
+    argv = [a.replace("{tmp}", os.fspath(workdir)) for a in argv]
+    out_dir = workdir / "out"
+    before = _tree_hash(workdir / ".cache")
+    env = {**os.environ, "PYTHONPATH": os.fspath(REPO)}
+    p = subprocess.run([sys.executable, "-m", "harness.cli", *argv, "--out", os.fspath(out_dir)], cwd=workdir,
+                       env=env, capture_output=True, text=True, timeout=120)
+    _check(p.returncode, p.stderr, out_dir, expected, before, workdir)
+
+
+def test_render_of_a_camera_that_sees_nothing_is_valid(workdir, capsys):
+    from harness.cli import main
+
+    assert main(["render", os.fspath(workdir / "look_at_nothing.toml"), *R, "--out", "o"]) == 0
+    assert (workdir / "o" / "prt.exr").exists()
