@@ -43,8 +43,8 @@ def test_second_run_reuses_everything_bit_identical(tmp_path):
     out = []
     for _ in range(2):
         run = SceneRun(default_scene(), cfg, log=lambda *a: None)
-        vs = [run.variant("uniform", "-", 121), run.variant("adaptive", "paper", 200),
-              run.variant("adaptive", "lighting", 200)]
+        vs = [run.variant("uniform", "-", 121), run.variant("adaptive", "paper", 500),
+              run.variant("adaptive", "lighting", 500)]
         out.append((run.work.copy(), vs))
     (w1, v1), (w2, v2) = out
     assert w1["rays"] > 0 and w1["variants"] == 3
@@ -89,17 +89,17 @@ def test_keys_follow_what_results_depend_on():
 def test_corrupt_entry_is_a_miss_and_is_rewritten(tmp_path):
     cfg = _cfg(tmp_path)
     run = SceneRun(default_scene(), cfg, log=lambda *a: None)
-    run.variant("adaptive", "paper", 150)
+    run.variant("adaptive", "paper", 500)
     cache = TransferCache(tmp_path / "cache" / "transfer")
     entries = cache.entries()
     assert len(entries) == 2  # the sphere's transfer and the refined ground
     for e in entries:
         e.write_bytes(e.read_bytes()[:100])  # truncated, as a foreign tool might leave it
     run2 = SceneRun(default_scene(), cfg, log=lambda *a: None)
-    v = run2.variant("adaptive", "paper", 150)
-    assert run2.work["variants"] == 1 and run2.work["rays"] > 0 and v.receiver.n_vertices == 150
+    v = run2.variant("adaptive", "paper", 500)
+    assert run2.work["variants"] == 1 and run2.work["rays"] > 0 and v.receiver.n_vertices == 500
     run3 = SceneRun(default_scene(), cfg, log=lambda *a: None)
-    run3.variant("adaptive", "paper", 150)
+    run3.variant("adaptive", "paper", 500)
     assert run3.work["rays"] == 0
 
 
