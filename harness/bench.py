@@ -114,35 +114,99 @@ def copy_bandwidth(nbytes: int = 256 << 20) -> float:
     return 2 * a.nbytes / _best(lambda: np.copyto(b, a), 5)
 
 
+#: lighting variants cycled through in the relight timings: every call gets a different L (the
+#: environment's coefficients times a random positive factor per coefficient, then truncated), so
+#: nothing can be reused between calls and the kept columns differ from call to call
+RELIGHT_VARIANTS = 8
+
+
+def _lighting_variants(coeffs, k, count: int = RELIGHT_VARIANTS, seed: int = 0):
+    from prt.wavelet import truncate
+
+    rng = np.random.default_rng(seed)
+    return [truncate(coeffs * (0.5 + rng.random((coeffs.shape[0], 1))), k) for _ in range(count)]
+
+
+def _batch_times(f, Ls, repeat: int, min_time: float, between=None) -> np.ndarray:
+    """Mean seconds per call of ``f(L)`` over batches of one call per L (timer around each call only).
+
+    ``between()`` runs outside the timer after every call (e.g. evicting the caches).
+    """
+    f(Ls[0])
+    out, spent = [], 0.0
+    while len(out) < repeat or spent < min_time:
+        t = 0.0
+        for L in Ls:
+            t0 = time.perf_counter()
+            f(L)
+            t += time.perf_counter() - t0
+            if between is not None:
+                between()
+        out.append(t / len(Ls))
+        spent += t
+    return np.array(out)
+
+
 def bench_relight(tr, scene, quick: bool) -> dict:
     from prt.pipeline import lighting
-    from prt.relight import relight, relight_simple
+    from prt.raytrace import default_threads
+    from prt.relight import numba_kernel, relight, relight_simple
 
     obj = scene.objects[0]
     light = lighting(scene.environment, tr.R, "all")
-    bw = copy_bandwidth()
+    threads = default_threads()
+    kernel = "numba" if numba_kernel() is not None else "scipy fallback (numba not importable)"
+    bw = max(copy_bandwidth(), copy_bandwidth())
     out = dict(copy_GBps=bw / 1e9)
-    _line(f"relight: {tr.n:,} vertices, 6x{tr.R}x{tr.R}, nnz {tr.nnz:,}; numpy copy bandwidth {bw / 1e9:.1f} GB/s")
-    from prt.wavelet import truncate
-
+    _line(f"relight: {tr.n:,} vertices, 6x{tr.R}x{tr.R}, nnz {tr.nnz:,} ({tr.nnz / tr.n / tr.matrix.shape[1]:.0%} "
+          f"dense), transfer data {tr.nbytes / 1e6:.1f} MB; kernel {kernel}, {threads} threads; numpy copy "
+          f"bandwidth {bw / 1e9:.1f} GB/s (read + write, best of two measurements in this run)")
     t0 = time.perf_counter()
-    relight(tr, light.coeffs, obj.albedo)  # builds the column layout once
+    tr.columns()  # the layout for the product, built once per Transfer
     out["layout_s"] = time.perf_counter() - t0
+    relight(tr, light.coeffs, obj.albedo, layout=True)  # numba compile / cache load outside the timers
+    scratch = np.zeros(32 << 20, dtype=np.uint8)  # 32 MB > L3: writing it evicts the transfer
+
+    def evict():
+        scratch[::64] += 1
+
+    rep, min_t = (3, 0.3) if quick else (10, 1.0)
     for k in (200, "all"):
-        L = truncate(light.coeffs, k)
-        touched = tr.touched_bytes(np.flatnonzero(np.any(L != 0, axis=1)))
-        t = _best(lambda: relight(tr, L, obj.albedo), 5 if quick else 20, 0.3 if quick else 1.0)
-        ts = _best(lambda: relight_simple(tr, L, obj.albedo), 2, 0.0)
-        fast, simple = relight(tr, L, obj.albedo), relight_simple(tr, L, obj.albedo)
-        err = float(np.abs(fast - simple).max() / max(np.abs(simple).max(), 1e-30))
         key = "200" if k == 200 else "all"
+        goal = 1000 if k == 200 else 50
+        Ls = _lighting_variants(light.coeffs, k)
+        touched = float(np.mean([tr.touched_bytes(np.flatnonzero(np.any(L != 0, axis=1))) for L in Ls]))
+        f = lambda L: relight(tr, L, obj.albedo, layout=True)  # noqa: E731
+        ts = _batch_times(f, Ls, rep, min_t)
+        t = float(ts.min())
+        t1 = float(_batch_times(lambda L: relight(tr, L, obj.albedo, layout=True, threads=1), Ls, rep, min_t).min())
+        tc = float(_batch_times(f, Ls, rep, min_t / 2, between=evict).min())
+        tsim = float(_batch_times(lambda L: relight_simple(tr, L, obj.albedo), Ls[:2], 1, 0.0).min())
+        fast, simple = relight(tr, Ls[1], obj.albedo, layout=True), relight_simple(tr, Ls[1], obj.albedo)
+        exact = (tr.matrix.astype(np.float64) @ Ls[1]) * np.asarray(obj.albedo, np.float64)
+        scale = max(np.abs(exact).max(), 1e-30)
+        err = float(np.abs(fast - exact).max() / scale)
+        err_s = float(np.abs(simple - exact).max() / scale)
         out[f"relight_per_s_k{key}"] = 1 / t
-        out[f"relight_simple_per_s_k{key}"] = 1 / ts
+        out[f"relight_median_per_s_k{key}"] = 1 / float(np.median(ts))
+        out[f"relight_1thread_per_s_k{key}"] = 1 / t1
+        out[f"relight_cold_per_s_k{key}"] = 1 / tc
+        out[f"relight_simple_per_s_k{key}"] = 1 / tsim
         out[f"relight_bw_frac_k{key}"] = touched / t / bw
-        _line(f"  k={k}: {1 / t:,.0f} relights/s ({t * 1e3:.2f} ms; goal >= {1000 if k == 200 else 50}/s), "
-              f"{touched / 1e6:.1f} MB touched -> {touched / t / 1e9:.1f} GB/s = {touched / t / bw:.2f} of copy "
-              f"bandwidth; simple csr @ L {1 / ts:,.0f}/s; max rel diff {err:.1e}")
-    _line(f"  column layout built once in {out['layout_s']:.2f} s ({tr.layout_nbytes() / 1e6:.1f} MB)")
+        out[f"relight_cold_bw_frac_k{key}"] = touched / tc / bw
+        bound = bw / touched  # a relight reads its bytes once; a copy moves bw bytes/s (read + write)
+        _line(f"  k={k}: {1 / t:,.0f} relights/s ({t * 1e3:.3f} ms; median batch {1 / np.median(ts):,.0f}/s; "
+              f"goal >= {goal}/s) over {len(Ls)} different L per batch; 1 thread {1 / t1:,.0f}/s; caches "
+              f"evicted before each call {1 / tc:,.0f}/s; simple csr @ L {1 / tsim:,.0f}/s")
+        _line(f"    bytes touched {touched / 1e6:.2f} MB/relight -> {touched / t / 1e9:.1f} GB/s = "
+              f"{touched / t / bw:.2f} x copy bandwidth (cold: {touched / tc / bw:.2f} x); the goal needs "
+              f"{goal * touched / 1e9:.2f} GB/s = {goal * touched / bw:.2f} x copy bandwidth; copy-bandwidth "
+              f"bound {bw / 1e9:.1f} GB/s / {touched / 1e6:.2f} MB = {bound:,.0f} relights/s")
+        _line(f"    max |fast - exact| / max|exact| = {err:.1e} (float32 csr @ L: {err_s:.1e}; exact = float64 product)")
+    lay = tr.columns()
+    _line(f"  column layout built once in {out['layout_s']:.2f} s ({tr.layout_nbytes() / 1e6:.1f} MB: "
+          f"{len(lay.dense_cols)} dense columns x {tr.n:,} float32, {len(lay.sparse_cols)} sparse columns "
+          f"{len(lay.sval):,} float32 + uint16 rows in {lay.n_blocks} blocks of {lay.block} vertices)")
     return out
 
 
@@ -281,7 +345,8 @@ def run_bench(quick: bool = False) -> dict:
     res.update(bench_scaling(sizes))
     _line(f"bench took {time.perf_counter() - t_start:.1f} s")
     keys = ["ray_ratio", "cores_busy", "precompute_s", "relight_per_s_k200", "relight_per_s_kall",
-            "relight_bw_frac_k200", "relight_bw_frac_kall", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
+            "relight_bw_frac_k200", "relight_bw_frac_kall", "relight_cold_per_s_k200", "relight_cold_per_s_kall",
+            "relight_1thread_per_s_k200", "relight_1thread_per_s_kall", "copy_GBps", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
             "memory_ratio", "scaling_exponent", "relight_nnz_exponent"]
     _line(" ".join(f"{k}={res[k]:.4g}" for k in keys if k in res))
     return res

@@ -43,7 +43,6 @@ def _pool(threads: int):
 # ---------------------------------------------------------------------------------------------
 
 _NUMBA: dict = {}
-_NUMBA_LOCK = threading.Lock()  # numba's default "workqueue" threading layer is not re-entrant
 
 
 #: dense columns summed in float32 before the partial sum is added to the float64 accumulators:
@@ -52,21 +51,14 @@ _NUMBA_LOCK = threading.Lock()  # numba's default "workqueue" threading layer is
 _F32_CHUNK = 32
 
 
-def _kernel_source(prange, njit):
+def _kernel_source(njit):
     chunk = _F32_CHUNK
 
-    @njit(parallel=True, fastmath=True, cache=True, nogil=True)
-    def kernel(L, pos, spos, D, sptr, srow, sval, Ks, block, alb, out):  # pragma: no cover - jitted
-        """out (n, 3) float32 = (sum over the non-zero rows j of L of L[j] * column j of T) * alb.
-
-        L (M, 3) f64 lighting; pos, spos (M,) i64 (column -> dense row of D / sparse index, or -1);
-        D (Kd, n) f32; sptr (nb*Ks+1,) i64 (Ks sparse columns); srow (nnz,) u16; sval (nnz,) f32; alb (1 or n, 3) f64.
-        The kept columns are picked serially, then one parallel iteration per vertex block:
-        float64 accumulators in L1, dense columns four at a time into float32 partial sums of
-        ``chunk`` columns, then the sparse columns' non-zeros of the block.
-        """
+    @njit(cache=True, nogil=True)
+    def select(L, pos, spos):  # pragma: no cover - jitted
+        """Kept (non-zero) rows of L (M, 3) f64 split by storage: dense rows of D with (kd, 3) f32
+        lighting, sparse column indices with (ks, 3) f64 lighting (pos, spos as in ColumnLayout)."""
         M = L.shape[0]
-        n = out.shape[0]
         kd = 0
         ks = 0
         for j in range(M):
@@ -93,68 +85,79 @@ def _kernel_source(prange, njit):
                     for c in range(3):
                         sL[ks, c] = L[j, c]
                     ks += 1
-        kd4 = kd - kd % 4
-        nb = (n + block - 1) // block
-        per_vertex = alb.shape[0] > 1
-        for b in prange(nb):
-            a = b * block
-            m = min(n, a + block) - a
-            a0 = np.zeros(m, np.float64)
-            a1 = np.zeros(m, np.float64)
-            a2 = np.zeros(m, np.float64)
-            t0 = np.empty(m, np.float32)
-            t1 = np.empty(m, np.float32)
-            t2 = np.empty(m, np.float32)
-            for c0 in range(0, kd4, chunk):
-                t0[:] = 0.0
-                t1[:] = 0.0
-                t2[:] = 0.0
-                for jj in range(c0, min(c0 + chunk, kd4), 4):
-                    r0 = D[dsel[jj], a:a + m]
-                    r1 = D[dsel[jj + 1], a:a + m]
-                    r2 = D[dsel[jj + 2], a:a + m]
-                    r3 = D[dsel[jj + 3], a:a + m]
-                    l00, l01, l02 = dL[jj, 0], dL[jj, 1], dL[jj, 2]
-                    l10, l11, l12 = dL[jj + 1, 0], dL[jj + 1, 1], dL[jj + 1, 2]
-                    l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
-                    l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
-                    for v in range(m):
-                        x0 = r0[v]
-                        x1 = r1[v]
-                        x2 = r2[v]
-                        x3 = r3[v]
-                        t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
-                        t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
-                        t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
-                for v in range(m):
-                    a0[v] += t0[v]
-                    a1[v] += t1[v]
-                    a2[v] += t2[v]
-            for jj in range(kd4, kd):
-                r0 = D[dsel[jj], a:a + m]
-                l00, l01, l02 = np.float64(dL[jj, 0]), np.float64(dL[jj, 1]), np.float64(dL[jj, 2])
-                for v in range(m):
-                    x0 = np.float64(r0[v])
-                    a0[v] += l00 * x0
-                    a1[v] += l01 * x0
-                    a2[v] += l02 * x0
-            base = b * Ks
-            for jj in range(ks):
-                s = ssel[jj]
-                l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
-                for i in range(sptr[base + s], sptr[base + s + 1]):
-                    r = np.int64(srow[i])
-                    x0 = np.float64(sval[i])
-                    a0[r] += l00 * x0
-                    a1[r] += l01 * x0
-                    a2[r] += l02 * x0
-            for v in range(m):
-                q = a + v if per_vertex else 0
-                out[a + v, 0] = np.float32(a0[v] * alb[q, 0])
-                out[a + v, 1] = np.float32(a1[v] * alb[q, 1])
-                out[a + v, 2] = np.float32(a2[v] * alb[q, 2])
+        return dsel, dL, ssel, sL
 
-    return kernel
+    @njit(fastmath=True, cache=True, nogil=True)
+    def block_kernel(b, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, alb, out):  # pragma: no cover
+        """Vertex block b of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * alb.
+
+        D (Kd, n) f32; sptr (nb*Ks+1,) i64 (Ks sparse columns); srow (nnz,) u16; sval (nnz,) f32;
+        alb (1 or n, 3) f64. float64 accumulators in L1; dense columns four at a time into float32
+        partial sums of ``chunk`` columns; then the block's non-zeros of the kept sparse columns.
+        """
+        n = out.shape[0]
+        kd = dsel.shape[0]
+        ks = ssel.shape[0]
+        kd4 = kd - kd % 4
+        per_vertex = alb.shape[0] > 1
+        a = b * block
+        m = min(n, a + block) - a
+        a0 = np.zeros(m, np.float64)
+        a1 = np.zeros(m, np.float64)
+        a2 = np.zeros(m, np.float64)
+        t0 = np.empty(m, np.float32)
+        t1 = np.empty(m, np.float32)
+        t2 = np.empty(m, np.float32)
+        for c0 in range(0, kd4, chunk):
+            t0[:] = 0.0
+            t1[:] = 0.0
+            t2[:] = 0.0
+            for jj in range(c0, min(c0 + chunk, kd4), 4):
+                r0 = D[dsel[jj], a:a + m]
+                r1 = D[dsel[jj + 1], a:a + m]
+                r2 = D[dsel[jj + 2], a:a + m]
+                r3 = D[dsel[jj + 3], a:a + m]
+                l00, l01, l02 = dL[jj, 0], dL[jj, 1], dL[jj, 2]
+                l10, l11, l12 = dL[jj + 1, 0], dL[jj + 1, 1], dL[jj + 1, 2]
+                l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
+                l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
+                for v in range(m):
+                    x0 = r0[v]
+                    x1 = r1[v]
+                    x2 = r2[v]
+                    x3 = r3[v]
+                    t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
+                    t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
+                    t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
+            for v in range(m):
+                a0[v] += t0[v]
+                a1[v] += t1[v]
+                a2[v] += t2[v]
+        for jj in range(kd4, kd):
+            r0 = D[dsel[jj], a:a + m]
+            l00, l01, l02 = np.float64(dL[jj, 0]), np.float64(dL[jj, 1]), np.float64(dL[jj, 2])
+            for v in range(m):
+                x0 = np.float64(r0[v])
+                a0[v] += l00 * x0
+                a1[v] += l01 * x0
+                a2[v] += l02 * x0
+        base = b * Ks
+        for jj in range(ks):
+            s = ssel[jj]
+            l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
+            for i in range(sptr[base + s], sptr[base + s + 1]):
+                r = np.int64(srow[i])
+                x0 = np.float64(sval[i])
+                a0[r] += l00 * x0
+                a1[r] += l01 * x0
+                a2[r] += l02 * x0
+        for v in range(m):
+            q = a + v if per_vertex else 0
+            out[a + v, 0] = np.float32(a0[v] * alb[q, 0])
+            out[a + v, 1] = np.float32(a1[v] * alb[q, 1])
+            out[a + v, 2] = np.float32(a2[v] * alb[q, 2])
+
+    return select, block_kernel
 
 
 def numba_kernel():
@@ -166,9 +169,9 @@ def numba_kernel():
         kernel = None
         if not os.environ.get("PRT_NO_NUMBA"):
             try:
-                from numba import njit, prange
+                from numba import njit
 
-                kernel = _kernel_source(prange, njit)
+                kernel = _kernel_source(njit)
             except Exception:  # noqa: BLE001 - numba missing or broken: the scipy path is exact too
                 kernel = None
         _NUMBA["kernel"] = kernel
@@ -202,39 +205,88 @@ def _split(layout, L):
 
 
 def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndarray:
-    """``(T . L) * albedo`` with the numba kernel, ``(n, 3) float32`` (float64 accumulation).
+    """``(T . L) * albedo`` with the numba kernels, ``(n, 3) float32`` (float64 accumulation).
 
     layout : :class:`prt.transfer.ColumnLayout`; L : (M, 3) lighting coefficients (rows that are
     all zero are not read); albedo : (3,), (n, 3) or None. Raises RuntimeError without numba.
+
+    Vertex blocks are claimed one at a time by the calling thread and ``threads - 1`` pool workers
+    (each block is one GIL-free kernel call). The caller never waits for a worker to start: on a
+    machine whose cores are busy with other work, a worker that is not scheduled in time simply
+    claims nothing, so a relight is never slower than the single-threaded one (a fixed split over
+    threads, e.g. numba's ``prange``, waits for the slowest thread: 10x slower under such load).
     """
     from .raytrace import default_threads
 
-    kernel = numba_kernel()
-    if kernel is None:
+    kernels = numba_kernel()
+    if kernels is None:
         raise RuntimeError("numba is not available (pip install numba), or PRT_NO_NUMBA is set")
+    select, block_kernel = kernels
     n, M = layout.shape
     L = np.asarray(L)
     if L.shape != (M, 3):
         raise InputError(f"L: expected ({M}, 3) lighting coefficients, got {L.shape}")
-    L = np.ascontiguousarray(L, dtype=np.float64)
     alb = _albedo_rows(albedo, n)
     out = np.empty((n, 3), dtype=np.float32)
     if n == 0:
         return out
-    import numba
+    dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
+    args = (layout.dense, dsel, dL, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
+            layout.block, alb, out)
+    nb = -(-n // layout.block)
+    threads = max(1, min(threads or default_threads(), nb))
+    if threads == 1:
+        for b in range(nb):
+            block_kernel(b, *args)
+        return out
+    state = _Claims(nb)
 
-    with _NUMBA_LOCK:
-        numba.set_num_threads(max(1, min(threads or default_threads(), numba.config.NUMBA_NUM_THREADS)))
-        kernel(L, layout.pos, layout.spos, layout.dense, layout.sptr, layout.srow, layout.sval,
-               len(layout.sparse_cols), layout.block, alb, out)
-    return out
-    import numba
+    def work():
+        try:
+            while (b := state.claim()) is not None:
+                block_kernel(b, *args)
+                state.finish()
+        except BaseException as exc:  # pragma: no cover - surfaced by the caller
+            state.fail(exc)
 
-    with _NUMBA_LOCK:
-        numba.set_num_threads(max(1, min(threads or default_threads(), numba.config.NUMBA_NUM_THREADS)))
-        kernel(layout.dense, dsel, dL, layout.sptr, layout.srow, layout.sval, ssel, sL,
-               len(layout.sparse_cols), layout.block, n, alb, out)
+    pool = _pool(threads - 1)
+    for _ in range(threads - 1):
+        pool.submit(work)
+    work()
+    state.wait()
     return out
+
+
+class _Claims:
+    """Blocks handed out one at a time to whichever thread asks; ``wait`` returns when all are done."""
+
+    def __init__(self, nb: int):
+        self.nb, self.next, self.done, self.error = nb, 0, 0, None
+        self.lock = threading.Lock()
+        self.all_done = threading.Event()
+
+    def claim(self):
+        with self.lock:
+            if self.next >= self.nb or self.error is not None:
+                return None
+            self.next += 1
+            return self.next - 1
+
+    def finish(self):
+        with self.lock:
+            self.done += 1
+            if self.done == self.nb:
+                self.all_done.set()
+
+    def fail(self, exc):
+        with self.lock:
+            self.error = exc
+        self.all_done.set()
+
+    def wait(self):
+        self.all_done.wait()
+        if self.error is not None:
+            raise self.error
 
 
 # ---------------------------------------------------------------------------------------------
