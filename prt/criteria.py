@@ -47,12 +47,99 @@ def _csr(T):
     return m.tocsr()
 
 
+# --------------------------------------------------------------------------- optional numba kernels
+#: set to False to force the scipy code (tests compare the two); the fast path also needs numba
+USE_NUMBA = True
+_KERNELS = None  # None: not tried yet; False: numba unavailable; else (row_sqnorms, edge_dots)
+
+
+def _kernels():
+    """The numba kernels, compiled (and cached on disk) on first use; ``None`` without numba.
+
+    They reproduce the scipy code's arithmetic bit for bit, so that the refinement selects the
+    same triangles with or without numba:
+
+    * squared row norms: ``np.bincount`` adds ``float64(x)**2`` sequentially in index order;
+    * ``a.b``: scipy's ``csr_elmul_csr`` merges the two sorted index lists, keeps the non-zero
+      products in the matrix dtype (float32 for a transfer), and ``sum(axis=1)`` reduces each row
+      with ``np.add.reduceat``, i.e. ``p[0] + pairwise_sum(p[1:])`` in that dtype, numpy's pairwise
+      summation (8 accumulators up to blocks of 128, halving above). The kernel scatters row a into
+      a dense buffer (once per run of edges with the same a: edges sorted by key share it), walks
+      row b's sorted indices, keeps the same non-zero products in the same order and sums them in
+      the same order; ``prange`` over chunks of edges. (A two-list merge gave the same numbers at
+      twice the time: its compare branches are unpredictable.) Requires finite data: an explicit
+      zero in row a times an inf/nan in row b is dropped here but kept by scipy.
+    """
+    global _KERNELS
+    if _KERNELS is None:
+        try:
+            _KERNELS = _build_kernels()
+        except Exception:  # numba missing or broken: the scipy code is the fallback
+            _KERNELS = False
+    return _KERNELS or None
+
+
+def warmup() -> float:
+    """Load the numba kernels now (compiled once per install into ``__pycache__``, loaded once per
+    process: about 1 s, most of it numba's own start-up). Returns the seconds it took; 0 without
+    numba. Call it before timing a refinement, as one would import a module first."""
+    import time
+
+    t = time.perf_counter()
+    k = _kernels()
+    if k is None:
+        return 0.0
+    z = np.zeros(2, np.float32)
+    k[0](np.zeros(2, np.int64), z, np.empty(1))
+    k[1](np.zeros(2, np.int64), np.zeros(2, np.int32), z, np.zeros(1, np.int64), np.zeros(1, np.int64), 1,
+         np.empty(1))
+    return time.perf_counter() - t
+
+
+def _build_kernels():
+    from . import _edge_kernels as k  # imports numba
+
+    return k.sqnorms, k.edge_dots
+
+
+def _fast_ok(m) -> bool:
+    """The numba path applies: float32/float64 CSR in canonical format (sorted, no duplicates)."""
+    return (USE_NUMBA and m.data.dtype in (np.float32, np.float64) and m.has_canonical_format
+            and _kernels() is not None)
+
+
 def row_sqnorms(T) -> np.ndarray:
     """``(n,) float64`` squared L2 norms of the rows of a sparse matrix."""
     m = _csr(T)
+    if _fast_ok(m):
+        out = np.empty(m.shape[0])
+        _kernels()[0](m.indptr.astype(np.int64, copy=False), m.data, out)
+        return out
     d = m.data.astype(np.float64)
     rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
     return np.bincount(rows, weights=d * d, minlength=m.shape[0])
+
+
+def edge_dots(T, a, b) -> np.ndarray:
+    """``(E,) float64`` row dot products ``T_a . T_b`` per edge, as the scipy code computes them
+    (row sums of the elementwise product, summed in the matrix dtype); numba kernel when available."""
+    m = _csr(T)
+    a = np.asarray(a, np.int64)
+    b = np.asarray(b, np.int64)
+    if len(a) and _fast_ok(m):
+        out = np.empty(len(a))
+        # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored
+        _kernels()[1](m.indptr.astype(np.int64, copy=False), m.indices, m.data, a, b, m.shape[1], out)
+        return out
+    return _edge_dots_scipy(m, a, b)
+
+
+def _edge_dots_scipy(m, a, b) -> np.ndarray:
+    dot = np.empty(len(a))
+    for s in range(0, len(a), EDGE_CHUNK):
+        prod = m[a[s:s + EDGE_CHUNK]].multiply(m[b[s:s + EDGE_CHUNK]]).tocsr()
+        dot[s:s + EDGE_CHUNK] = np.asarray(prod.sum(axis=1, dtype=np.float64)).ravel()
+    return dot
 
 
 def paper_edge_terms(T, a, b, lighting=None, sqnorms=None) -> np.ndarray:
@@ -62,17 +149,16 @@ def paper_edge_terms(T, a, b, lighting=None, sqnorms=None) -> np.ndarray:
     ``sqrt(||a||^2 + ||b||^2 - 2 a.b)`` with ``a.b`` the row sums of the elementwise product of the
     two fancy-indexed row sets, chunked over edges. Measured here against two alternatives (rows of
     ``S @ T`` with S the signed incidence matrix; densifying the chunk's rows): this was the fastest
-    (0.5 s against 1.4 s and 1.2 s for 20,000 edges of 1,000 non-zeros each). Its cancellation where
-    a ~ b is at the float32 level of the stored coefficients (relative 1e-3 of ||a|| at worst),
-    far below the differences that decide a split."""
+    of the scipy formulations (0.5 s against 1.4 s and 1.2 s for 20,000 edges of 1,000 non-zeros
+    each). With numba the same numbers come from a merge of the two sorted index lists per edge
+    (:func:`_kernels`, bit-identical; 42,401 edges of ~1,500 non-zeros: about 0.1 s against 3.6 s).
+    Its cancellation where a ~ b is at the float32 level of the stored coefficients (relative 1e-3
+    of ||a|| at worst), far below the differences that decide a split."""
     m = _csr(T)
     a = np.asarray(a, np.int64)
     b = np.asarray(b, np.int64)
     sq = row_sqnorms(m) if sqnorms is None else sqnorms
-    dot = np.empty(len(a))
-    for s in range(0, len(a), EDGE_CHUNK):
-        prod = m[a[s:s + EDGE_CHUNK]].multiply(m[b[s:s + EDGE_CHUNK]]).tocsr()
-        dot[s:s + EDGE_CHUNK] = np.asarray(prod.sum(axis=1, dtype=np.float64)).ravel()
+    dot = edge_dots(m, a, b)
     return np.sqrt(np.maximum(sq[a] + sq[b] - 2.0 * dot, 0.0))
 
 

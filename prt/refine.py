@@ -202,9 +202,10 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     rg = RedGreenMesh(base.positions, base.normals, base.faces)
     T0 = _transfer(rg.positions, rg.normals, prt_cfg, timed, offset)
     parts = [T0]
-    mat = T0.matrix
+    store = _RowStore(T0.matrix, rows_hint=int(cfg.vertices) if cfg.vertices is not None else None)
+    mat = store.csr()
     transfer_s = T0.seconds
-    sq = _crit.row_sqnorms(mat)
+    sq = _crit.row_sqnorms(mat) if L_Y is None else None
     rad = np.asarray(mat @ L_Y, np.float64).ravel() if L_Y is not None else None
     cache_k, cache_v = np.zeros(0, np.int64), np.zeros(0)
     passes, added, stop, n_eval = 0, [], "max_passes", 0
@@ -290,8 +291,10 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         Tn = _transfer(rg.positions[ids], rg.normals[ids], prt_cfg, timed, offset)
         parts.append(Tn)
         transfer_s += Tn.seconds
-        mat = _append_rows(mat, Tn.matrix)
-        sq = np.concatenate([sq, _crit.row_sqnorms(Tn.matrix)])
+        store.append(Tn.matrix)
+        mat = store.csr()
+        if sq is not None:
+            sq = np.concatenate([sq, _crit.row_sqnorms(Tn.matrix)])
         if rad is not None:
             rad = np.concatenate([rad, np.asarray(Tn.matrix @ L_Y, np.float64).ravel()])
         passes += 1
@@ -303,7 +306,7 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     faces, _ = rg.conforming()
     eps, _, _ = eps_of(faces)
     new_obj = dataclasses.replace(obj, positions=rg.positions, faces=faces, normals=rg.normals, grid=None)
-    T = Transfer(mat.astype(np.float32), prt_cfg.R, prt_cfg.rel_threshold, sum(p.rays for p in parts), transfer_s)
+    T = Transfer(store.final(), prt_cfg.R, prt_cfg.rel_threshold, sum(p.rays for p in parts), transfer_s)
     total = time.perf_counter() - t_start
     stats = dict(method="adaptive", criterion=cfg.criterion, passes=passes, added_per_pass=added,
                  base_vertices=nb, vertices=rg.n_vertices, triangles=len(faces), rays=T.rays,
@@ -315,15 +318,69 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     return RefineResult(scene.replace_object(index, new_obj), index, T, stats)
 
 
-def _append_rows(A, B):
-    """``vstack([A, B])`` of CSR matrices by concatenating their arrays (no format round trip)."""
-    idx = np.result_type(A.indices.dtype, B.indices.dtype, A.indptr.dtype, B.indptr.dtype)
-    if A.nnz + B.nnz >= np.iinfo(np.int32).max:
-        idx = np.int64
-    data = np.concatenate([A.data, B.data])
-    indices = np.concatenate([A.indices, B.indices]).astype(idx, copy=False)
-    indptr = np.concatenate([A.indptr, B.indptr[1:] + A.indptr[-1]]).astype(idx, copy=False)
-    return sp.csr_matrix((data, indices, indptr), shape=(A.shape[0] + B.shape[0], A.shape[1]), copy=False)
+class _RowStore:
+    """CSR rows appended pass by pass into buffers that grow by doubling (amortised O(nnz) copying,
+    against O(passes x nnz) for re-concatenating the whole matrix each pass). ``rows_hint``: the
+    expected final row count (budget mode), so the first buffers are sized for it (1.25 x the first
+    block's non-zeros per row; untouched pages of ``np.empty`` cost no memory). ``csr()`` is a view of
+    the rows so far (no copy); ``final()`` the float32 matrix (views when at most 1/4 of the buffer
+    is unused, else trimmed copies)."""
+
+    def __init__(self, first, rows_hint=None):
+        first = first.tocsr()
+        self.shape1 = first.shape[1]
+        self.dtype = np.result_type(first.data.dtype, np.float32)
+        self.data = np.empty(0, self.dtype)
+        self.indices = np.empty(0, np.int32)
+        self.indptr = np.zeros(1, np.int64)
+        self.n = self.nnz = 0
+        self.canonical = True
+        if rows_hint is not None and rows_hint > first.shape[0] and first.shape[0]:
+            cap = int(1.25 * first.nnz / first.shape[0] * rows_hint) + first.nnz
+            self.data = np.empty(cap, self.dtype)
+            self.indices = np.empty(cap, np.int32 if cap < np.iinfo(np.int32).max else np.int64)
+            self.indptr = np.zeros(int(rows_hint) + 1, np.int64)
+        self.append(first)
+
+    def append(self, B):
+        B = B.tocsr()
+        if B.shape[1] != self.shape1:
+            raise ValueError("row store: column count differs")
+        self.canonical = self.canonical and bool(B.has_canonical_format)
+        nnz = self.nnz + B.nnz
+        if nnz >= np.iinfo(np.int32).max and self.indices.dtype == np.int32:
+            self.indices = self.indices.astype(np.int64)
+        if nnz > len(self.data):
+            cap = max(nnz, 2 * len(self.data))
+            self.data = _grow(self.data, cap, self.nnz)
+            self.indices = _grow(self.indices, cap, self.nnz)
+        if self.n + B.shape[0] + 1 > len(self.indptr):
+            self.indptr = _grow(self.indptr, max(self.n + B.shape[0] + 1, 2 * len(self.indptr)), self.n + 1)
+        self.data[self.nnz:nnz] = B.data
+        self.indices[self.nnz:nnz] = B.indices
+        self.indptr[self.n + 1:self.n + 1 + B.shape[0]] = B.indptr[1:] + self.nnz
+        self.n += B.shape[0]
+        self.nnz = nnz
+
+    def csr(self):
+        idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
+        m = sp.csr_matrix((self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1].astype(idx)),
+                          shape=(self.n, self.shape1), copy=False)
+        m.has_sorted_indices = m.has_canonical_format = self.canonical
+        return m
+
+    def final(self):
+        idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
+        copy = self.nnz < 0.75 * len(self.data)
+        return sp.csr_matrix((self.data[:self.nnz].astype(np.float32, copy=copy),
+                              self.indices[:self.nnz].astype(idx, copy=copy), self.indptr[:self.n + 1].astype(idx)),
+                             shape=(self.n, self.shape1), copy=False)
+
+
+def _grow(a, cap, used):
+    out = np.empty(cap, a.dtype)
+    out[:used] = a[:used]
+    return out
 
 
 def _uniform_for(obj: SceneObject, cfg: RefineConfig) -> SceneObject:

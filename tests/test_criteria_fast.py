@@ -1,0 +1,111 @@
+"""The numba edge-term kernels against the scipy code they replace, and the refinement's row store.
+
+The kernels are written to reproduce scipy's arithmetic (same products, same summation order), so
+the refinement selects the same triangles with or without numba; the tests check the edge terms to
+``EDGE_RTOL`` as the contract, and the refined mesh for identity as the consequence that matters.
+"""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from prt import criteria
+from prt.pipeline import PRTConfig
+from prt.refine import RefineConfig, _RowStore, refine_scene
+from prt.scene import default_scene
+
+#: fast vs scipy edge terms: the contract of the fast path (both sum float32 products; the kernel
+#: reproduces scipy's order, so the measured difference is 0)
+EDGE_RTOL = 1e-6
+#: absolute floor for edge terms of (near-)identical rows, whose value is float32 cancellation noise
+#: of order 1e-3 * ||row|| (see paper_edge_terms); rows here have norms ~ 10-100
+EDGE_ATOL = 1e-6
+
+numba = pytest.importorskip("numba", reason="numba not installed: only the scipy path exists")
+
+
+def _random_csr(rng, n, M, dtype=np.float32, max_fill=0.6):
+    """Rows of 0..max_fill*M non-zeros, log-normal magnitudes, 1 % explicit zeros, some empty rows."""
+    rows = [np.sort(rng.choice(M, rng.integers(0, int(M * rng.random() * max_fill) + 1), replace=False))
+            for _ in range(n)]
+    rows[0] = rows[0][:0]
+    indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int32)
+    ind = np.concatenate(rows).astype(np.int32)
+    data = (rng.normal(size=len(ind)) * np.exp(2 * rng.normal(size=len(ind)))).astype(dtype)
+    data[rng.random(len(data)) < 0.01] = 0
+    return sp.csr_matrix((data, ind, indptr), shape=(n, M))
+
+
+def _both(m, a, b):
+    fast = criteria.paper_edge_terms(m, a, b)
+    sq_fast = criteria.row_sqnorms(m)
+    criteria.USE_NUMBA = False
+    try:
+        slow = criteria.paper_edge_terms(m, a, b)
+        sq_slow = criteria.row_sqnorms(m)
+    finally:
+        criteria.USE_NUMBA = True
+    return fast, slow, sq_fast, sq_slow
+
+
+@pytest.mark.parametrize("M,dtype", [(384, np.float32), (6144, np.float32), (20000, np.float32),
+                                     (1536, np.float64)])
+def test_fast_edge_terms_match_scipy(M, dtype):
+    """Row lengths from 0 to > 8,192 (numpy's pairwise blocks of 8 and 128, halving above), sorted
+    and unsorted edge lists, identical rows (cancellation)."""
+    rng = np.random.default_rng(M)
+    m = _random_csr(rng, 300, M, dtype)
+    a = rng.integers(0, 300, 3000)
+    b = rng.integers(0, 300, 3000)
+    a[:50] = b[:50]  # identical rows: the noisy cancellation case
+    for aa, bb in ((a, b), (np.sort(a), b)):
+        fast, slow, sq_fast, sq_slow = _both(m, aa, bb)
+        assert criteria._fast_ok(m)
+        np.testing.assert_allclose(fast, slow, rtol=EDGE_RTOL, atol=EDGE_ATOL)
+        np.testing.assert_allclose(sq_fast, sq_slow, rtol=EDGE_RTOL)
+    assert slow.max() > 0 and (slow > 0).mean() > 0.5  # not a vacuous comparison
+
+
+def test_fast_edge_terms_by_hand():
+    """Eq. 4's edge term on a hand-made pair (the by-hand tests in test_refine run through both paths too)."""
+    T = sp.csr_matrix(np.array([[1.0, 0.0, 2.0, 0.0], [0.0, 1.0, 2.0, 3.0]], np.float32))
+    got = criteria.paper_edge_terms(T, [0, 1], [1, 0])
+    np.testing.assert_allclose(got, [np.sqrt(1 + 1 + 0 + 9)] * 2, rtol=EDGE_RTOL)
+
+
+def test_non_canonical_falls_back_to_scipy():
+    m = sp.csr_matrix((np.array([1.0, 2.0, 3.0], np.float32), np.array([2, 0, 1]), np.array([0, 2, 3])),
+                      shape=(2, 3))
+    m.has_sorted_indices = False
+    assert not criteria._fast_ok(m)
+    np.testing.assert_allclose(criteria.paper_edge_terms(m, [0], [1]), [np.sqrt(2.0 ** 2 + 3.0 ** 2 + 1.0 ** 2)], rtol=EDGE_RTOL)
+
+
+def test_refinement_identical_with_and_without_numba():
+    """Same vertices, same faces, same transfer: the fast path changes no decision."""
+    scene = default_scene(grid_vertices=11, width=24, height=24)
+    cfg = RefineConfig(method="adaptive", criterion="paper", vertices=700, alpha=1.0)
+    fast = refine_scene(scene, cfg, PRTConfig(R=8))
+    criteria.USE_NUMBA = False
+    try:
+        slow = refine_scene(scene, cfg, PRTConfig(R=8))
+    finally:
+        criteria.USE_NUMBA = True
+    of, os_ = fast.scene.objects[fast.index], slow.scene.objects[slow.index]
+    assert of.n_vertices == os_.n_vertices == 700
+    np.testing.assert_array_equal(of.faces, os_.faces)
+    np.testing.assert_array_equal(of.positions, os_.positions)
+    assert (fast.transfer.matrix != slow.transfer.matrix).nnz == 0
+
+
+def test_row_store_equals_vstack():
+    rng = np.random.default_rng(3)
+    blocks = [_random_csr(rng, n, 200) for n in (5, 1, 17, 40)]
+    for hint in (None, 30, 200):
+        st = _RowStore(blocks[0], rows_hint=hint)
+        for B in blocks[1:]:
+            st.append(B)
+            want = sp.vstack(blocks[:blocks.index(B) + 1]).tocsr()
+            got = st.csr()
+            assert got.shape == want.shape and (got != want).nnz == 0
+        fin = st.final()
+        assert fin.dtype == np.float32 and (fin != sp.vstack(blocks).tocsr()).nnz == 0
