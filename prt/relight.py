@@ -172,10 +172,24 @@ def numba_kernel():
                 from numba import njit
 
                 kernel = _kernel_source(njit)
+                _warm_up(kernel)  # compile (or load the on-disk cache) now, so a failure falls back here
             except Exception:  # noqa: BLE001 - numba missing or broken: the scipy path is exact too
                 kernel = None
         _NUMBA["kernel"] = kernel
     return _NUMBA["kernel"]
+
+
+def _warm_up(kernels) -> None:
+    """Call both kernels once on a 2-vertex, 2-column problem with the argument types of real use."""
+    select, block_kernel = kernels
+    pos = np.array([0, -1], np.int64)
+    spos = np.array([-1, 0], np.int64)
+    dsel, dL, ssel, sL = select(np.ones((2, 3)), pos, spos)
+    out = np.empty((2, 3), np.float32)
+    block_kernel(0, np.ones((1, 2), np.float32), dsel, dL, np.array([0, 1], np.int64), np.zeros(1, np.uint16),
+                 np.ones(1, np.float32), ssel, sL, 1, 1024, np.ones((1, 3)), out)
+    if not np.allclose(out, [[2, 2, 2], [1, 1, 1]]):
+        raise RuntimeError(f"numba relight kernel self-check failed: {out.tolist()}")
 
 
 def _albedo_rows(albedo, n: int) -> np.ndarray:
@@ -184,7 +198,7 @@ def _albedo_rows(albedo, n: int) -> np.ndarray:
         return np.ones((1, 3))
     a = np.asarray(albedo, dtype=np.float64)
     if a.ndim == 1:
-        return np.ascontiguousarray(np.broadcast_to(a, (3,)).reshape(1, 3))
+        return np.array(np.broadcast_to(a, (3,))).reshape(1, 3)  # writable: one compiled signature
     if a.shape != (n, 3):
         raise InputError(f"albedo: expected (3,) or ({n}, 3), got {a.shape}")
     return np.ascontiguousarray(a)
