@@ -187,7 +187,7 @@ class ColumnLayout:
     def sparse_csc(self):
         """The sparse columns as CSC over all M columns (for the scipy fallback), built once.
 
-        Returns (indptr (M+1,) int64, indices (nnz,) int32, data (nnz,) float32).
+        Returns (indptr (M+1,), indices (nnz,) both int32 (int64 past 2^31 non-zeros), data (nnz,) float32).
         """
         if self._csc is None:
             n, M = self.shape
@@ -199,7 +199,8 @@ class ColumnLayout:
             cols = self.sparse_cols[s_of] if Ks else np.zeros(0, np.int64)
             m = sp.csc_matrix((self.sval, (rows, cols)), shape=(n, M), dtype=np.float32)
             m.sort_indices()
-            self._csc = (m.indptr.astype(np.int64), m.indices.astype(np.int32), m.data)
+            idx = np.int32 if m.nnz < np.iinfo(np.int32).max else np.int64  # scipy kernels want one dtype
+            self._csc = (m.indptr.astype(idx), m.indices.astype(idx), m.data)
         return self._csc
 
 
