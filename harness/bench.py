@@ -4,8 +4,10 @@ Every figure is printed beside a baseline measured in the same run on the same d
 
 - transfer precompute rays/s against a raw embreex OCCLUDED batch over the very same rays with the
   same thread count (ratio goal >= 0.9);
-- relights/s at k = 200 and k = all, and the transfer bytes touched per relight / time against a
-  numpy copy's bandwidth (goals >= 1,000/s and >= 50/s);
+- relights/s at k = 200 and k = all (goals >= 1,000/s and >= 50/s), every timed call with a
+  different L (nothing reused between calls), also single-threaded and with the caches evicted before
+  each call; the transfer bytes touched per relight / time against a numpy copy's bandwidth, with the
+  fraction of it the goal needs and the rate that bandwidth bounds (bandwidth / bytes touched);
 - the adaptive refinement's bookkeeping share of its precompute (goal <= 15 %);
 - Mitsuba reference time per sample per pixel for the variant in use;
 - peak memory of a precompute (tracemalloc, in a subprocess) against its transfer's bytes (goal <= 3x);
