@@ -75,40 +75,38 @@ def dot_rows(indptr, indices, data, dense, rb, buf, ws_s, ws_n, ws_state, ws_val
     # order, zeros dropped: the entries of scipy's elementwise product row, in its order
     k = 0
     for j in range(indptr[rb], indptr[rb + 1]):
-        va = dense[indices[j]]
-        if va != 0:
-            p = va * data[j]
-            if p != 0:
-                buf[k] = p
-                k += 1
+        p = dense[indices[j]] * data[j]  # 0 where row a has no entry (finite data)
+        buf[k] = p  # branch-free compaction of the non-zero products
+        k += p != 0
     if k == 0:
         return 0.0
     if k == 1:
         return np.float64(buf[0])
     return np.float64(buf[0] + pairwise(buf, 1, k - 1, ws_s, ws_n, ws_state, ws_val))
 
-@nb.njit(parallel=True, cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True)
 def edge_dots(indptr, indices, data, a, b, ncols, out):
-    # row a is scattered into a dense buffer once per run of equal a (edges sorted by key)
-    E = len(a)
-    nchunk = min(E, 256)
-    for c in nb.prange(nchunk):
-        buf = np.empty(ncols, data.dtype)
-        dense = np.zeros(ncols, data.dtype)
-        ws_s = np.empty(64, np.int64)
-        ws_n = np.empty(64, np.int64)
-        ws_state = np.empty(64, np.int64)
-        ws_val = np.empty(64, data.dtype)
-        cur = -1
-        for e in range(c * E // nchunk, (c + 1) * E // nchunk):
-            if a[e] != cur:
-                if cur >= 0:
-                    for j in range(indptr[cur], indptr[cur + 1]):
-                        dense[indices[j]] = 0
-                cur = a[e]
+    """``out[e] = T_a[e] . T_b[e]`` as scipy computes it (see :func:`prt.criteria._kernels`). Serial
+    and GIL-free: :func:`prt.criteria.edge_dots` runs chunks of edges on a thread pool (numba's
+    static ``prange`` waited on descheduled threads on a busy 2-core machine). Row ``a`` is scattered
+    into a dense buffer once per run of equal ``a`` (edges sorted by key: about 3.4 per run)."""
+    buf = np.empty(ncols, data.dtype)
+    dense = np.zeros(ncols, data.dtype)
+    ws_s = np.empty(64, np.int64)
+    ws_n = np.empty(64, np.int64)
+    ws_state = np.empty(64, np.int64)
+    ws_val = np.empty(64, data.dtype)
+    cur = -1
+    for e in range(len(a)):
+        if a[e] != cur:
+            if cur >= 0:
                 for j in range(indptr[cur], indptr[cur + 1]):
-                    dense[indices[j]] = data[j]
-            out[e] = dot_rows(indptr, indices, data, dense, b[e], buf, ws_s, ws_n, ws_state, ws_val)
+                    dense[indices[j]] = 0
+            cur = a[e]
+            for j in range(indptr[cur], indptr[cur + 1]):
+                dense[indices[j]] = data[j]
+        out[e] = dot_rows(indptr, indices, data, dense, b[e], buf, ws_s, ws_n, ws_state, ws_val)
+
 
 @nb.njit(cache=True, nogil=True)
 def sqnorms(indptr, data, out):

@@ -39,9 +39,38 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 #: rows per chunk of the elementwise sparse products (bounds memory)
 EDGE_CHUNK = 1 << 14
 
+#: edges per block of the numba kernel handed to a worker thread (~10 ms of work at 2,000 non-zeros)
+EDGE_BLOCK = 1 << 11
+
+
+def _threads() -> int:
+    from .raytrace import default_threads
+
+    return default_threads()
+
+
+class CSRView:
+    """The arrays of a CSR matrix, for the kernels, without building a scipy matrix (whose
+    constructor copies views of a much larger buffer, e.g. the refinement's growing row store).
+
+    data (nnz,) float32|float64; indices (nnz,) int32|int64; indptr (n+1,) int; shape (n, M);
+    canonical: indices sorted within rows and no duplicates."""
+
+    def __init__(self, data, indices, indptr, shape, canonical):
+        self.data, self.indices, self.indptr = data, indices, indptr
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.has_canonical_format = bool(canonical)
+
+    def tocsr(self):
+        m = sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
+        m.has_sorted_indices = m.has_canonical_format = self.has_canonical_format
+        return m
+
 
 def _csr(T):
     m = getattr(T, "matrix", T)
+    if isinstance(m, CSRView):
+        return m
     if not sp.issparse(m):
         m = sp.csr_matrix(np.asarray(m, np.float32))
     return m.tocsr()
@@ -129,12 +158,26 @@ def edge_dots(T, a, b) -> np.ndarray:
     if len(a) and _fast_ok(m):
         out = np.empty(len(a))
         # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored
-        _kernels()[1](m.indptr.astype(np.int64, copy=False), m.indices, m.data, a, b, m.shape[1], out)
+        args = (m.indptr.astype(np.int64, copy=False), m.indices, m.data)
+        kern = _kernels()[1]
+        starts = range(0, len(a), EDGE_BLOCK)
+        threads = min(_threads(), len(starts))
+        if threads <= 1:
+            kern(*args, a, b, m.shape[1], out)
+            return out
+        from concurrent.futures import ThreadPoolExecutor
+
+        def run(s):  # the kernel releases the GIL; blocks are taken dynamically by the workers
+            kern(*args, a[s:s + EDGE_BLOCK], b[s:s + EDGE_BLOCK], m.shape[1], out[s:s + EDGE_BLOCK])
+
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(run, starts))
         return out
     return _edge_dots_scipy(m, a, b)
 
 
 def _edge_dots_scipy(m, a, b) -> np.ndarray:
+    m = m.tocsr()
     dot = np.empty(len(a))
     for s in range(0, len(a), EDGE_CHUNK):
         prod = m[a[s:s + EDGE_CHUNK]].multiply(m[b[s:s + EDGE_CHUNK]]).tocsr()
@@ -150,8 +193,10 @@ def paper_edge_terms(T, a, b, lighting=None, sqnorms=None) -> np.ndarray:
     two fancy-indexed row sets, chunked over edges. Measured here against two alternatives (rows of
     ``S @ T`` with S the signed incidence matrix; densifying the chunk's rows): this was the fastest
     of the scipy formulations (0.5 s against 1.4 s and 1.2 s for 20,000 edges of 1,000 non-zeros
-    each). With numba the same numbers come from a merge of the two sorted index lists per edge
-    (:func:`_kernels`, bit-identical; 42,401 edges of ~1,500 non-zeros: about 0.1 s against 3.6 s).
+    each). With numba the same numbers come from a scatter-gather kernel per edge (:func:`_kernels`,
+    bit-identical; measured on the 30,520 edges of a 10,201-vertex refined mesh at R=32, 1,818
+    non-zeros per row, busy 2-core machine: 0.31 s on 2 threads, 0.49 s on 1, scipy 3.4 s).
+    ``T`` may be a :class:`CSRView`.
     Its cancellation where a ~ b is at the float32 level of the stored coefficients (relative 1e-3
     of ||a|| at worst), far below the differences that decide a split."""
     m = _csr(T)
@@ -172,8 +217,9 @@ def luminance_lighting(lighting) -> np.ndarray:
 
 def lighting_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
     """``|(T_a - T_b) . L_Y|`` per edge, ``(E,) float64`` (``radiance`` = precomputed ``T @ L_Y``)."""
-    m = _csr(T)
-    s = np.asarray(m @ luminance_lighting(lighting), np.float64).ravel() if radiance is None else radiance
+    if radiance is None:
+        radiance = np.asarray(_csr(T).tocsr() @ luminance_lighting(lighting), np.float64).ravel()
+    s = radiance
     return np.abs(s[np.asarray(a, np.int64)] - s[np.asarray(b, np.int64)])
 
 

@@ -203,10 +203,10 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     T0 = _transfer(rg.positions, rg.normals, prt_cfg, timed, offset)
     parts = [T0]
     store = _RowStore(T0.matrix, rows_hint=int(cfg.vertices) if cfg.vertices is not None else None)
-    mat = store.csr()
+    mat = store.view()
     transfer_s = T0.seconds
     sq = _crit.row_sqnorms(mat) if L_Y is None else None
-    rad = np.asarray(mat @ L_Y, np.float64).ravel() if L_Y is not None else None
+    rad = np.asarray(T0.matrix @ L_Y, np.float64).ravel() if L_Y is not None else None
     cache_k, cache_v = np.zeros(0, np.int64), np.zeros(0)
     passes, added, stop, n_eval = 0, [], "max_passes", 0
 
@@ -292,7 +292,7 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         parts.append(Tn)
         transfer_s += Tn.seconds
         store.append(Tn.matrix)
-        mat = store.csr()
+        mat = store.view()
         if sq is not None:
             sq = np.concatenate([sq, _crit.row_sqnorms(Tn.matrix)])
         if rad is not None:
@@ -323,8 +323,8 @@ class _RowStore:
     against O(passes x nnz) for re-concatenating the whole matrix each pass). ``rows_hint``: the
     expected final row count (budget mode), so the first buffers are sized for it (1.25 x the first
     block's non-zeros per row; untouched pages of ``np.empty`` cost no memory). ``csr()`` is a view of
-    the rows so far (no copy); ``final()`` the float32 matrix (views when at most 1/4 of the buffer
-    is unused, else trimmed copies)."""
+    the rows so far (no copy); ``final()`` the float32 matrix (views when at least half the buffer is
+    used, else trimmed copies; the unused tail of ``np.empty`` was never touched, so it holds no memory)."""
 
     def __init__(self, first, rows_hint=None):
         first = first.tocsr()
@@ -362,6 +362,11 @@ class _RowStore:
         self.n += B.shape[0]
         self.nnz = nnz
 
+    def view(self):
+        """:class:`prt.criteria.CSRView` of the rows so far (no copy, no scipy checks)."""
+        return _crit.CSRView(self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1],
+                             (self.n, self.shape1), self.canonical)
+
     def csr(self):
         idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
         m = sp.csr_matrix((self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1].astype(idx)),
@@ -371,7 +376,7 @@ class _RowStore:
 
     def final(self):
         idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
-        copy = self.nnz < 0.75 * len(self.data)
+        copy = self.nnz < len(self.data) // 2  # scipy's own rule (_prune_array): it copies such views anyway
         return sp.csr_matrix((self.data[:self.nnz].astype(np.float32, copy=copy),
                               self.indices[:self.nnz].astype(idx, copy=copy), self.indptr[:self.n + 1].astype(idx)),
                              shape=(self.n, self.shape1), copy=False)
