@@ -221,14 +221,22 @@ def bench_refine(quick: bool) -> dict:
     from prt.pipeline import PRTConfig
     from prt.scene import default_scene
 
-    budget = 1681 if quick else 2154
-    res = refine_scene(default_scene(41), RefineConfig(method="adaptive", vertices=budget), PRTConfig(R=32))
+    from prt.criteria import warmup
+
+    # the goal is stated for a 10,000-vertex adaptive mesh: full mode measures 10,201 (the paper's count);
+    # the paper criterion, whose edge norms are the costliest bookkeeping
+    budget = 1681 if quick else 10201
+    load = warmup()  # numba kernels: loaded once per process, like an import (0 without numba)
+    res = refine_scene(default_scene(41), RefineConfig(method="adaptive", criterion="paper", vertices=budget),
+                       PRTConfig(R=32))
     s = res.stats
     book, total = float(s.get("bookkeeping_s", 0.0)), float(s.get("total_s", 0.0)) or 1e-30
-    out = dict(refine_bookkeeping_frac=book / total, refine_total_s=total)
-    _line(f"adaptive refinement to {s.get('vertices')} vertices in {s.get('passes')} passes: {total:.2f} s, "
-          f"bookkeeping {book:.2f} s = {100 * book / total:.1f} % (goal <= 15 %), ray queries "
-          f"{float(s.get('raycast_s', 0.0)):.2f} thread-s, transfer {float(s.get('transfer_s', 0.0)):.2f} s")
+    out = dict(refine_bookkeeping_frac=book / total, refine_total_s=total, refine_numba_load_s=load)
+    _line(f"adaptive refinement (paper criterion, R=32) to {s.get('vertices')} vertices in {s.get('passes')} "
+          f"passes: {total:.2f} s, bookkeeping {book:.2f} s = {100 * book / total:.1f} % (goal <= 15 %), ray "
+          f"queries {float(s.get('raycast_s', 0.0)):.2f} thread-s, transfer {float(s.get('transfer_s', 0.0)):.2f} s, "
+          f"{s.get('edges_evaluated')} edge terms; numba kernels loaded beforehand in {load:.2f} s "
+          f"({100 * (book + load) / (total + load):.1f} % if counted)")
     return out
 
 

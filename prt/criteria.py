@@ -126,7 +126,9 @@ def warmup() -> float:
 
 
 def _build_kernels():
-    from . import _edge_kernels as k  # imports numba
+    import importlib
+
+    k = importlib.import_module(__package__ + "._edge_kernels")  # imports numba
 
     return k.sqnorms, k.edge_dots
 

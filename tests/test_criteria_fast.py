@@ -4,6 +4,9 @@ The kernels are written to reproduce scipy's arithmetic (same products, same sum
 the refinement selects the same triangles with or without numba; the tests check the edge terms to
 ``EDGE_RTOL`` as the contract, and the refined mesh for identity as the consequence that matters.
 """
+import importlib.util
+import sys
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -20,7 +23,8 @@ EDGE_RTOL = 1e-6
 #: of order 1e-3 * ||row|| (see paper_edge_terms); rows here have norms ~ 10-100
 EDGE_ATOL = 1e-6
 
-numba = pytest.importorskip("numba", reason="numba not installed: only the scipy path exists")
+HAVE_NUMBA = importlib.util.find_spec("numba") is not None
+needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed: only the scipy path exists")
 
 
 def _random_csr(rng, n, M, dtype=np.float32, max_fill=0.6):
@@ -47,6 +51,7 @@ def _both(m, a, b):
     return fast, slow, sq_fast, sq_slow
 
 
+@needs_numba
 @pytest.mark.parametrize("M,dtype", [(384, np.float32), (6144, np.float32), (20000, np.float32),
                                      (1536, np.float64)])
 def test_fast_edge_terms_match_scipy(M, dtype):
@@ -80,6 +85,7 @@ def test_non_canonical_falls_back_to_scipy():
     np.testing.assert_allclose(criteria.paper_edge_terms(m, [0], [1]), [np.sqrt(2.0 ** 2 + 3.0 ** 2 + 1.0 ** 2)], rtol=EDGE_RTOL)
 
 
+@needs_numba
 def test_refinement_identical_with_and_without_numba():
     """Same vertices, same faces, same transfer: the fast path changes no decision."""
     scene = default_scene(grid_vertices=11, width=24, height=24)
@@ -109,3 +115,16 @@ def test_row_store_equals_vstack():
             assert got.shape == want.shape and (got != want).nnz == 0
         fin = st.final()
         assert fin.dtype == np.float32 and (fin != sp.vstack(blocks).tocsr()).nnz == 0
+
+
+def test_without_numba_the_scipy_code_runs(monkeypatch):
+    """numba failing to import leaves the scipy code, with the same numbers."""
+    rng = np.random.default_rng(5)
+    m = _random_csr(rng, 50, 384)
+    a, b = rng.integers(0, 50, 200), rng.integers(0, 50, 200)
+    want = criteria.paper_edge_terms(m, a, b)
+    monkeypatch.setitem(sys.modules, "numba", None)
+    monkeypatch.setitem(sys.modules, "prt._edge_kernels", None)
+    monkeypatch.setattr(criteria, "_KERNELS", None)
+    assert criteria._kernels() is None and criteria.warmup() == 0.0
+    np.testing.assert_allclose(criteria.paper_edge_terms(m, a, b), want, rtol=EDGE_RTOL, atol=EDGE_ATOL)
