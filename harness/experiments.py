@@ -68,6 +68,8 @@ class ReproduceConfig:
     """seed of the reference and of the PRT renderer's jitter"""
     cache_dir: str = ".cache"
     """where references and other reusable results are cached"""
+    no_exr: bool = False
+    """write PNGs only (no float32 EXR beside each image), e.g. for a report to publish"""
 
     def resolved(self) -> "ReproduceConfig":
         q = self.quick

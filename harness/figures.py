@@ -30,7 +30,7 @@ def project_points(camera, points) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([sx * camera.width, sy * camera.height], axis=1), front
 
 
-def wireframe_png(path, camera, image01, positions, faces, title=None, color="#00e5ff", linewidth=0.35) -> None:
+def wireframe_png(path, camera, image01, positions, faces, title=None, color="#00e5ff", linewidth=None) -> None:
     """The edges of ``faces (m, 3)`` over ``positions (n, 3)`` drawn on a tone-mapped ``image01 (H, W, 3)``."""
     from matplotlib.collections import LineCollection
 
@@ -41,8 +41,10 @@ def wireframe_png(path, camera, image01, positions, faces, title=None, color="#0
     e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
     xy, front = project_points(camera, positions)
     e = e[front[e[:, 0]] & front[e[:, 1]]]
+    if linewidth is None:  # thinner lines for denser meshes, so a 10,201-vertex grid is not a solid fill
+        linewidth = float(np.clip(25.0 / np.sqrt(max(len(e), 1)), 0.06, 0.5))
     H, W = image01.shape[:2]
-    fig = plt.figure(figsize=(W / 100, H / 100), dpi=200)
+    fig = plt.figure(figsize=(W / 100, H / 100), dpi=100 * max(1, round(512 / max(W, H))))
     ax = fig.add_axes([0, 0, 1, 1])
     ax.imshow(np.clip(image01, 0, 1), extent=(0, W, H, 0), interpolation="nearest")
     ax.add_collection(LineCollection(xy[e], colors=color, linewidths=linewidth, alpha=0.8))

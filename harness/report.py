@@ -102,7 +102,7 @@ def scene_plots(run, out_dir) -> list:
     return plots
 
 
-def scene_images(run, out_dir) -> list:
+def scene_images(run, out_dir, exr: bool = True) -> list:
     """Reference, PRT images, heat maps and wireframes of one scene: ``[dict]`` for the HTML."""
     from harness import metrics
     from prt.envmap import write_exr
@@ -116,7 +116,7 @@ def scene_images(run, out_dir) -> list:
     mask = ref.mask
     exposure = metrics.exposure_from(ref.image, mask)
     write_png(os.path.join(out_dir, name, "reference.png"), tonemap(ref.image, exposure))
-    write_exr(os.path.join(out_dir, name, "reference.exr"), ref.image)
+    write_exr(os.path.join(out_dir, name, "reference.exr"), ref.image)  # always: the ground truth
     items = []
     for key, (rr, v, m, r) in run.images.items():
         if r is not ref:
@@ -124,7 +124,8 @@ def scene_images(run, out_dir) -> list:
         base = os.path.join(name, key)
         img01 = tonemap(rr.image, exposure)
         write_png(os.path.join(out_dir, base + ".png"), img01)
-        write_exr(os.path.join(out_dir, base + ".exr"), rr.image)
+        if exr:
+            write_exr(os.path.join(out_dir, base + ".exr"), rr.image)
         metrics.write_heatmap(os.path.join(out_dir, base + "_error.png"), rr.image, ref.image, m,
                               title=f"{key}: |PRT - Mitsuba| / mean")
         rec = v.receiver
@@ -151,7 +152,7 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     scenes = []
     for run in runs:
         ref, noise = run.reference()
-        scenes.append({"name": run.scene.name, "images": scene_images(run, out_dir), "plots": scene_plots(run, out_dir),
+        scenes.append({"name": run.scene.name, "images": scene_images(run, out_dir, not run.cfg.no_exr), "plots": scene_plots(run, out_dir),
                        "noise": noise, "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
