@@ -6,8 +6,15 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 
 # Mitsuba's llvm_ad_rgb variant needs libLLVM >= 16 (Debian 12 ships 15, which aborts on fmaximum).
-if ls /usr/lib/x86_64-linux-gnu/libLLVM*.so.1[6-9]* /usr/lib/x86_64-linux-gnu/libLLVM*.so.2[0-9]* >/dev/null 2>&1; then
-    echo "setup: libLLVM >= 16 already present"
+have_llvm=""
+for f in /usr/lib/*-linux-gnu/libLLVM-*.so* /usr/lib/*-linux-gnu/libLLVM.so.*; do
+    [ -e "$f" ] || continue
+    v=$(basename "$f" | sed -E 's/^libLLVM[-.]?(so\.)?([0-9]+).*/\2/')
+    case "$v" in ''|*[!0-9]*) continue ;; esac
+    if [ "$v" -ge 16 ]; then have_llvm="$f"; fi
+done
+if [ -n "$have_llvm" ]; then
+    echo "setup: libLLVM >= 16 already present ($have_llvm)"
 elif [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
     echo "setup: installing libllvm19 (Mitsuba llvm variant) with apt-get"
     apt-get update -qq >/dev/null 2>&1 || true

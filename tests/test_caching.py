@@ -130,10 +130,18 @@ def test_failed_write_leaves_no_entry(tmp_path, monkeypatch):
 # through the command line
 
 
+def _default_sigint():
+    # A job started in the background by a non-interactive shell (CI runners, nohup ... &) inherits
+    # SIGINT as ignored, and Python then keeps ignoring it: give the child the default disposition so
+    # that Python installs its KeyboardInterrupt handler, as in a terminal.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _cli(args, cwd, **kw):
     env = {**os.environ, "PYTHONPATH": os.fspath(REPO)}
     return subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint, **kw)
 
 
 def _rows(path):
