@@ -44,7 +44,7 @@ def wireframe_png(path, camera, image01, positions, faces, title=None, color="#0
     if linewidth is None:  # thinner lines for denser meshes, so a 10,201-vertex grid is not a solid fill
         linewidth = float(np.clip(25.0 / np.sqrt(max(len(e), 1)), 0.06, 0.5))
     H, W = image01.shape[:2]
-    fig = plt.figure(figsize=(W / 100, H / 100), dpi=100 * max(1, round(512 / max(W, H))))
+    fig = plt.figure(figsize=(W / 100, H / 100), dpi=100 * max(1, 300 // max(W, H)))
     ax = fig.add_axes([0, 0, 1, 1])
     ax.imshow(np.clip(image01, 0, 1), extent=(0, W, H, 0), interpolation="nearest")
     ax.add_collection(LineCollection(xy[e], colors=color, linewidths=linewidth, alpha=0.8))
