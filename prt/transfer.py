@@ -7,7 +7,9 @@ The precomputed data of the paper is the sparse matrix of wavelet coefficients; 
 from __future__ import annotations
 
 import os
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -288,8 +290,8 @@ def _sparsify_parts(c, rel_threshold):
             np.count_nonzero(keep, axis=1))
 
 
-def _chunk_transfer(p, n, dT, d32, caster, offset, rel_threshold):
-    """Rays, Haar and sparsification of one vertex chunk (runs in a worker thread).
+def _chunk_transfer_numpy(p, n, dT, d32, caster, offset, rel_threshold):
+    """Rays, Haar and sparsification of one vertex chunk with numpy (the path without numba).
 
     p, n : (c, 3) float64; dT : (3, M) float32 texel directions; d32 : (M, 3) float32.
     """
@@ -310,6 +312,94 @@ def _chunk_transfer(p, n, dT, d32, caster, offset, rel_threshold):
     T *= np.float32(1.0 / np.pi)
     R = int(round(np.sqrt(dT.shape[1] / 6)))
     return _sparsify_parts(haar_cube_f32(T.reshape(len(p), 6, R, R)), rel_threshold) + (rays,)
+
+
+#: set False (or ``PRT_NO_NUMBA=1``) to use the numpy chunk path (the tests compare both)
+USE_NUMBA = True
+
+_KERNELS: dict = {}
+
+
+def _kernels():
+    """(ray_setup, finish) numba kernels of :mod:`prt._transfer_kernels`, or None without numba."""
+    if "k" not in _KERNELS:
+        k = None
+        if not os.environ.get("PRT_NO_NUMBA"):
+            try:
+                import importlib
+
+                m = importlib.import_module(__package__ + "._transfer_kernels")  # imports numba
+                k = (m.ray_setup, m.finish)
+                _warm_kernels(k)
+            except Exception:  # noqa: BLE001 - numba missing or broken: the numpy path gives the same numbers
+                k = None
+        _KERNELS["k"] = k
+    return _KERNELS["k"]
+
+
+def _warm_kernels(k) -> None:
+    """Run both kernels once on one vertex at R = 2 with the argument types of real use."""
+    ray_setup, finish = k
+    d32 = np.ascontiguousarray(texel_directions(2).reshape(-1, 3), dtype=np.float32)
+    dT = np.ascontiguousarray(d32.T)
+    n32 = np.array([[0.0, 1.0, 0.0]], np.float32)
+    o = np.empty((24, 3), np.float32)
+    rays = ray_setup(n32, n32, dT, d32, o, np.empty_like(o))
+    data, idx, cnt = np.empty(24, np.float32), np.empty(24, np.int32), np.empty(1, np.int64)
+    nnz = finish(n32, dT, np.full(max(rays, 1), -1, np.int32), True, np.float32(1 / np.pi), np.float32(0.0), 2,
+                 data, idx, cnt, np.empty(4, np.float32), np.empty(24, np.float32))
+    if not (rays > 0 and nnz == cnt[0] > 0):
+        raise RuntimeError("numba transfer kernels self-check failed")
+
+
+def warmup() -> float:
+    """Load the numba transfer kernels now (compiled once per install, loaded once per process).
+
+    Returns the seconds it took (0 when numba is not used). Call it before timing a precompute, as
+    one would import a module first."""
+    t = time.perf_counter()
+    if not USE_NUMBA or _kernels() is None:
+        return 0.0
+    return time.perf_counter() - t
+
+
+class _Scratch:
+    """Per-thread reusable buffers of the numba chunk path (sized for ``chunk`` vertices)."""
+
+    def __init__(self, chunk, M, R):
+        self.o = np.empty((chunk * M, 3), np.float32)
+        self.d = np.empty((chunk * M, 3), np.float32)
+        self.a = np.empty(R * R, np.float32)
+        self.row = np.empty(M, np.float32)
+
+
+def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, scratch, out):
+    """Rays (one embree call), Haar and sparsification of one chunk by the numba kernels.
+
+    Writes the chunk's CSR pieces into ``out = (data (cap,) float32, indices (cap,) int32, counts
+    (c,) int64)`` and returns (nnz, rays)."""
+    from .raytrace import RayCaster
+
+    ray_setup, finish = k
+    n32 = n.astype(np.float32)
+    inv_pi = np.float32(1.0 / np.pi)
+    data, indices, counts = out
+    rays = 0
+    codes = np.zeros(1, np.int32)
+    if caster is not None:
+        org = (p + offset * n).astype(np.float32)
+        rays = ray_setup(n32, org, dT, d32, scratch.o, scratch.d)
+        if rays:
+            o, d = scratch.o[:rays], scratch.d[:rays]
+            if type(caster).occluded is RayCaster.occluded and caster.n_meshes > 0:
+                caster._count(rays)
+                codes = caster.scene.run(o, d, query="OCCLUDED")  # releases the GIL
+            else:  # another caster, or nothing to hit: its boolean answer as embree codes
+                codes = np.where(caster.occluded(o, d, threads=1), 0, -1).astype(np.int32)
+            codes = np.ascontiguousarray(codes, dtype=np.int32)
+    nnz = finish(n32, dT, codes, rays > 0, inv_pi, np.float32(rel_threshold), R, data, indices, counts,
+                 scratch.a, scratch.row)
+    return nnz, rays
 
 
 def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float = 1e-4,
@@ -348,41 +438,79 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
     d32 = np.ascontiguousarray(texel_directions(R).reshape(-1, 3), dtype=np.float32)
     dT = np.ascontiguousarray(d32.T)
     threads = threads or getattr(caster, "threads", None) or default_threads()
-    chunk = max(1, int(chunk))
+    chunk = max(1, min(int(chunk), max(len(p), 1)))
     starts = list(range(0, len(p), chunk))
-    work = lambda s: _chunk_transfer(p[s:s + chunk], n[s:s + chunk], dT, d32, caster, offset,  # noqa: E731
-                                     rel_threshold)
+    kern = _kernels() if USE_NUMBA else None
+    slots = max(2, 2 * threads)  # chunks in flight (bounds memory: chunk i + slots starts after i is stored)
+    if kern is not None:
+        bufs = [(np.empty(chunk * M, np.float32), np.empty(chunk * M, np.int32), np.empty(chunk, np.int64))
+                for _ in range(slots)]
+        local = threading.local()
+
+        def work(i):
+            s = starts[i]
+            sc = getattr(local, "scratch", None)
+            if sc is None:
+                sc = local.scratch = _Scratch(chunk, M, R)
+            data_i, idx_i, cnt_i = bufs[i % slots]
+            nnz, r = _chunk_transfer_numba(kern, p[s:s + chunk], n[s:s + chunk], dT, d32, caster, offset,
+                                           rel_threshold, R, sc, bufs[i % slots])
+            c = min(chunk, len(p) - s)
+            return data_i[:nnz], idx_i[:nnz], cnt_i[:c], r
+    else:
+        def work(i):
+            s = starts[i]
+            return _chunk_transfer_numpy(p[s:s + chunk], n[s:s + chunk], dT, d32, caster, offset, rel_threshold)
+
     bar = None
     if progress and len(p) > chunk:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(p), desc=progress if isinstance(progress, str) else "transfer", unit="vertex",
                    leave=False)
-    parts = []
+    # the CSR arrays grow in place (ndarray.resize: realloc, so the old and new sizes are never both
+    # held) to an estimate from the rows so far, and are trimmed at the end
+    counts = np.zeros(len(p), dtype=np.int64)
+    data = np.empty(0, np.float32)
+    indices = np.empty(0, np.int32)
+    used, rays = 0, 0
+    pool = None
     try:
-        if threads == 1 or len(starts) <= 1:
-            it = map(work, starts)
-            pool = None
-        else:
+        if threads > 1 and len(starts) > 1:
             pool = ThreadPoolExecutor(threads)
-            it = pool.map(work, starts)
-        for s, part in zip(starts, it):
-            parts.append(part)
+        pending = deque()
+        nxt = 0
+        for i in range(len(starts)):
+            while nxt < len(starts) and (nxt < i + slots):
+                pending.append(pool.submit(work, nxt) if pool is not None else nxt)
+                nxt += 1
+            f = pending.popleft()
+            vals, idx, cnt, r = f.result() if pool is not None else work(f)
+            s = starts[i]
+            need = used + len(vals)
+            if need > len(data):
+                done = s + len(cnt)
+                est = need if done >= len(p) else int(need / done * len(p) * 1.05) + 1
+                cap = max(need, min(est, len(p) * M))
+                data.resize(cap, refcheck=False)
+                indices.resize(cap, refcheck=False)
+            data[used:need] = vals
+            indices[used:need] = idx
+            counts[s:s + len(cnt)] = cnt
+            used = need
+            rays += r
+            del vals, idx, cnt
             if bar is not None:
                 bar.update(min(chunk, len(p) - s))
     finally:
         if bar is not None:
             bar.close()
         if pool is not None:
-            pool.shutdown()
-    rays = sum(q[3] for q in parts)
-    counts = np.concatenate([q[2] for q in parts]) if parts else np.zeros(0, np.int64)
-    indptr = np.zeros(len(p) + 1, dtype=np.int64)
+            pool.shutdown(cancel_futures=True)
+    data.resize(used, refcheck=False)
+    indices.resize(used, refcheck=False)
+    idx_dtype = np.int32 if used < np.iinfo(np.int32).max else np.int64
+    indptr = np.zeros(len(p) + 1, dtype=idx_dtype)
     np.cumsum(counts, out=indptr[1:])
-    idx_dtype = np.int32 if indptr[-1] < np.iinfo(np.int32).max else np.int64
-    data = np.concatenate([q[0] for q in parts]) if parts else np.zeros(0, np.float32)
-    indices = np.concatenate([q[1] for q in parts]) if parts else np.zeros(0, np.int32)
-    del parts
-    mat = sp.csr_matrix((data, indices.astype(idx_dtype, copy=False), indptr.astype(idx_dtype)),
-                        shape=(len(p), M))
+    mat = sp.csr_matrix((data, indices.astype(idx_dtype, copy=False), indptr), shape=(len(p), M))
     return Transfer(mat, R, rel_threshold, rays, time.perf_counter() - t0)

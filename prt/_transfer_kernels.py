@@ -1,0 +1,123 @@
+"""numba kernels of the transfer precompute (:func:`prt.transfer.compute_transfer`), imported lazily
+(only when numba is installed). Compiled on first use and cached on disk (``cache=True``); every
+kernel releases the GIL (``nogil``), so one worker's kernels overlap another worker's embree call.
+
+They do, vertex by vertex in L1-sized buffers, exactly the float32 operations of the numpy chunk
+path (``prt.transfer._chunk_transfer_numpy``) in the same order (no fastmath, so no FMA
+contraction), hence the same rays, the same sparsity pattern and bit-identical values:
+
+- :func:`ray_setup`: ``cos = nx dx + ny dy + nz dz`` (float32) and, for each texel with
+  ``cos > 0``, the ray's float32 origin and direction written into preallocated buffers;
+- :func:`finish`: the cosines again, the occlusion codes of embree scattered in (``code != -1``:
+  blocked), ``* float32(1/pi)``, the Haar pyramid of :func:`prt.transfer.haar_cube_f32` in place,
+  the row threshold ``|c| >= max(max|c| * float32(rel), tiny)`` and the CSR row written out.
+
+Arrays: ``n32 (c, 3) float32`` normals, ``org (c, 3) float32`` ray origins (already offset),
+``dT (3, M) float32`` texel directions by component, ``d32 (M, 3) float32``, ``M = 6 R^2``.
+"""
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, nogil=True)
+def ray_setup(n32, org, dT, d32, o_out, d_out):
+    """Write the rays of vertices ``0..c-1`` (texel order) into ``o_out, d_out (cap, 3) float32``.
+
+    Returns the number of rays written; ``cap`` must be >= that (``c * M`` always suffices)."""
+    c = n32.shape[0]
+    M = dT.shape[1]
+    k = 0
+    for v in range(c):
+        nx, ny, nz = n32[v, 0], n32[v, 1], n32[v, 2]
+        ox, oy, oz = org[v, 0], org[v, 1], org[v, 2]
+        for t in range(M):
+            cs = nx * dT[0, t]
+            cs += ny * dT[1, t]
+            cs += nz * dT[2, t]
+            if cs > 0:
+                o_out[k, 0] = ox
+                o_out[k, 1] = oy
+                o_out[k, 2] = oz
+                d_out[k, 0] = d32[t, 0]
+                d_out[k, 1] = d32[t, 1]
+                d_out[k, 2] = d32[t, 2]
+                k += 1
+    return k
+
+
+@nb.njit(cache=True, nogil=True)
+def _haar_face(a, out, base, R):
+    # haar_cube_f32 on one face: a (R*R,) float32 scratch (destroyed), out[base:base+R*R]
+    half = np.float32(0.5)
+    n = R
+    while n > 1:
+        h = n // 2
+        for i in range(h):
+            r0 = 2 * i * R
+            r1 = r0 + R
+            for j in range(h):
+                a00 = a[r0 + 2 * j]
+                a01 = a[r0 + 2 * j + 1]
+                a10 = a[r1 + 2 * j]
+                a11 = a[r1 + 2 * j + 1]
+                s0 = a00 + a01
+                d0 = a00 - a01
+                s1 = a10 + a11
+                d1 = a10 - a11
+                out[base + (h + i) * R + j] = (s0 - s1) * half
+                out[base + i * R + h + j] = (d0 + d1) * half
+                out[base + (h + i) * R + h + j] = (d0 - d1) * half
+                a[i * R + j] = (s0 + s1) * half  # in place: (i, j) is never read again at this level
+        n = h
+    out[base] = a[0]
+
+
+@nb.njit(cache=True, nogil=True)
+def finish(n32, dT, codes, traced, inv_pi, rel, R, data, indices, counts, a, row):
+    """Transfer rows of vertices ``0..c-1`` into CSR pieces; returns the non-zeros written.
+
+    codes : (rays,) int32 embree OCCLUDED results in :func:`ray_setup` order (-1: unblocked), read
+    only when ``traced``; data (cap,) float32, indices (cap,) int32 (cap >= c * M), counts (c,)
+    int64 out; a (R*R,) and row (M,) float32 scratch.
+    """
+    c = n32.shape[0]
+    M = dT.shape[1]
+    F = R * R
+    tiny = np.float32(np.finfo(np.float32).tiny)
+    k = 0
+    nz = 0
+    for v in range(c):
+        nx, ny, nz3 = n32[v, 0], n32[v, 1], n32[v, 2]
+        for f in range(6):
+            b = f * F
+            for q in range(F):
+                t = b + q
+                cs = nx * dT[0, t]
+                cs += ny * dT[1, t]
+                cs += nz3 * dT[2, t]
+                val = np.float32(0.0)
+                if cs > 0:
+                    val = cs
+                    if traced:
+                        if codes[k] != -1:
+                            val = np.float32(0.0)
+                        k += 1
+                a[q] = val * inv_pi
+            _haar_face(a, row, b, R)
+        amax = np.float32(0.0)
+        for t in range(M):
+            x = abs(row[t])
+            if x > amax:
+                amax = x
+        thr = amax * rel
+        if thr < tiny:
+            thr = tiny
+        start = nz
+        for t in range(M):
+            x = row[t]
+            if abs(x) >= thr:
+                data[nz] = x
+                indices[nz] = t
+                nz += 1
+        counts[v] = nz - start
+    return nz
