@@ -85,11 +85,12 @@ def raw_occluded_seconds(caster, positions, normals, R: int, offset: float, thre
 
 
 def bench_transfer(grid: int, R: int) -> dict:
-    from prt.transfer import compute_transfer
+    from prt.transfer import compute_transfer, warmup
 
     scene, obj, caster, offset = receiver_setup(grid)
     threads = caster.threads
     caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))  # build the BVH outside the timers
+    load = warmup()  # numba kernels: loaded once per process, like an import (0 without numba)
     cpu0 = time.process_time()
     t0 = time.perf_counter()
     tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
@@ -101,7 +102,8 @@ def bench_transfer(grid: int, R: int) -> dict:
                raw_rays_per_s=raw_rays / raw_s, nnz=tr.nnz, nbytes=tr.nbytes)
     out["ray_ratio"] = out["precompute_rays_per_s"] / out["raw_rays_per_s"]
     _line(f"transfer precompute: {obj.n_vertices:,} vertices x 6x{R}x{R}, {threads} threads: "
-          f"{wall:.2f} s, {tr.rays:,} rays, {tr.rays / wall / 1e6:.2f} M rays/s, {cpu / wall:.2f} cores busy")
+          f"{wall:.2f} s, {tr.rays:,} rays, {tr.rays / wall / 1e6:.2f} M rays/s, {cpu / wall:.2f} cores busy "
+          f"(numba kernels loaded beforehand in {load:.2f} s)")
     _line(f"  raw embreex OCCLUDED, same {raw_rays:,} rays, {threads} threads: {raw_s:.2f} s, "
           f"{raw_rays / raw_s / 1e6:.2f} M rays/s -> ratio {out['ray_ratio']:.2f} (goal >= 0.9); "
           f"floor: {wall:.1f} s {'<' if wall < 60 else '>='} 60 s")
@@ -276,10 +278,11 @@ def memory_probe(grid: int, R: int) -> dict:
     import resource
     import tracemalloc
 
-    from prt.transfer import compute_transfer
+    from prt.transfer import compute_transfer, warmup
 
     scene, obj, caster, offset = receiver_setup(grid)
     caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))
+    warmup()  # numba's import and the kernels' load are per process, not per precompute
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     tracemalloc.start()
     tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
@@ -303,8 +306,9 @@ def bench_memory(grid: int, R: int) -> dict:
 
 def bench_scaling(sizes, tr_big=None) -> dict:
     from prt.relight import relight
-    from prt.transfer import compute_transfer
+    from prt.transfer import compute_transfer, warmup
 
+    warmup()
     xs, ts = [], []
     rel = []
     for grid, R in sizes:

@@ -20,29 +20,45 @@ import numpy as np
 
 
 @nb.njit(cache=True, nogil=True)
-def ray_setup(n32, org, dT, d32, o_out, d_out):
-    """Write the rays of vertices ``0..c-1`` (texel order) into ``o_out, d_out (cap, 3) float32``.
-
-    Returns the number of rays written; ``cap`` must be >= that (``c * M`` always suffices)."""
+def ray_setup(n32, org, dT, d32, T, o_out, d_out, tex, nray):
+    """Cosines ``T (c, M) float32 = max(cos, 0)`` and the rays of vertices ``0..c-1`` (texel order,
+    ``cos > 0``) into ``o_out, d_out (cap, 3) float32`` with their texels ``tex (cap,) int32`` and
+    per-vertex counts ``nray (c,) int64``. Returns the rays written (``cap >= c * M`` suffices)."""
     c = n32.shape[0]
     M = dT.shape[1]
+    zero = np.float32(0.0)
     k = 0
     for v in range(c):
         nx, ny, nz = n32[v, 0], n32[v, 1], n32[v, 2]
         ox, oy, oz = org[v, 0], org[v, 1], org[v, 2]
+        k0 = k
         for t in range(M):
             cs = nx * dT[0, t]
             cs += ny * dT[1, t]
             cs += nz * dT[2, t]
-            if cs > 0:
+            if cs > zero:
+                T[v, t] = cs
                 o_out[k, 0] = ox
                 o_out[k, 1] = oy
                 o_out[k, 2] = oz
                 d_out[k, 0] = d32[t, 0]
                 d_out[k, 1] = d32[t, 1]
                 d_out[k, 2] = d32[t, 2]
+                tex[k] = t
                 k += 1
+            else:
+                T[v, t] = zero
+        nray[v] = k - k0
     return k
+
+
+@nb.njit(cache=True, nogil=True, fastmath=True)
+def _absmax(x):
+    # max |x|: exact in any order (no NaN in transfer), so fastmath only lets it vectorise
+    m = np.float32(0.0)
+    for i in range(x.shape[0]):
+        m = max(m, abs(x[i]))
+    return m
 
 
 @nb.njit(cache=True, nogil=True)
@@ -73,43 +89,32 @@ def _haar_face(a, out, base, R):
 
 
 @nb.njit(cache=True, nogil=True)
-def finish(n32, dT, codes, traced, inv_pi, rel, R, data, indices, counts, a, row):
+def finish(T, codes, tex, nray, traced, inv_pi, rel, R, data, indices, counts, a, row):
     """Transfer rows of vertices ``0..c-1`` into CSR pieces; returns the non-zeros written.
 
-    codes : (rays,) int32 embree OCCLUDED results in :func:`ray_setup` order (-1: unblocked), read
-    only when ``traced``; data (cap,) float32, indices (cap,) int32 (cap >= c * M), counts (c,)
-    int64 out; a (R*R,) and row (M,) float32 scratch.
+    T (c, M) float32 from :func:`ray_setup` (destroyed); codes (rays,) int32 embree OCCLUDED
+    results in ray order (-1: unblocked), with tex and nray from :func:`ray_setup`, read only when
+    ``traced``; data (cap,) float32, indices (cap,) int32 (cap >= c * M), counts (c,) int64 out;
+    a (R*R,) and row (M,) float32 scratch.
     """
-    c = n32.shape[0]
-    M = dT.shape[1]
+    c, M = T.shape
     F = R * R
     tiny = np.float32(np.finfo(np.float32).tiny)
+    zero = np.float32(0.0)
     k = 0
     nz = 0
     for v in range(c):
-        nx, ny, nz3 = n32[v, 0], n32[v, 1], n32[v, 2]
+        if traced:
+            for j in range(k, k + nray[v]):
+                if codes[j] != -1:
+                    T[v, tex[j]] = zero
+            k += nray[v]
         for f in range(6):
             b = f * F
             for q in range(F):
-                t = b + q
-                cs = nx * dT[0, t]
-                cs += ny * dT[1, t]
-                cs += nz3 * dT[2, t]
-                val = np.float32(0.0)
-                if cs > 0:
-                    val = cs
-                    if traced:
-                        if codes[k] != -1:
-                            val = np.float32(0.0)
-                        k += 1
-                a[q] = val * inv_pi
+                a[q] = T[v, b + q] * inv_pi
             _haar_face(a, row, b, R)
-        amax = np.float32(0.0)
-        for t in range(M):
-            x = abs(row[t])
-            if x > amax:
-                amax = x
-        thr = amax * rel
+        thr = _absmax(row) * rel
         if thr < tiny:
             thr = tiny
         start = nz

@@ -152,3 +152,26 @@ def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small):
     L = np.random.default_rng(3).normal(size=(tr.matrix.shape[1], 3))
     assert _rel(relight(back, L, layout=True), relight_simple(tr, L)) < REL
     assert _rel(relight(sub, L, layout=True), relight_simple(tr, L)[::2]) < REL
+
+
+@pytest.mark.parametrize("threads,chunk", [(1, 5), (2, 16)])
+def test_numba_transfer_equals_numpy_path(small, monkeypatch, threads, chunk):
+    """The numba precompute kernels cast the same rays and give the numpy chunk path's sparsity
+    pattern and values bit for bit (same float32 operations in the same order)."""
+    import prt.transfer as T
+
+    if T._kernels() is None:
+        pytest.skip("numba not importable (or PRT_NO_NUMBA set): only the numpy path is exercised")
+    scene, g, caster, off, dense, rays = small
+    fast = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+    monkeypatch.setattr(T, "USE_NUMBA", False)
+    slow = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+    assert fast.rays == slow.rays == rays
+    for a in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(fast.matrix, a), getattr(slow.matrix, a)), a
+    ref = sparsify(haar_forward(dense)).toarray()
+    assert _rel(fast.matrix.toarray(), ref) < REL
+    monkeypatch.setattr(T, "USE_NUMBA", True)
+    free = compute_transfer(g.positions, g.normals, 8, None, off, chunk=chunk, threads=threads)  # V = 1
+    assert free.rays == 0
+    assert _rel(free.matrix.toarray(), sparsify(haar_forward(dense_transfer(g.positions, g.normals, 8)[0])).toarray()) < REL
