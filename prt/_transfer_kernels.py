@@ -20,12 +20,13 @@ import numpy as np
 
 
 @nb.njit(cache=True, nogil=True)
-def ray_setup(n32, org, dT, d32, T, o_out, d_out, tex, nray):
+def ray_setup(n32, org, dT, d32, T, o_out, d_out, tex, nray, nface):
     """Cosines ``T (c, M) float32 = max(cos, 0)`` and the rays of vertices ``0..c-1`` (texel order,
     ``cos > 0``) into ``o_out, d_out (cap, 3) float32`` with their texels ``tex (cap,) int32`` and
-    per-vertex counts ``nray (c,) int64``. Returns the rays written (``cap >= c * M`` suffices)."""
+    per-vertex counts ``nray (c,) int64`` and per cube face ``nface (c, 6) int64``. Returns the rays written (``cap >= c * M`` suffices)."""
     c = n32.shape[0]
     M = dT.shape[1]
+    F = M // 6
     zero = np.float32(0.0)
     k = 0
     for v in range(c):
@@ -48,6 +49,11 @@ def ray_setup(n32, org, dT, d32, T, o_out, d_out, tex, nray):
                 k += 1
             else:
                 T[v, t] = zero
+        prev = k0
+        for f in range(6):  # tex is ascending: rays per face by bisection
+            e = k0 + np.searchsorted(tex[k0:k], (f + 1) * F)
+            nface[v, f] = e - prev
+            prev = e
         nray[v] = k - k0
     return k
 
@@ -89,11 +95,11 @@ def _haar_face(a, out, base, R):
 
 
 @nb.njit(cache=True, nogil=True)
-def finish(T, codes, tex, nray, traced, inv_pi, rel, R, data, indices, counts, a, row):
+def finish(T, codes, tex, nray, nface, traced, inv_pi, rel, R, data, indices, counts, a, row):
     """Transfer rows of vertices ``0..c-1`` into CSR pieces; returns the non-zeros written.
 
     T (c, M) float32 from :func:`ray_setup` (destroyed); codes (rays,) int32 embree OCCLUDED
-    results in ray order (-1: unblocked), with tex and nray from :func:`ray_setup`, read only when
+    results in ray order (-1: unblocked), with tex, nray and nface from :func:`ray_setup`, read only when
     ``traced``; data (cap,) float32, indices (cap,) int32 (cap >= c * M), counts (c,) int64 out;
     a (R*R,) and row (M,) float32 scratch.
     """
@@ -109,20 +115,27 @@ def finish(T, codes, tex, nray, traced, inv_pi, rel, R, data, indices, counts, a
                 if codes[j] != -1:
                     T[v, tex[j]] = zero
             k += nray[v]
+        amax = zero
         for f in range(6):
+            if nface[v, f] == 0:  # face below the horizon: all its coefficients are 0, none kept
+                continue
             b = f * F
             for q in range(F):
                 a[q] = T[v, b + q] * inv_pi
             _haar_face(a, row, b, R)
-        thr = _absmax(row) * rel
+            amax = max(amax, _absmax(row[b:b + F]))
+        thr = amax * rel
         if thr < tiny:
             thr = tiny
         start = nz
-        for t in range(M):
-            x = row[t]
-            if abs(x) >= thr:
-                data[nz] = x
-                indices[nz] = t
-                nz += 1
+        for f in range(6):
+            if nface[v, f] == 0:
+                continue
+            for t in range(f * F, (f + 1) * F):
+                x = row[t]
+                if abs(x) >= thr:
+                    data[nz] = x
+                    indices[nz] = t
+                    nz += 1
         counts[v] = nz - start
     return nz

@@ -348,9 +348,10 @@ def _warm_kernels(k) -> None:
     n32 = np.array([[0.0, 1.0, 0.0]], np.float32)
     o = np.empty((24, 3), np.float32)
     T, tex, nray = np.empty((1, 24), np.float32), np.empty(24, np.int32), np.empty(1, np.int64)
-    rays = ray_setup(n32, n32, dT, d32, T, o, np.empty_like(o), tex, nray)
+    nface = np.empty((1, 6), np.int64)
+    rays = ray_setup(n32, n32, dT, d32, T, o, np.empty_like(o), tex, nray, nface)
     data, idx, cnt = np.empty(24, np.float32), np.empty(24, np.int32), np.empty(1, np.int64)
-    nnz = finish(T, np.full(max(rays, 1), -1, np.int32), tex, nray, True, np.float32(1 / np.pi), np.float32(0.0),
+    nnz = finish(T, np.full(max(rays, 1), -1, np.int32), tex, nray, nface, True, np.float32(1 / np.pi), np.float32(0.0),
                  2, data, idx, cnt, np.empty(4, np.float32), np.empty(24, np.float32))
     if not (rays > 0 and nnz == cnt[0] > 0):
         raise RuntimeError("numba transfer kernels self-check failed")
@@ -376,6 +377,7 @@ class _Scratch:
         self.T = np.empty((chunk, M), np.float32)
         self.tex = np.empty(chunk * M, np.int32)
         self.nray = np.empty(chunk, np.int64)
+        self.nface = np.empty((chunk, 6), np.int64)
         self.a = np.empty(R * R, np.float32)
         self.row = np.empty(M, np.float32)
 
@@ -396,7 +398,7 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
     c = len(p)
     T = scratch.T[:c]
     org = (p + offset * n).astype(np.float32)
-    rays = ray_setup(n32, org, dT, d32, T, scratch.o, scratch.d, scratch.tex, scratch.nray)
+    rays = ray_setup(n32, org, dT, d32, T, scratch.o, scratch.d, scratch.tex, scratch.nray, scratch.nface)
     if caster is None:
         rays = 0
     else:
@@ -408,7 +410,7 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
             else:  # another caster, or nothing to hit: its boolean answer as embree codes
                 codes = np.where(caster.occluded(o, d, threads=1), 0, -1).astype(np.int32)
             codes = np.ascontiguousarray(codes, dtype=np.int32)
-    nnz = finish(T, codes, scratch.tex, scratch.nray, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
+    nnz = finish(T, codes, scratch.tex, scratch.nray, scratch.nface, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
                  indices, counts, scratch.a, scratch.row)
     return nnz, rays
 
