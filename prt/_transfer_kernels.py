@@ -20,9 +20,8 @@ import numpy as np
 
 
 @nb.njit(cache=True, nogil=True)
-def ray_setup(n32, org, dT, d32, T, o_out, d_out, tex, nray, nface):
-    """Cosines ``T (c, M) float32 = max(cos, 0)`` and the rays of vertices ``0..c-1`` (texel order,
-    ``cos > 0``) into ``o_out, d_out (cap, 3) float32`` with their texels ``tex (cap,) int32`` and
+def ray_setup(n32, org, dT, d32, o_out, d_out, tex, nray, nface):
+    """The rays of vertices ``0..c-1`` (texel order, ``cos > 0`` in float32) into ``o_out, d_out (cap, 3) float32`` with their texels ``tex (cap,) int32`` and
     per-vertex counts ``nray (c,) int64`` and per cube face ``nface (c, 6) int64``. Returns the rays written (``cap >= c * M`` suffices)."""
     c = n32.shape[0]
     M = dT.shape[1]
@@ -38,7 +37,6 @@ def ray_setup(n32, org, dT, d32, T, o_out, d_out, tex, nray, nface):
             cs += ny * dT[1, t]
             cs += nz * dT[2, t]
             if cs > zero:
-                T[v, t] = cs
                 o_out[k, 0] = ox
                 o_out[k, 1] = oy
                 o_out[k, 2] = oz
@@ -47,8 +45,6 @@ def ray_setup(n32, org, dT, d32, T, o_out, d_out, tex, nray, nface):
                 d_out[k, 2] = d32[t, 2]
                 tex[k] = t
                 k += 1
-            else:
-                T[v, t] = zero
         prev = k0
         for f in range(6):  # tex is ascending: rays per face by bisection
             e = k0 + np.searchsorted(tex[k0:k], (f + 1) * F)
@@ -95,33 +91,39 @@ def _haar_face(a, out, base, R):
 
 
 @nb.njit(cache=True, nogil=True)
-def finish(T, codes, tex, nray, nface, traced, inv_pi, rel, R, data, indices, counts, a, row):
+def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, counts, a, row):
     """Transfer rows of vertices ``0..c-1`` into CSR pieces; returns the non-zeros written.
 
-    T (c, M) float32 from :func:`ray_setup` (destroyed); codes (rays,) int32 embree OCCLUDED
-    results in ray order (-1: unblocked), with tex, nray and nface from :func:`ray_setup`, read only when
-    ``traced``; data (cap,) float32, indices (cap,) int32 (cap >= c * M), counts (c,) int64 out;
-    a (R*R,) and row (M,) float32 scratch.
+    The cosines are recomputed (as in :func:`ray_setup`); codes (rays,) int32 embree OCCLUDED
+    results in ray order (-1: unblocked), with tex and nface from :func:`ray_setup` (nface is used
+    even when not ``traced``, to skip faces below the horizon); data (cap,) float32, indices (cap,)
+    int32 (cap >= c * M), counts (c,) int64 out; a (R*R,) and row (M,) float32 scratch.
     """
-    c, M = T.shape
+    c = n32.shape[0]
+    M = dT.shape[1]
     F = R * R
     tiny = np.float32(np.finfo(np.float32).tiny)
     zero = np.float32(0.0)
     k = 0
     nz = 0
     for v in range(c):
-        if traced:
-            for j in range(k, k + nray[v]):
-                if codes[j] != -1:
-                    T[v, tex[j]] = zero
-            k += nray[v]
+        nx, ny, nzn = n32[v, 0], n32[v, 1], n32[v, 2]
         amax = zero
         for f in range(6):
             if nface[v, f] == 0:  # face below the horizon: all its coefficients are 0, none kept
                 continue
             b = f * F
-            for q in range(F):
-                a[q] = T[v, b + q] * inv_pi
+            for q in range(F):  # branchless: vectorised
+                t = b + q
+                cs = nx * dT[0, t]
+                cs += ny * dT[1, t]
+                cs += nzn * dT[2, t]
+                a[q] = (cs if cs > zero else zero) * inv_pi
+            if traced:  # occluded texels -> 0 (0 * inv_pi = 0: same as zeroing before the scaling)
+                for j in range(k, k + nface[v, f]):
+                    if codes[j] != -1:
+                        a[tex[j] - b] = zero
+            k += nface[v, f]
             _haar_face(a, row, b, R)
             amax = max(amax, _absmax(row[b:b + F]))
         thr = amax * rel

@@ -31,10 +31,10 @@ DEFAULT_REL_THRESHOLD = 3e-5
 #: Ray origins are offset along the normal by this fraction of the scene's bounding-box diagonal.
 RAY_OFFSET_FRACTION = 1e-4
 
-#: vertices per precompute chunk. Bounds memory: each worker holds chunk * 6R^2 * 32 bytes of
-#: scratch (cosines, float32 ray origins/directions, texel ids) and each of the 2 x threads chunks in
+#: vertices per precompute chunk. Bounds memory: each worker holds chunk * 6R^2 * 28 bytes of
+#: scratch (float32 ray origins/directions, texel ids) and each of the 2 x threads chunks in
 #: flight chunk * 6R^2 * 8 bytes of CSR pieces (2.4 MB per chunk at R = 32); on 2 cores 32 .. 128
-#: measured alike (``prt-harness bench``), 64 keeps the scratch at 12.6 MB per worker
+#: measured alike (``prt-harness bench``), 64 keeps the scratch at 11 MB per worker
 VERTEX_CHUNK = 64
 
 
@@ -347,11 +347,10 @@ def _warm_kernels(k) -> None:
     dT = np.ascontiguousarray(d32.T)
     n32 = np.array([[0.0, 1.0, 0.0]], np.float32)
     o = np.empty((24, 3), np.float32)
-    T, tex, nray = np.empty((1, 24), np.float32), np.empty(24, np.int32), np.empty(1, np.int64)
-    nface = np.empty((1, 6), np.int64)
-    rays = ray_setup(n32, n32, dT, d32, T, o, np.empty_like(o), tex, nray, nface)
+    tex, nray, nface = np.empty(24, np.int32), np.empty(1, np.int64), np.empty((1, 6), np.int64)
+    rays = ray_setup(n32, n32, dT, d32, o, np.empty_like(o), tex, nray, nface)
     data, idx, cnt = np.empty(24, np.float32), np.empty(24, np.int32), np.empty(1, np.int64)
-    nnz = finish(T, np.full(max(rays, 1), -1, np.int32), tex, nray, nface, True, np.float32(1 / np.pi), np.float32(0.0),
+    nnz = finish(n32, dT, np.full(max(rays, 1), -1, np.int32), tex, nface, True, np.float32(1 / np.pi), np.float32(0.0),
                  2, data, idx, cnt, np.empty(4, np.float32), np.empty(24, np.float32))
     if not (rays > 0 and nnz == cnt[0] > 0):
         raise RuntimeError("numba transfer kernels self-check failed")
@@ -374,7 +373,6 @@ class _Scratch:
     def __init__(self, chunk, M, R):
         self.o = np.empty((chunk * M, 3), np.float32)
         self.d = np.empty((chunk * M, 3), np.float32)
-        self.T = np.empty((chunk, M), np.float32)
         self.tex = np.empty(chunk * M, np.int32)
         self.nray = np.empty(chunk, np.int64)
         self.nface = np.empty((chunk, 6), np.int64)
@@ -395,10 +393,8 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
     data, indices, counts = out
     rays = 0
     codes = np.zeros(1, np.int32)
-    c = len(p)
-    T = scratch.T[:c]
     org = (p + offset * n).astype(np.float32)
-    rays = ray_setup(n32, org, dT, d32, T, scratch.o, scratch.d, scratch.tex, scratch.nray, scratch.nface)
+    rays = ray_setup(n32, org, dT, d32, scratch.o, scratch.d, scratch.tex, scratch.nray, scratch.nface)
     if caster is None:
         rays = 0
     else:
@@ -410,7 +406,7 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
             else:  # another caster, or nothing to hit: its boolean answer as embree codes
                 codes = np.where(caster.occluded(o, d, threads=1), 0, -1).astype(np.int32)
             codes = np.ascontiguousarray(codes, dtype=np.int32)
-    nnz = finish(T, codes, scratch.tex, scratch.nray, scratch.nface, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
+    nnz = finish(n32, dT, codes, scratch.tex, scratch.nface, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
                  indices, counts, scratch.a, scratch.row)
     return nnz, rays
 
