@@ -59,7 +59,7 @@ class ReproduceConfig:
     alpha: float = 1.0
     """Eq. 4's normal-angle constant alpha"""
     sweep_sides: str | None = None
-    """comma-separated uniform grid sides for the sweeps (default 21,31,41,71,101; quick 21,41,71,101)"""
+    """comma-separated uniform grid sides for the sweeps (default 21,31,41,71,101; quick 21,41,101)"""
     spp_sweep: str | None = None
     """comma-separated spp for Mitsuba's error-vs-time curve (default 1,4,16,64,256; quick 1,4,16,64)"""
     experiments: str = "fig2,fig3,sweep,mitsuba_time,robustness"
@@ -76,7 +76,7 @@ class ReproduceConfig:
         return dataclasses.replace(
             self, width=self.width or (96 if q else 256), R=self.R or (16 if q else 32),
             spp=self.spp or (128 if q else 512),
-            sweep_sides=self.sweep_sides or ("21,41,71,101" if q else "21,31,41,71,101"),
+            sweep_sides=self.sweep_sides or ("21,41,101" if q else "21,31,41,71,101"),
             spp_sweep=self.spp_sweep or ("1,4,16,64" if q else "1,4,16,64,256"))
 
     def list(self, name) -> list:
