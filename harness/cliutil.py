@@ -38,7 +38,7 @@ def add_dataclass_args(parser, cls, prefix="", skip=()):
         default = f.default if f.default is not dataclasses.MISSING else None
         name = "--" + prefix + f.name.replace("_", "-")
         typ = f.type if not isinstance(f.type, str) else f.type
-        help_ = f"{docs.get(f.name, '')} (default: {default})"
+        help_ = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")  # argparse %-formats help
         if typ in (bool, "bool"):
             parser.add_argument(name, dest=prefix + f.name, action="store_true", default=None, help=help_)
         elif "int | str" in str(typ):

@@ -98,3 +98,11 @@ def test_render_bad_input_one_line(tmp_path, args, needle):
     lines = [l for l in p.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in p.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("cmd", ["render", "reference", "compare", "reproduce-paper", "bench"])
+def test_every_subcommand_has_help(cmd):
+    p = subprocess.run([sys.executable, "-m", "harness.cli", cmd, "--help"], capture_output=True, text=True,
+                       cwd=REPO, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "usage: prt-harness " + cmd in p.stdout and "--" in p.stdout
