@@ -120,6 +120,13 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
     w_sub = A[1:, 1:] - A[:-1, 1:] - A[1:, :-1] + A[:-1, :-1]  # (n, n) exact sub-texel solid angles
     c = (np.arange(n) + 0.5) / n * 2 - 1
     out = np.zeros((6, R, R, 3), dtype=np.float64)
+    kernel = _numba_project()
+    if kernel is not None:
+        from .envmap import rotation_y
+
+        rot = rotation_y(rotate_y) if rotate_y else np.eye(3)
+        kernel(np.ascontiguousarray(env), FACE_FRAMES, c, w_sub, rot, sub, out)
+        return (out / solid_angles(R)[..., None]).astype(np.float32)
     rows_per = max(1, max_samples // n)
     for f in range(6):
         N, U, V = FACE_FRAMES[f]
@@ -131,6 +138,27 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
             # sum sub-texels into texels: rows r0..r1 are whole texel rows when rows_per % sub == 0
             out[f] += _block_sum(rad, r0, sub, R)
     return (out / solid_angles(R)[..., None]).astype(np.float32)
+
+
+#: set False (or PRT_NO_NUMBA=1) to use the numpy quadrature; both give the same cube to float32 rounding
+USE_NUMBA = True
+_KERNEL: dict = {}
+
+
+def _numba_project():
+    """The compiled projection kernel (prt/_cube_kernels.py), or None without numba."""
+    import os
+
+    if not USE_NUMBA or os.environ.get("PRT_NO_NUMBA"):
+        return None
+    if "k" not in _KERNEL:
+        try:
+            from ._cube_kernels import project
+
+            _KERNEL["k"] = project
+        except Exception:  # noqa: BLE001 - numba missing or broken: the numpy path is exact too
+            _KERNEL["k"] = None
+    return _KERNEL["k"]
 
 
 def _block_sum(rad, r0, sub, R):

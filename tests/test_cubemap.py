@@ -152,3 +152,16 @@ def test_exr_roundtrip_float32(tmp_path):
     em.write_exr(tmp_path / "a.exr", img)
     back = em.read_envmap(tmp_path / "a.exr")
     assert back.dtype == np.float32 and np.array_equal(back, img)
+
+
+def test_numba_projection_equals_numpy_path(monkeypatch):
+    """The compiled projection (prt/_cube_kernels.py) is the same quadrature as the numpy one."""
+    if cm._numba_project() is None:
+        pytest.skip("numba is not available: only the numpy path exists")
+    env = em.procedural_sky(128, sun_elevation=17.0, sun_azimuth=200.0)
+    for rot in (0.0, 33.0):
+        fast = cm.from_latlong(env, 8, rot)
+        monkeypatch.setattr(cm, "USE_NUMBA", False)
+        slow = cm.from_latlong(env, 8, rot)
+        monkeypatch.setattr(cm, "USE_NUMBA", True)
+        assert np.allclose(fast, slow, rtol=1e-6, atol=1e-7 * slow.max())
