@@ -162,3 +162,21 @@ def test_decomposition_terms(mitsuba_variant, reference_cache, tmp_path):
     assert d["root_sum_of_squares"] / 1.5 <= d["total"] <= 1.5 * d["root_sum_of_squares"]
     write_csv(tmp_path / "d.csv", s.name, terms, decompose.last["meta"])
     assert (tmp_path / "d.csv").read_text().count("\n") == len(terms) + 1
+
+
+#: bunny_rooitou (sun 10 degrees above the horizon): measured 6.61 % at R = 32 and 4.78 % at R = 64
+#: (64 px, 81 x 81 ground, 1024 spp). At R = 32 PRT moves the sun to its texel's centre (up to
+#: 1.4 degrees), which at a 10-degree elevation changes the sun's irradiance on the ground by up to
+#: about 14 %: a cube-resolution error, not a convention bug, so the 6 % bound is checked at R = 64.
+LOW_SUN_R = 64
+
+
+def test_sharp_low_sun_suite_scene(mitsuba_variant, reference_cache):
+    s = _load_suite("bunny_rooitou", 64)
+    err64, prt, ref, m = _agreement(s, LOW_SUN_R, SUN_SPP, SUN_GRID, reference_cache, "bunny")
+    if err64 > SHARP_SUN_REL_RMSE:
+        _rel_report("sharp_sun_bunny", prt.image, ref.image, m)
+    assert err64 <= SHARP_SUN_REL_RMSE, f"bunny_rooitou at R={LOW_SUN_R}: rel RMSE {100 * err64:.2f} %"
+    err32, _, _, _ = _agreement(s, LOW_SUN_R // 2, SUN_SPP, SUN_GRID, reference_cache, "bunny")
+    print(f"bunny_rooitou: rel RMSE {100 * err32:.2f} % at R={LOW_SUN_R // 2}, {100 * err64:.2f} % at R={LOW_SUN_R}")
+    assert err64 < err32  # the excess at R = 32 is the cube map's resolution
