@@ -40,6 +40,7 @@ def pixel_hits(scene, spp_side: int = 2, seed: int = 0, caster=None):
     from prt.camera import primary_rays
     from prt.mesh import normalize
     from prt.raytrace import RayCaster
+    from prt.render import interpolate
 
     caster = caster or RayCaster(scene.meshes())
     o, d = primary_rays(scene.camera, spp_side, seed)
@@ -53,9 +54,8 @@ def pixel_hits(scene, spp_side: int = 2, seed: int = 0, caster=None):
         if not sel.any():
             continue
         f = obj.faces[hit["prim"][sel]]
-        w = np.stack([1 - u[sel] - v[sel], u[sel], v[sel]], axis=1)[..., None]  # (s, 3, 1)
-        pos[sel] = (obj.positions[f] * w).sum(axis=1)
-        nrm[sel] = normalize((obj.normals[f] * w).sum(axis=1))
+        pos[sel] = interpolate(obj.positions, f, u[sel], v[sel])
+        nrm[sel] = normalize(interpolate(obj.normals, f, u[sel], v[sel]))
     return dict(hit, u=u, v=v, position=pos, normal=nrm, dirs=d)
 
 
@@ -67,15 +67,14 @@ def box_filter(samples, scene, spp_side: int) -> np.ndarray:
 
 def mesh_at_hits(scene, colors, hits) -> np.ndarray:
     """Gouraud-interpolated per-vertex ``colors`` (list of (n_i, 3)) at the hits: ``(H*W, 3) float64``."""
+    from prt.render import interpolate
+
     out = np.zeros((len(hits["geom"]), 3))
     for g, obj in enumerate(scene.objects):
         sel = hits["geom"] == g
         if not sel.any():
             continue
-        f = obj.faces[hits["prim"][sel]]
-        c = np.asarray(colors[g], np.float64)
-        w = np.stack([1 - hits["u"][sel] - hits["v"][sel], hits["u"][sel], hits["v"][sel]], axis=1)[..., None]
-        out[sel] = (c[f] * w).sum(axis=1)
+        out[sel] = interpolate(colors[g], obj.faces[hits["prim"][sel]], hits["u"][sel], hits["v"][sel])
     return out
 
 
@@ -199,19 +198,8 @@ def _resized(scene, width, height):
 
 
 def uniform_receiver(scene, n: int):
-    """The scene with its receiver replaced by a uniform ``n x n`` mesh (``prt.refine.uniform_object``
-    when present, else a rebuilt grid for grid objects)."""
-    i = scene.receiver_index()
-    obj = scene.objects[i]
-    try:
-        from prt.refine import uniform_object
-    except ImportError:
-        uniform_object = None
-    if uniform_object is not None:
-        return scene.replace_object(i, uniform_object(obj, int(n)))
-    if obj.grid is None:
-        raise InputError(f"{scene.name}: object {obj.name} is not a grid; a uniform mesh needs prt.refine")
-    from prt.scene import make_grid_object
+    """The scene with its receiver replaced by a uniform ``n x n`` mesh (:func:`prt.refine.uniform_object`)."""
+    from prt.refine import uniform_object
 
-    g = make_grid_object(obj.name, obj.grid[0], int(n), tuple(obj.albedo), obj.refine)
-    return scene.replace_object(i, g)
+    i = scene.receiver_index()
+    return scene.replace_object(i, uniform_object(scene.objects[i], int(n)))

@@ -104,13 +104,9 @@ def run(args) -> int:
 
 def auto_exposure(render_result) -> float:
     """Exposure mapping the 99th percentile of covered pixels' luminance to 0.9."""
-    import numpy as np
+    from harness.metrics import exposure_from
 
-    img = render_result.image
-    m = render_result.coverage > 0.5
-    vals = img[m].mean(axis=1) if m.any() else img.reshape(-1, 3).mean(axis=1)
-    p = float(np.percentile(vals, 99)) if len(vals) else 1.0
-    return 0.9 / p if p > 0 else 1.0
+    return exposure_from(render_result.image, render_result.coverage > 0.5)
 
 
 def write_mesh_ply(path, obj, colors01) -> None:

@@ -56,8 +56,13 @@ def _shade(scene, vertex_colors, hit, dirs) -> np.ndarray:
         sel = hit["geom"] == g
         if not sel.any():
             continue
-        f = obj.faces[hit["prim"][sel]]
-        c = np.asarray(vertex_colors[g], dtype=np.float64)
-        uu, vv = u[sel, None], v[sel, None]
-        out[sel] = (c[f[:, 0]] * (1 - uu - vv) + c[f[:, 1]] * uu + c[f[:, 2]] * vv).astype(np.float32)
+        out[sel] = interpolate(vertex_colors[g], obj.faces[hit["prim"][sel]], u[sel], v[sel])
     return out
+
+
+def interpolate(values, tri, u, v) -> np.ndarray:
+    """Barycentric interpolation of per-vertex ``values (n, C)`` over triangles ``tri (k, 3)`` at
+    Embree's ``u, v (k,)`` (weights of vertices 1 and 2): ``(k, C) float64``."""
+    c = np.asarray(values, dtype=np.float64)
+    uu, vv = np.asarray(u, np.float64)[:, None], np.asarray(v, np.float64)[:, None]
+    return c[tri[:, 0]] * (1 - uu - vv) + c[tri[:, 1]] * uu + c[tri[:, 2]] * vv
