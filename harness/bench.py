@@ -54,19 +54,45 @@ def receiver_setup(grid: int):
     return scene, scene.objects[0], scene_caster(scene), ray_offset(scene.scale())
 
 
+def _packet_runner(caster):
+    """``run(o, d)`` tracing prebuilt rays in bare rtcOccluded8 packets of the caster's direct
+    Embree scene (the fused precompute's own ray calls, nothing else), or None where that path is off."""
+    from prt import transfer as tr_mod
+
+    k = tr_mod._kernels()
+    ds = caster.direct_scene() if k is not None and getattr(k, "FUSED", False) else None
+    if ds is None:
+        return None
+    import threading
+
+    local = threading.local()
+
+    def run(o, d, query=None):
+        if not hasattr(local, "buf"):
+            local.buf = k.ray8_buffer()
+        codes = np.empty(len(o), np.int32)
+        k.trace_rays8(ds.ptr, ds.args.ctypes.data, o, d, codes, *local.buf)
+        return codes
+
+    z = np.zeros((8, 3), np.float32)
+    run(z, z + np.float32(1.0))  # compile / load from the cache outside the timer
+    return run
+
+
 def raw_occluded_seconds(caster, positions, normals, R: int, offset: float, threads: int,
-                         block: int = 1024) -> tuple[float, int]:
+                         block: int = 1024, run=None) -> tuple[float, int]:
     """Wall time of bare embreex OCCLUDED calls over exactly the rays the precompute casts.
 
     Rays (upper hemisphere of each normal, origins offset along it) are generated in blocks of
     ``block`` vertices outside the timer; each block's batch is split evenly over ``threads``
-    workers calling ``EmbreeScene.run`` directly. Returns (seconds, rays).
+    workers calling ``EmbreeScene.run`` directly (or ``run(o, d)``, e.g. :func:`_packet_runner`'s).
+    Returns (seconds, rays).
     """
     from prt.cubemap import texel_directions
 
     d = np.ascontiguousarray(texel_directions(R).reshape(-1, 3), dtype=np.float32)
     dT = np.ascontiguousarray(d.T)
-    run = caster.scene.run
+    run = run or caster.scene.run
     total, rays = 0.0, 0
     with ThreadPoolExecutor(threads) as pool:
         for s in range(0, len(positions), block):
@@ -101,12 +127,23 @@ def bench_transfer(grid: int, R: int) -> dict:
                cores_busy=cpu / wall, precompute_rays_per_s=tr.rays / wall, raw_s=raw_s, raw_rays=raw_rays,
                raw_rays_per_s=raw_rays / raw_s, nnz=tr.nnz, nbytes=tr.nbytes)
     out["ray_ratio"] = out["precompute_rays_per_s"] / out["raw_rays_per_s"]
+    packets = _packet_runner(caster)
+    if packets is not None:
+        pk_s, _ = raw_occluded_seconds(caster, obj.positions, obj.normals, R, offset, threads, run=packets)
+        out["packet_rays_per_s"] = raw_rays / pk_s
+        out["packet_ratio"] = out["precompute_rays_per_s"] / out["packet_rays_per_s"]
     _line(f"transfer precompute: {obj.n_vertices:,} vertices x 6x{R}x{R}, {threads} threads: "
           f"{wall:.2f} s, {tr.rays:,} rays, {tr.rays / wall / 1e6:.2f} M rays/s, {cpu / wall:.2f} cores busy "
           f"(numba kernels loaded beforehand in {load:.2f} s)")
     _line(f"  raw embreex OCCLUDED, same {raw_rays:,} rays, {threads} threads: {raw_s:.2f} s, "
           f"{raw_rays / raw_s / 1e6:.2f} M rays/s -> ratio {out['ray_ratio']:.2f} (goal >= 0.9); "
           f"floor: {wall:.1f} s {'<' if wall < 60 else '>='} 60 s")
+    if packets is not None:
+        _line(f"  stricter baseline: bare rtcOccluded8 packets over the same rays (the precompute's own ray calls, "
+              f"without its cosines, Haar and sparsification), {threads} threads: {pk_s:.2f} s, "
+              f"{out['packet_rays_per_s'] / 1e6:.2f} M rays/s -> ratio {out['packet_ratio']:.2f}")
+    else:
+        _line("  (direct Embree packets unavailable: the precompute traced through embreex)")
     _line(f"  transfer data {tr.nbytes / 1e6:.1f} MB, {tr.nnz / max(tr.n, 1):.0f} non-zeros/vertex")
     return out, tr, scene
 
@@ -235,8 +272,8 @@ def bench_refine(quick: bool) -> dict:
     book, total = float(s.get("bookkeeping_s", 0.0)), float(s.get("total_s", 0.0)) or 1e-30
     out = dict(refine_bookkeeping_frac=book / total, refine_total_s=total, refine_numba_load_s=load)
     _line(f"adaptive refinement (paper criterion, R=32) to {s.get('vertices')} vertices in {s.get('passes')} "
-          f"passes: {total:.2f} s, bookkeeping {book:.2f} s = {100 * book / total:.1f} % (goal <= 15 %), ray "
-          f"queries {float(s.get('raycast_s', 0.0)):.2f} thread-s, transfer {float(s.get('transfer_s', 0.0)):.2f} s, "
+          f"passes: {total:.2f} s, bookkeeping {book:.2f} s = {100 * book / total:.1f} % (goal <= 15 %), "
+          f"transfer {float(s.get('transfer_s', 0.0)):.2f} s ({int(s.get('rays', 0)):,} rays), "
           f"{s.get('edges_evaluated')} edge terms; numba kernels loaded beforehand in {load:.2f} s "
           f"({100 * (book + load) / (total + load):.1f} % if counted)")
     return out
@@ -358,7 +395,7 @@ def run_bench(quick: bool = False) -> dict:
     sizes = [(21, 16), (41, 16), (41, 32), (61, 32)] if quick else [(41, 16), (41, 32), (81, 32), (101, 32)]
     res.update(bench_scaling(sizes))
     _line(f"bench took {time.perf_counter() - t_start:.1f} s")
-    keys = ["ray_ratio", "cores_busy", "precompute_s", "relight_per_s_k200", "relight_per_s_kall",
+    keys = ["ray_ratio", "packet_ratio", "cores_busy", "precompute_s", "relight_per_s_k200", "relight_per_s_kall",
             "relight_bw_frac_k200", "relight_bw_frac_kall", "relight_cold_per_s_k200", "relight_cold_per_s_kall",
             "relight_1thread_per_s_k200", "relight_1thread_per_s_kall", "copy_GBps", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
             "memory_ratio", "scaling_exponent", "relight_nnz_exponent"]

@@ -95,7 +95,7 @@ def run(args) -> int:
               f"{s['passes']} passes, min angle {s['min_angle_deg']:.1f} deg"
               + (f", eps max {s['eps_max']:.4g}, stop: {s['stop']}" if "eps_max" in s else ""))
         print(f"refine time {s['total_s']:.2f} s: transfer (rays + Haar) {s['transfer_s']:.2f} s "
-              f"(ray queries {s['raycast_s']:.2f} s summed over threads), bookkeeping {s['bookkeeping_s']:.2f} s "
+              f"({s['rays']:,} rays), bookkeeping {s['bookkeeping_s']:.2f} s "
               f"({100 * s['bookkeeping_s'] / max(s['total_s'], 1e-12):.1f} %)")
     print(f"wrote {os.path.join(args.out, 'prt.exr')} and {os.path.join(args.out, 'prt.png')}")
     print(f"wrote {os.path.join(args.out, 'mesh.ply')} and {os.path.join(args.out, 'wireframe.png')}")

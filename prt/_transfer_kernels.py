@@ -91,13 +91,15 @@ def _haar_face(a, out, base, R):
 
 
 @nb.njit(cache=True, nogil=True)
-def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, counts, a, row):
+def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, counts, sq, a, row):
     """Transfer rows of vertices ``0..c-1`` into CSR pieces; returns the non-zeros written.
 
     The cosines are recomputed (as in :func:`ray_setup`); codes (rays,) int32 embree OCCLUDED
     results in ray order (-1: unblocked), with tex and nface from :func:`ray_setup` (nface is used
     even when not ``traced``, to skip faces below the horizon); data (cap,) float32, indices (cap,)
-    int32 (cap >= c * M), counts (c,) int64 out; a (R*R,) and row (M,) float32 scratch.
+    int32 (cap >= c * M), counts (c,) int64 out, sq (c,) float64 out: the squared norms of the kept
+    rows (float64 squares added in index order, as ``np.bincount`` adds them); a (R*R,) and row (M,)
+    float32 scratch.
     """
     c = n32.shape[0]
     M = dT.shape[1]
@@ -140,4 +142,185 @@ def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, co
                     indices[nz] = t
                     nz += 1
         counts[v] = nz - start
+        sq[v] = _sqnorm(data, start, nz)
     return nz
+
+
+@nb.njit(cache=True, nogil=True)
+def _sqnorm(data, a, b):
+    # sum of float64(x)^2 over data[a:b] in order (np.bincount's order: prt.criteria.row_sqnorms)
+    s = 0.0
+    for j in range(a, b):
+        x = np.float64(data[j])
+        s += x * x
+    return s
+
+
+# --- the fused path: rays traced from inside the kernel by Embree's rtcOccluded8 -----------------
+
+_OCC8_SYMBOL = "prt_embree_rtcOccluded8"
+
+
+def _bind_embree() -> bool:
+    """Register the address of ``rtcOccluded8`` (of :func:`prt._embree.library_path`'s library) under
+    a private symbol name, for :func:`trace_finish` (compiled or loaded from the cache after this)."""
+    from . import _embree
+
+    if _embree.library_path() is None:
+        return False
+    import ctypes
+
+    import llvmlite.binding as llb
+
+    llb.add_symbol(_OCC8_SYMBOL, ctypes.cast(_embree._LIB["lib"].rtcOccluded8, ctypes.c_void_p).value)
+    return True
+
+
+HAVE_EMBREE = _bind_embree()
+_u = nb.types.uintp
+_occ8 = nb.types.ExternalFunction(_OCC8_SYMBOL, nb.types.void(_u, _u, _u, _u))
+
+#: RTCRay8 (embree4/rtcore_ray.h), structure of arrays: field index * 8 + lane, 32-byte aligned
+RAY8_FLOATS = 96
+
+
+def ray8_buffer() -> tuple[np.ndarray, np.ndarray]:
+    """A 64-byte-aligned ``(96,) float32`` RTCRay8 and a ``(8,) int32`` valid mask (all lanes on)."""
+    raw = np.zeros(RAY8_FLOATS + 16, np.float32)
+    off = (-raw.ctypes.data % 64) // 4
+    valid = np.full(8, -1, np.int32)
+    return raw[off:off + RAY8_FLOATS], valid
+
+
+@nb.njit(cache=True, nogil=True)
+def _trace8(scene, args, ray, valid, a, lane_q, lanes):
+    # trace the first `lanes` lanes of the packet; occluded texels (tfar set to -inf) -> a[q] = 0
+    if lanes < 8:
+        for j in range(8):
+            valid[j] = -1 if j < lanes else 0
+    _occ8(valid.ctypes.data, scene, ray.ctypes.data, args)
+    if lanes < 8:
+        for j in range(8):
+            valid[j] = -1
+    for j in range(lanes):
+        if ray[64 + j] < np.float32(0.0):
+            a[lane_q[j]] = np.float32(0.0)
+
+
+@nb.njit(cache=True, nogil=True)
+def trace_finish(scene, args, n32, org, dT, d32, inv_pi, rel, R, data, indices, counts, sq, a, cb, row, ray, valid,
+                 lane_q, nonempty):
+    """Transfer rows of vertices ``0..c-1`` with their visibility rays traced here; returns (nnz, rays).
+
+    Same numbers as :func:`ray_setup`, an embreex OCCLUDED call and :func:`finish`: per face, the
+    cosines ``cb`` and ``a = max(cos, 0) / pi``; every texel with ``cos > 0`` becomes a lane of an
+    8-ray packet (origin ``org[v]``, tnear 0, tfar 1e37, as embreex sets them) traced by
+    ``rtcOccluded8`` at the scene handle ``scene`` with ``RTCOccludedArguments`` at ``args``;
+    occluded texels -> 0; then the face's Haar pyramid, and the row's threshold and CSR write
+    (with its squared norm into ``sq (c,) float64``, as :func:`finish`).
+
+    ray (96,) float32 32-byte-aligned RTCRay8, valid (8,) int32 all -1, lane_q (8,) int32,
+    nonempty (6,) bool, a and cb (R*R,) float32, row (M,) float32: scratch.
+    """
+    c = n32.shape[0]
+    M = dT.shape[1]
+    F = R * R
+    tiny = np.float32(np.finfo(np.float32).tiny)
+    zero = np.float32(0.0)
+    tfar = np.float32(1e37)
+    ri = ray.view(np.uint32)
+    rays = 0
+    nz = 0
+    for v in range(c):
+        nx, ny, nzn = n32[v, 0], n32[v, 1], n32[v, 2]
+        for j in range(8):  # the fields shared by the vertex's rays (embree does not write them)
+            ray[j] = org[v, 0]
+            ray[8 + j] = org[v, 1]
+            ray[16 + j] = org[v, 2]
+            ray[24 + j] = zero  # tnear
+            ray[56 + j] = zero  # time
+            ri[72 + j] = np.uint32(0xFFFFFFFF)  # mask
+            ri[80 + j] = np.uint32(0)  # id
+            ri[88 + j] = np.uint32(0)  # flags
+        amax = zero
+        for f in range(6):
+            b = f * F
+            for q in range(F):  # branchless: vectorised
+                t = b + q
+                cs = nx * dT[0, t]
+                cs += ny * dT[1, t]
+                cs += nzn * dT[2, t]
+                cb[q] = cs
+                a[q] = (cs if cs > zero else zero) * inv_pi
+            lanes = 0
+            pos = 0
+            for q in range(F):
+                if cb[q] > zero:
+                    t = b + q
+                    ray[32 + lanes] = d32[t, 0]
+                    ray[40 + lanes] = d32[t, 1]
+                    ray[48 + lanes] = d32[t, 2]
+                    ray[64 + lanes] = tfar
+                    lane_q[lanes] = q
+                    lanes += 1
+                    pos += 1
+                    if lanes == 8:
+                        _trace8(scene, args, ray, valid, a, lane_q, 8)
+                        lanes = 0
+            if lanes:
+                _trace8(scene, args, ray, valid, a, lane_q, lanes)
+            rays += pos
+            nonempty[f] = pos > 0
+            if pos == 0:  # face below the horizon: all its coefficients are 0, none kept
+                continue
+            _haar_face(a, row, b, R)
+            amax = max(amax, _absmax(row[b:b + F]))
+        thr = amax * rel
+        if thr < tiny:
+            thr = tiny
+        start = nz
+        for f in range(6):
+            if not nonempty[f]:
+                continue
+            for t in range(f * F, (f + 1) * F):
+                x = row[t]
+                if abs(x) >= thr:
+                    data[nz] = x
+                    indices[nz] = t
+                    nz += 1
+        counts[v] = nz - start
+        sq[v] = _sqnorm(data, start, nz)
+    return nz, rays
+
+
+@nb.njit(cache=True, nogil=True)
+def trace_rays8(scene, args, o, d, codes, ray, valid):
+    """Bare ``rtcOccluded8`` over prebuilt rays ``o, d (n, 3) float32`` (8 consecutive rays a packet),
+    codes (n,) int32 out as embreex writes them (0: occluded, -1: not). The benchmarks' baseline
+    for the cost of the packets alone."""
+    n = o.shape[0]
+    ri = ray.view(np.uint32)
+    for j in range(8):
+        ray[24 + j] = 0.0
+        ray[56 + j] = 0.0
+        ri[72 + j] = np.uint32(0xFFFFFFFF)
+        ri[80 + j] = np.uint32(0)
+        ri[88 + j] = np.uint32(0)
+    for s in range(0, n, 8):
+        m = min(8, n - s)
+        for j in range(8):
+            valid[j] = -1 if j < m else 0
+        for j in range(m):
+            i = s + j
+            ray[j] = o[i, 0]
+            ray[8 + j] = o[i, 1]
+            ray[16 + j] = o[i, 2]
+            ray[32 + j] = d[i, 0]
+            ray[40 + j] = d[i, 1]
+            ray[48 + j] = d[i, 2]
+            ray[64 + j] = np.float32(1e37)
+        _occ8(valid.ctypes.data, scene, ray.ctypes.data, args)
+        for j in range(m):
+            codes[s + j] = 0 if ray[64 + j] < np.float32(0.0) else -1
+    for j in range(8):
+        valid[j] = -1

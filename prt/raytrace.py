@@ -2,6 +2,11 @@
 
 embreex loops one ray at a time in C with the GIL released and has no threads of its own, so a
 batch is cut into chunks that run concurrently on ``threads`` workers (default: all cores).
+
+The transfer precompute does not go through these calls when it can avoid it: its numba kernel
+traces 8-ray packets itself against :meth:`RayCaster.direct_scene`, a second Embree scene over the
+same meshes built through ctypes on the library embreex ships (:mod:`prt._embree`), with the same
+answers ray for ray (tests/test_fast_paths.py).
 """
 from __future__ import annotations
 
@@ -45,6 +50,7 @@ class RayCaster:
         self._keep = []
         self.rays_cast = 0  #: running count of rays traced (for tests that count work)
         self._count_lock = threading.Lock()
+        self._direct = None  # prt._embree.DirectScene over the same meshes, built on first use
         for positions, faces in meshes:
             v = np.ascontiguousarray(positions, dtype=np.float32)
             f = np.ascontiguousarray(faces, dtype=np.int32)
@@ -53,6 +59,25 @@ class RayCaster:
             TriangleMesh(self.scene, v, f)
             self._keep.append((v, f))
             self.n_meshes += 1
+
+    def direct_scene(self):
+        """A :class:`prt._embree.DirectScene` over the same meshes for the numba kernels that trace
+        packets themselves, built once on first use; None without meshes or without a loadable
+        Embree library (callers then use :meth:`occluded`)."""
+        if self._direct is None:
+            with self._count_lock:
+                if self._direct is None:
+                    ds = False
+                    if self.n_meshes:
+                        try:
+                            from ._embree import DirectScene, library_path
+
+                            if library_path() is not None:
+                                ds = DirectScene(self._keep)
+                        except (RuntimeError, OSError):
+                            ds = False
+                    self._direct = ds
+        return self._direct or None
 
     def _count(self, n):
         with self._count_lock:

@@ -43,7 +43,7 @@ from .pipeline import PRTConfig, can_occlude, scene_caster
 from .scene import Scene, SceneObject
 from .subdivide import (RedGreenMesh, face_edge_keys, midpoint_levels, midpoint_vertex_counts, min_angle,
                         resample_grid)
-from .transfer import Transfer, compute_transfer, ray_offset
+from .transfer import RowStore, Transfer, compute_transfer, ray_offset
 
 
 @dataclass
@@ -83,36 +83,7 @@ class RefineResult:
     transfer: Transfer
     """transfer of the refined object's vertices (rows = its vertices, in order)"""
     stats: dict = field(default_factory=dict)
-    """passes, vertices, triangles, rays, raycast_s, transfer_s, bookkeeping_s, total_s, min_angle_deg, eps_max, ..."""
-
-
-class _TimedCaster:
-    """Wraps a RayCaster, timing its queries (for the ray-cast vs bookkeeping split)."""
-
-    def __init__(self, caster):
-        import threading
-
-        self.caster = caster
-        self.seconds = 0.0
-        """ray-query time summed over worker threads (compute_transfer overlaps rays with Haar)"""
-        self._lock = threading.Lock()
-
-    @property
-    def rays_cast(self):
-        return self.caster.rays_cast
-
-    @property
-    def threads(self):
-        return self.caster.threads
-
-    def occluded(self, origins, directions, **kw):
-        t0 = time.perf_counter()
-        try:
-            return self.caster.occluded(origins, directions, **kw)
-        finally:
-            dt = time.perf_counter() - t0
-            with self._lock:
-                self.seconds += dt
+    """passes, vertices, triangles, rays, transfer_s (its rays included), bookkeeping_s, total_s, min_angle_deg, eps_max, ..."""
 
 
 def uniform_object(obj: SceneObject, n: int) -> SceneObject:
@@ -147,8 +118,13 @@ def _check(cfg: RefineConfig):
     _crit.combine(np.zeros(0), np.zeros((0, 3), np.int64), np.zeros((0, 3)), cfg.alpha)  # validates alpha
 
 
-def _transfer(positions, normals, prt_cfg, caster, offset):
-    return compute_transfer(positions, normals, prt_cfg.R, caster, offset, prt_cfg.rel_threshold)
+def _sqnorms(T: Transfer) -> np.ndarray:
+    """Squared row norms: the precompute's own (computed as each row was written) or computed now."""
+    return T.sqnorms if T.sqnorms is not None and len(T.sqnorms) == T.n else _crit.row_sqnorms(T.matrix)
+
+
+def _transfer(positions, normals, prt_cfg, caster, offset, store=None):
+    return compute_transfer(positions, normals, prt_cfg.R, caster, offset, prt_cfg.rel_threshold, store=store)
 
 
 def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig(), index=None, caster=None,
@@ -171,16 +147,15 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     obj = scene.objects[index]
     if caster is None and can_occlude(scene):
         caster = scene_caster(scene)
-    timed = _TimedCaster(caster) if caster is not None else None
     rays0 = caster.rays_cast if caster is not None else 0
     offset = ray_offset(scene.scale())
 
     if cfg.method == "uniform":
         new = _uniform_for(obj, cfg)
-        T = _transfer(new.positions, new.normals, prt_cfg, timed, offset)
+        T = _transfer(new.positions, new.normals, prt_cfg, caster, offset)
         total = time.perf_counter() - t_start
         stats = dict(method="uniform", passes=0, vertices=new.n_vertices, triangles=len(new.faces), rays=T.rays,
-                     raycast_s=timed.seconds if timed else 0.0, transfer_s=T.seconds,
+                     transfer_s=T.seconds,
                      bookkeeping_s=total - T.seconds, total_s=total,
                      min_angle_deg=min_angle(new.positions, new.faces))
         return RefineResult(scene.replace_object(index, new), index, T, stats)
@@ -200,12 +175,12 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         L_Y = _crit.luminance_lighting(lighting)
 
     rg = RedGreenMesh(base.positions, base.normals, base.faces)
-    T0 = _transfer(rg.positions, rg.normals, prt_cfg, timed, offset)
-    parts = [T0]
-    store = _RowStore(T0.matrix, rows_hint=int(cfg.vertices) if cfg.vertices is not None else None)
+    T0 = _transfer(rg.positions, rg.normals, prt_cfg, caster, offset)
+    rays_total = T0.rays
+    store = RowStore(T0.matrix, rows_hint=int(cfg.vertices) if cfg.vertices is not None else None)
     mat = store.view()
     transfer_s = T0.seconds
-    sq = _crit.row_sqnorms(mat) if L_Y is None else None
+    sq = _sqnorms(T0) if L_Y is None else None
     rad = np.asarray(T0.matrix @ L_Y, np.float64).ravel() if L_Y is not None else None
     cache_k, cache_v = np.zeros(0, np.int64), np.zeros(0)
     passes, added, stop, n_eval = 0, [], "max_passes", 0
@@ -226,10 +201,9 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
                 terms[miss] = _crit.paper_edge_terms(mat, a, b, sqnorms=sq)
             else:
                 terms[miss] = _crit.lighting_edge_terms(mat, a, b, radiance=rad)
-            k2 = np.concatenate([cache_k, uk[miss]])
-            v2 = np.concatenate([cache_v, terms[miss]])
-            o = np.argsort(k2, kind="stable")
-            cache_k, cache_v = k2[o], v2[o]
+        # the cache keeps the current mesh's edges (uk is sorted): an edge that leaves the mesh is
+        # computed anew if it ever returns, with the same value
+        cache_k, cache_v = uk, terms
         eps = _crit.combine(terms[inv.ravel()].reshape(-1, 3).sum(axis=1), faces, rg.normals, cfg.alpha)
         return eps, uk, inv.ravel()
 
@@ -288,13 +262,12 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
             take = good[np.argsort(-sp_[good], kind="stable")[:cap]]
             refine, new = rg.plan(np.zeros(0, np.int64), np.sort(safe[take]))
         ids = rg.apply(refine, new)
-        Tn = _transfer(rg.positions[ids], rg.normals[ids], prt_cfg, timed, offset)
-        parts.append(Tn)
+        Tn = _transfer(rg.positions[ids], rg.normals[ids], prt_cfg, caster, offset, store)  # rows into the store
+        rays_total += Tn.rays
         transfer_s += Tn.seconds
-        store.append(Tn.matrix)
         mat = store.view()
         if sq is not None:
-            sq = np.concatenate([sq, _crit.row_sqnorms(Tn.matrix)])
+            sq = np.concatenate([sq, _sqnorms(Tn)])
         if rad is not None:
             rad = np.concatenate([rad, np.asarray(Tn.matrix @ L_Y, np.float64).ravel()])
         passes += 1
@@ -306,86 +279,16 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     faces, _ = rg.conforming()
     eps, _, _ = eps_of(faces)
     new_obj = dataclasses.replace(obj, positions=rg.positions, faces=faces, normals=rg.normals, grid=None)
-    T = Transfer(store.final(), prt_cfg.R, prt_cfg.rel_threshold, sum(p.rays for p in parts), transfer_s)
-    total = time.perf_counter() - t_start
+    T = Transfer(store.final(), prt_cfg.R, prt_cfg.rel_threshold, rays_total, transfer_s, sq)
+    total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
     stats = dict(method="adaptive", criterion=cfg.criterion, passes=passes, added_per_pass=added,
                  base_vertices=nb, vertices=rg.n_vertices, triangles=len(faces), rays=T.rays,
                  caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
-                 raycast_s=timed.seconds if timed else 0.0, transfer_s=transfer_s,
+                 transfer_s=transfer_s,
                  bookkeeping_s=total - transfer_s, total_s=total,
                  bookkeeping_frac=(total - transfer_s) / total if total > 0 else 0.0,
                  edges_evaluated=n_eval, min_angle_deg=min_angle(rg.positions, faces), eps_max=float(eps.max(initial=0.0)), stop=stop)
     return RefineResult(scene.replace_object(index, new_obj), index, T, stats)
-
-
-class _RowStore:
-    """CSR rows appended pass by pass into buffers that grow by doubling (amortised O(nnz) copying,
-    against O(passes x nnz) for re-concatenating the whole matrix each pass). ``rows_hint``: the
-    expected final row count (budget mode), so the first buffers are sized for it (1.25 x the first
-    block's non-zeros per row; untouched pages of ``np.empty`` cost no memory). ``csr()`` is a view of
-    the rows so far (no copy); ``final()`` the float32 matrix (views when at least half the buffer is
-    used, else trimmed copies; the unused tail of ``np.empty`` was never touched, so it holds no memory)."""
-
-    def __init__(self, first, rows_hint=None):
-        first = first.tocsr()
-        self.shape1 = first.shape[1]
-        self.dtype = np.result_type(first.data.dtype, np.float32)
-        self.data = np.empty(0, self.dtype)
-        self.indices = np.empty(0, np.int32)
-        self.indptr = np.zeros(1, np.int64)
-        self.n = self.nnz = 0
-        self.canonical = True
-        if rows_hint is not None and rows_hint > first.shape[0] and first.shape[0]:
-            cap = int(1.25 * first.nnz / first.shape[0] * rows_hint) + first.nnz
-            self.data = np.empty(cap, self.dtype)
-            self.indices = np.empty(cap, np.int32 if cap < np.iinfo(np.int32).max else np.int64)
-            self.indptr = np.zeros(int(rows_hint) + 1, np.int64)
-        self.append(first)
-
-    def append(self, B):
-        B = B.tocsr()
-        if B.shape[1] != self.shape1:
-            raise ValueError("row store: column count differs")
-        self.canonical = self.canonical and bool(B.has_canonical_format)
-        nnz = self.nnz + B.nnz
-        if nnz >= np.iinfo(np.int32).max and self.indices.dtype == np.int32:
-            self.indices = self.indices.astype(np.int64)
-        if nnz > len(self.data):
-            cap = max(nnz, 2 * len(self.data))
-            self.data = _grow(self.data, cap, self.nnz)
-            self.indices = _grow(self.indices, cap, self.nnz)
-        if self.n + B.shape[0] + 1 > len(self.indptr):
-            self.indptr = _grow(self.indptr, max(self.n + B.shape[0] + 1, 2 * len(self.indptr)), self.n + 1)
-        self.data[self.nnz:nnz] = B.data
-        self.indices[self.nnz:nnz] = B.indices
-        self.indptr[self.n + 1:self.n + 1 + B.shape[0]] = B.indptr[1:] + self.nnz
-        self.n += B.shape[0]
-        self.nnz = nnz
-
-    def view(self):
-        """:class:`prt.criteria.CSRView` of the rows so far (no copy, no scipy checks)."""
-        return _crit.CSRView(self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1],
-                             (self.n, self.shape1), self.canonical)
-
-    def csr(self):
-        idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
-        m = sp.csr_matrix((self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1].astype(idx)),
-                          shape=(self.n, self.shape1), copy=False)
-        m.has_sorted_indices = m.has_canonical_format = self.canonical
-        return m
-
-    def final(self):
-        idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
-        copy = self.nnz < len(self.data) // 2  # scipy's own rule (_prune_array): it copies such views anyway
-        return sp.csr_matrix((self.data[:self.nnz].astype(np.float32, copy=copy),
-                              self.indices[:self.nnz].astype(idx, copy=copy), self.indptr[:self.n + 1].astype(idx)),
-                             shape=(self.n, self.shape1), copy=False)
-
-
-def _grow(a, cap, used):
-    out = np.empty(cap, a.dtype)
-    out[:used] = a[:used]
-    return out
 
 
 def _uniform_for(obj: SceneObject, cfg: RefineConfig) -> SceneObject:

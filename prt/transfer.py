@@ -52,6 +52,9 @@ class Transfer:
     """visibility rays cast to compute it"""
     seconds: float = 0.0
     """wall time of its precompute"""
+    sqnorms: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """(n,) float64 squared row norms when the precompute gave them (bit-identical to
+    :func:`prt.criteria.row_sqnorms`), else None"""
     _layout: object = field(default=None, repr=False, compare=False)
     """cached :class:`ColumnLayout` for relighting (built on first use; rebuild if matrix changes)"""
 
@@ -209,6 +212,98 @@ class ColumnLayout:
         return self._csc
 
 
+class RowStore:
+    """CSR rows appended pass by pass into buffers that grow by doubling (amortised O(nnz) copying,
+    against O(passes x nnz) for re-concatenating the whole matrix each pass). ``rows_hint``: the
+    expected final row count (budget mode), so the first buffers are sized for it (1.25 x the first
+    block's non-zeros per row; untouched pages of ``np.empty`` cost no memory). ``csr()`` is a view of
+    the rows so far (no copy); ``final()`` the float32 matrix (views when at least half the buffer is
+    used, else trimmed copies; the unused tail of ``np.empty`` was never touched, so it holds no memory)."""
+
+    def __init__(self, first, rows_hint=None):
+        first = first.tocsr()
+        self.shape1 = first.shape[1]
+        self.dtype = np.result_type(first.data.dtype, np.float32)
+        self.data = np.empty(0, self.dtype)
+        self.indices = np.empty(0, np.int32)
+        self.indptr = np.zeros(1, np.int64)
+        self.n = self.nnz = 0
+        self.canonical = True
+        if rows_hint is not None and rows_hint > first.shape[0] and first.shape[0]:
+            cap = int(1.25 * first.nnz / first.shape[0] * rows_hint) + first.nnz
+            self.data = np.empty(cap, self.dtype)
+            self.indices = np.empty(cap, np.int32 if cap < np.iinfo(np.int32).max else np.int64)
+            self.indptr = np.zeros(int(rows_hint) + 1, np.int64)
+        self.append(first)
+
+    def append(self, B):
+        """Append the rows of a CSR matrix ``B (r, M)``."""
+        B = B.tocsr()
+        if B.shape[1] != self.shape1:
+            raise ValueError("row store: column count differs")
+        self.canonical = self.canonical and bool(B.has_canonical_format)
+        self.append_pieces(B.data, B.indices, np.diff(B.indptr))
+
+    def append_pieces(self, data, indices, counts):
+        """Append ``len(counts)`` rows given as their concatenated ``data (nnz,)``, ``indices (nnz,)``
+        (sorted within rows) and ``counts (r,)`` non-zeros per row (what the precompute's chunks give)."""
+        nnz = self.nnz + len(data)
+        r = len(counts)
+        if nnz >= np.iinfo(np.int32).max and self.indices.dtype == np.int32:
+            self.indices = self.indices.astype(np.int64)
+        if nnz > len(self.data):
+            cap = max(nnz, 2 * len(self.data))
+            self.data = _grow(self.data, cap, self.nnz)
+            self.indices = _grow(self.indices, cap, self.nnz)
+        if self.n + r + 1 > len(self.indptr):
+            self.indptr = _grow(self.indptr, max(self.n + r + 1, 2 * len(self.indptr)), self.n + 1)
+        self.data[self.nnz:nnz] = data
+        self.indices[self.nnz:nnz] = indices
+        np.cumsum(counts, out=self.indptr[self.n + 1:self.n + 1 + r])
+        self.indptr[self.n + 1:self.n + 1 + r] += self.nnz
+        self.n += r
+        self.nnz = nnz
+
+    def rows(self, r0, r1=None):
+        """CSR matrix ``(r1 - r0, M)`` of rows ``r0..r1-1`` whose data and indices are views of the
+        store's buffers (valid until the buffers grow; the row pointers are a rebased copy)."""
+        r1 = self.n if r1 is None else r1
+        a, b = int(self.indptr[r0]), int(self.indptr[r1])
+        idx = self.indices.dtype
+        m = sp.csr_matrix((self.data[a:b], self.indices[a:b], (self.indptr[r0:r1 + 1] - a).astype(idx)),
+                          shape=(r1 - r0, self.shape1), copy=False)
+        m.has_sorted_indices = m.has_canonical_format = self.canonical
+        return m
+
+    def view(self):
+        """:class:`prt.criteria.CSRView` of the rows so far (no copy, no scipy checks)."""
+        from .criteria import CSRView
+
+        return CSRView(self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1],
+                             (self.n, self.shape1), self.canonical)
+
+    def csr(self):
+        idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
+        m = sp.csr_matrix((self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1].astype(idx)),
+                          shape=(self.n, self.shape1), copy=False)
+        m.has_sorted_indices = m.has_canonical_format = self.canonical
+        return m
+
+    def final(self):
+        idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
+        copy = self.nnz < len(self.data) // 2  # scipy's own rule (_prune_array): it copies such views anyway
+        return sp.csr_matrix((self.data[:self.nnz].astype(np.float32, copy=copy),
+                              self.indices[:self.nnz].astype(idx, copy=copy), self.indptr[:self.n + 1].astype(idx)),
+                             shape=(self.n, self.shape1), copy=False)
+
+
+def _grow(a, cap, used):
+    out = np.empty(cap, a.dtype)
+    out[:used] = a[:used]
+    return out
+
+
+
 def sparsify(coeffs, rel_threshold: float = DEFAULT_REL_THRESHOLD) -> sp.csr_matrix:
     """Drop coefficients with ``|c| < rel_threshold * max_m |c_m|`` per row.
 
@@ -278,7 +373,8 @@ def haar_cube_f32(x) -> np.ndarray:
 
 
 def _sparsify_parts(c, rel_threshold):
-    """Row-wise thresholding of dense ``c (B, M) float32`` into CSR pieces (data, indices int32, counts).
+    """Row-wise thresholding of dense ``c (B, M) float32`` into CSR pieces (data, indices int32, counts,
+    squared row norms float64).
 
     Keeps ``|c| >= rel_threshold * max_row |c|`` and ``c != 0`` (as :func:`sparsify`), in few passes.
     """
@@ -289,8 +385,9 @@ def _sparsify_parts(c, rel_threshold):
     np.maximum(thr, np.finfo(np.float32).tiny, out=thr)  # never keep exact zeros (nor all-zero rows)
     keep = ac >= thr
     flat = np.flatnonzero(keep)
-    return (np.take(c.reshape(-1), flat), (flat % M).astype(np.int32),
-            np.count_nonzero(keep, axis=1))
+    vals = np.take(c.reshape(-1), flat)
+    sq = np.bincount(flat // M, weights=np.square(vals, dtype=np.float64), minlength=c.shape[0])
+    return vals, (flat % M).astype(np.int32), np.count_nonzero(keep, axis=1), sq
 
 
 def _chunk_transfer_numpy(p, n, dT, d32, caster, offset, rel_threshold):
@@ -320,19 +417,22 @@ def _chunk_transfer_numpy(p, n, dT, d32, caster, offset, rel_threshold):
 #: set False (or ``PRT_NO_NUMBA=1``) to use the numpy chunk path (the tests compare both)
 USE_NUMBA = True
 
+#: set False (or ``PRT_NO_DIRECT_EMBREE=1``) to trace through embreex calls instead of the fused
+#: kernel's own rtcOccluded8 packets (:mod:`prt._embree`; the tests compare both)
+USE_DIRECT_EMBREE = True
+
 _KERNELS: dict = {}
 
 
 def _kernels():
-    """(ray_setup, finish) numba kernels of :mod:`prt._transfer_kernels`, or None without numba."""
+    """The numba kernel module :mod:`prt._transfer_kernels` (self-checked), or None without numba."""
     if "k" not in _KERNELS:
         k = None
         if not os.environ.get("PRT_NO_NUMBA"):
             try:
                 import importlib
 
-                m = importlib.import_module(__package__ + "._transfer_kernels")  # imports numba
-                k = (m.ray_setup, m.finish)
+                k = importlib.import_module(__package__ + "._transfer_kernels")  # imports numba
                 _warm_kernels(k)
             except Exception:  # noqa: BLE001 - numba missing or broken: the numpy path gives the same numbers
                 k = None
@@ -341,19 +441,54 @@ def _kernels():
 
 
 def _warm_kernels(k) -> None:
-    """Run both kernels once on one vertex at R = 2 with the argument types of real use."""
-    ray_setup, finish = k
+    """Run the kernels once on one vertex at R = 2 with the argument types of real use (the fused
+    tracing kernel against a one-triangle scene above the vertex, which must shadow some texels)."""
     d32 = np.ascontiguousarray(texel_directions(2).reshape(-1, 3), dtype=np.float32)
     dT = np.ascontiguousarray(d32.T)
     n32 = np.array([[0.0, 1.0, 0.0]], np.float32)
     o = np.empty((24, 3), np.float32)
     tex, nray, nface = np.empty(24, np.int32), np.empty(1, np.int64), np.empty((1, 6), np.int64)
-    rays = ray_setup(n32, n32, dT, d32, o, np.empty_like(o), tex, nray, nface)
+    rays = k.ray_setup(n32, n32, dT, d32, o, np.empty_like(o), tex, nray, nface)
     data, idx, cnt = np.empty(24, np.float32), np.empty(24, np.int32), np.empty(1, np.int64)
-    nnz = finish(n32, dT, np.full(max(rays, 1), -1, np.int32), tex, nface, True, np.float32(1 / np.pi), np.float32(0.0),
-                 2, data, idx, cnt, np.empty(4, np.float32), np.empty(24, np.float32))
+    inv_pi = np.float32(1 / np.pi)
+    sq = np.empty(1)
+    nnz = k.finish(n32, dT, np.full(max(rays, 1), -1, np.int32), tex, nface, True, inv_pi, np.float32(0.0),
+                   2, data, idx, cnt, sq, np.empty(4, np.float32), np.empty(24, np.float32))
     if not (rays > 0 and nnz == cnt[0] > 0):
         raise RuntimeError("numba transfer kernels self-check failed")
+    k.FUSED = False
+    if k.HAVE_EMBREE:  # the fused kernel must agree with finish() over embreex's answers
+        try:
+            from ._embree import DirectScene
+            from .raytrace import RayCaster
+
+            wall = (np.array([[2.0, -10, -10], [2, 10, -10], [2, 0, 10]]), np.array([[0, 1, 2]]))  # blocks +x
+            ds = DirectScene([wall])
+            o0, d0 = _setup_rays(k, n32, dT, d32, rays)
+            codes = RayCaster([wall], threads=1).scene.run(o0, d0, query="OCCLUDED")
+            nnz = k.finish(n32, dT, codes.astype(np.int32), tex, nface, True, inv_pi, np.float32(0.0), 2, data, idx,
+                           cnt, sq, np.empty(4, np.float32), np.empty(24, np.float32))
+            ref = (data[:nnz].copy(), idx[:nnz].copy())
+            sc = _Scratch(1, 24, 2, ray_arrays=False)
+            sq_ref = sq.copy()
+            nnz2, rays2 = k.trace_finish(ds.ptr, ds.args.ctypes.data, n32, np.zeros((1, 3), np.float32), dT, d32,
+                                         inv_pi, np.float32(0.0), 2, data, idx, cnt, sq, sc.a, sc.cb, sc.row, sc.ray,
+                                         sc.valid, sc.lane_q, sc.nonempty)
+            k.FUSED = bool(rays2 == rays and np.any(codes == 0) and np.any(codes == -1) and nnz2 == nnz
+                           and np.array_equal(data[:nnz], ref[0]) and np.array_equal(idx[:nnz], ref[1])
+                           and np.array_equal(sq, sq_ref))
+            ds.close()
+        except Exception:  # noqa: BLE001 - the direct Embree path is an optimisation: embreex remains
+            k.FUSED = False
+
+
+def _setup_rays(k, n32, dT, d32, rays):
+    """Origins (all 0) and directions ``(rays, 3) float32`` of the rays of normal ``n32 (1, 3)``."""
+    o = np.empty((rays, 3), np.float32)
+    d = np.empty((rays, 3), np.float32)
+    k.ray_setup(n32, np.zeros((1, 3), np.float32), dT, d32, o, d, np.empty(rays, np.int32), np.empty(1, np.int64),
+                np.empty((1, 6), np.int64))
+    return o, d
 
 
 def warmup() -> float:
@@ -368,33 +503,53 @@ def warmup() -> float:
 
 
 class _Scratch:
-    """Per-thread reusable buffers of the numba chunk path (sized for ``chunk`` vertices)."""
+    """Per-thread reusable buffers of the numba chunk path (sized for ``chunk`` vertices); the ray
+    arrays (28 bytes per texel of the chunk) only when the rays are traced through embreex."""
 
-    def __init__(self, chunk, M, R):
-        self.o = np.empty((chunk * M, 3), np.float32)
-        self.d = np.empty((chunk * M, 3), np.float32)
-        self.tex = np.empty(chunk * M, np.int32)
+    def __init__(self, chunk, M, R, ray_arrays: bool = True):
+        cap = chunk * M if ray_arrays else 0
+        self.o = np.empty((cap, 3), np.float32)
+        self.d = np.empty((cap, 3), np.float32)
+        self.tex = np.empty(max(cap, M), np.int32)
         self.nray = np.empty(chunk, np.int64)
         self.nface = np.empty((chunk, 6), np.int64)
         self.a = np.empty(R * R, np.float32)
+        self.cb = np.empty(R * R, np.float32)
         self.row = np.empty(M, np.float32)
+        from ._transfer_kernels import ray8_buffer
+
+        self.ray, self.valid = ray8_buffer()
+        self.lane_q = np.zeros(8, np.int32)
+        self.nonempty = np.zeros(6, np.bool_)
 
 
-def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, scratch, out):
-    """Rays (one embree call), Haar and sparsification of one chunk by the numba kernels.
+def _direct_scene(caster):
+    """The caster's :class:`prt._embree.DirectScene` when the fused kernel can trace for it, else None."""
+    ds = getattr(caster, "direct_scene", None)
+    return ds() if callable(ds) else None
 
-    Writes the chunk's CSR pieces into ``out = (data (cap,) float32, indices (cap,) int32, counts
-    (c,) int64)`` and returns (nnz, rays)."""
-    from .raytrace import RayCaster
 
-    ray_setup, finish = k
+def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, scratch, out, direct=None):
+    """Rays, Haar and sparsification of one chunk by the numba kernels.
+
+    With ``direct`` (a :class:`prt._embree.DirectScene`), one fused kernel traces the rays itself in
+    8-ray packets; otherwise the rays are written out and traced by one embreex call. Writes the
+    chunk's CSR pieces into ``out = (data (cap,) float32, indices (cap,) int32, counts (c,) int64,
+    sq (c,) float64 squared row norms)`` and returns (nnz, rays)."""
     n32 = n.astype(np.float32)
     inv_pi = np.float32(1.0 / np.pi)
-    data, indices, counts = out
-    rays = 0
-    codes = np.zeros(1, np.int32)
+    data, indices, counts, sq = out
     org = (p + offset * n).astype(np.float32)
-    rays = ray_setup(n32, org, dT, d32, scratch.o, scratch.d, scratch.tex, scratch.nray, scratch.nface)
+    if direct is not None:
+        nnz, rays = k.trace_finish(direct.ptr, direct.args.ctypes.data, n32, org, dT, d32, inv_pi,
+                                   np.float32(rel_threshold), R, data, indices, counts, sq, scratch.a, scratch.cb,
+                                   scratch.row, scratch.ray, scratch.valid, scratch.lane_q, scratch.nonempty)
+        caster._count(rays)
+        return nnz, rays
+    from .raytrace import RayCaster
+
+    codes = np.zeros(1, np.int32)
+    rays = k.ray_setup(n32, org, dT, d32, scratch.o, scratch.d, scratch.tex, scratch.nray, scratch.nface)
     if caster is None:
         rays = 0
     else:
@@ -406,21 +561,26 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
             else:  # another caster, or nothing to hit: its boolean answer as embree codes
                 codes = np.where(caster.occluded(o, d, threads=1), 0, -1).astype(np.int32)
             codes = np.ascontiguousarray(codes, dtype=np.int32)
-    nnz = finish(n32, dT, codes, scratch.tex, scratch.nface, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
-                 indices, counts, scratch.a, scratch.row)
+    nnz = k.finish(n32, dT, codes, scratch.tex, scratch.nface, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
+                   indices, counts, sq, scratch.a, scratch.row)
     return nnz, rays
 
 
 def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float = 1e-4,
                      rel_threshold: float = DEFAULT_REL_THRESHOLD, chunk: int = VERTEX_CHUNK,
-                     progress: bool | str = False, threads: int | None = None) -> Transfer:
+                     progress: bool | str = False, threads: int | None = None,
+                     store: "RowStore | None" = None) -> Transfer:
     """Precompute the sparse wavelet transfer of vertices.
 
     Same numbers as ``sparsify(haar_forward(dense_transfer(...)))`` (to float32 rounding), but
     pipelined: a pool of ``threads`` workers each takes a chunk of ``chunk`` vertices and does its
-    rays (one single-threaded embreex call), Haar and sparsification, so the non-ray work of one
-    chunk overlaps the rays of another and every core stays busy. The CSR matrix is assembled
-    directly from the per-chunk pieces (no COO intermediate).
+    rays, Haar and sparsification, so every core stays busy. With numba and a loadable Embree 4
+    library one GIL-free kernel per chunk does all of it, tracing each vertex's rays as 8-ray
+    ``rtcOccluded8`` packets built from the vertex position and the texel directions (no ray arrays;
+    :func:`prt._transfer_kernels.trace_finish`); otherwise the rays are written out and traced by one
+    embreex call per chunk. Every path gives the same matrix bit for bit (tests/test_fast_paths.py).
+    The CSR matrix is assembled directly from the per-chunk pieces (no COO intermediate), into
+    ``store`` when given.
 
     Parameters
     ----------
@@ -432,6 +592,8 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
     chunk : vertices per work item (working set about chunk * 6R^2 * 30 bytes)
     progress : False, True, or a label for a tqdm progress bar
     threads : worker threads (default: the caster's, else all cores)
+    store : a :class:`RowStore` (``M = 6 R^2`` columns) to append the rows to, straight from the
+        chunks (no second copy of the data); the returned matrix then views them in the store
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -450,22 +612,25 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
     chunk = max(1, min(int(chunk), max(len(p), 1)))
     starts = list(range(0, len(p), chunk))
     kern = _kernels() if USE_NUMBA else None
+    direct = None
+    if kern is not None and caster is not None and USE_DIRECT_EMBREE and getattr(kern, "FUSED", False):
+        direct = _direct_scene(caster)
     slots = max(2, 2 * threads)  # chunks in flight (bounds memory: chunk i + slots starts after i is stored)
     if kern is not None:
-        bufs = [(np.empty(chunk * M, np.float32), np.empty(chunk * M, np.int32), np.empty(chunk, np.int64))
-                for _ in range(slots)]
+        bufs = [(np.empty(chunk * M, np.float32), np.empty(chunk * M, np.int32), np.empty(chunk, np.int64),
+                 np.empty(chunk)) for _ in range(slots)]
         local = threading.local()
 
         def work(i):
             s = starts[i]
             sc = getattr(local, "scratch", None)
             if sc is None:
-                sc = local.scratch = _Scratch(chunk, M, R)
-            data_i, idx_i, cnt_i = bufs[i % slots]
+                sc = local.scratch = _Scratch(chunk, M, R, ray_arrays=direct is None)
+            data_i, idx_i, cnt_i, sq_i = bufs[i % slots]
             nnz, r = _chunk_transfer_numba(kern, p[s:s + chunk], n[s:s + chunk], dT, d32, caster, offset,
-                                           rel_threshold, R, sc, bufs[i % slots])
+                                           rel_threshold, R, sc, bufs[i % slots], direct)
             c = min(chunk, len(p) - s)
-            return data_i[:nnz], idx_i[:nnz], cnt_i[:c], r
+            return data_i[:nnz], idx_i[:nnz], cnt_i[:c], sq_i[:c], r
     else:
         def work(i):
             s = starts[i]
@@ -479,7 +644,12 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
                    leave=False)
     # the CSR arrays grow in place (ndarray.resize: realloc, so the old and new sizes are never both
     # held) to an estimate from the rows so far, and are trimmed at the end
+    if store is not None:
+        if store.shape1 != M:
+            raise ValueError(f"store: has {store.shape1} columns, the transfer {M}")
+        row0 = store.n
     counts = np.zeros(len(p), dtype=np.int64)
+    sqn = np.empty(len(p))
     data = np.empty(0, np.float32)
     indices = np.empty(0, np.int32)
     used, rays = 0, 0
@@ -494,8 +664,16 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
                 pending.append(pool.submit(work, nxt) if pool is not None else nxt)
                 nxt += 1
             f = pending.popleft()
-            vals, idx, cnt, r = f.result() if pool is not None else work(f)
+            vals, idx, cnt, sq_c, r = f.result() if pool is not None else work(f)
             s = starts[i]
+            sqn[s:s + len(cnt)] = sq_c
+            if store is not None:
+                store.append_pieces(vals, idx, cnt)
+                rays += r
+                del vals, idx, cnt
+                if bar is not None:
+                    bar.update(min(chunk, len(p) - s))
+                continue
             need = used + len(vals)
             if need > len(data):
                 done = s + len(cnt)
@@ -516,10 +694,12 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
             bar.close()
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+    if store is not None:
+        return Transfer(store.rows(row0), R, rel_threshold, rays, time.perf_counter() - t0, sqn)
     data.resize(used, refcheck=False)
     indices.resize(used, refcheck=False)
     idx_dtype = np.int32 if used < np.iinfo(np.int32).max else np.int64
     indptr = np.zeros(len(p) + 1, dtype=idx_dtype)
     np.cumsum(counts, out=indptr[1:])
     mat = sp.csr_matrix((data, indices.astype(idx_dtype, copy=False), indptr), shape=(len(p), M))
-    return Transfer(mat, R, rel_threshold, rays, time.perf_counter() - t0)
+    return Transfer(mat, R, rel_threshold, rays, time.perf_counter() - t0, sqn)

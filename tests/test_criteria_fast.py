@@ -13,7 +13,8 @@ import scipy.sparse as sp
 
 from prt import criteria
 from prt.pipeline import PRTConfig
-from prt.refine import RefineConfig, _RowStore, refine_scene
+from prt.refine import RefineConfig, refine_scene
+from prt.transfer import RowStore
 from prt.scene import default_scene
 
 #: fast vs scipy edge terms: the contract of the fast path (both sum float32 products; the kernel
@@ -107,7 +108,7 @@ def test_row_store_equals_vstack():
     rng = np.random.default_rng(3)
     blocks = [_random_csr(rng, n, 200) for n in (5, 1, 17, 40)]
     for hint in (None, 30, 200):
-        st = _RowStore(blocks[0], rows_hint=hint)
+        st = RowStore(blocks[0], rows_hint=hint)
         for B in blocks[1:]:
             st.append(B)
             want = sp.vstack(blocks[:blocks.index(B) + 1]).tocsr()

@@ -175,3 +175,97 @@ def test_numba_transfer_equals_numpy_path(small, monkeypatch, threads, chunk):
     free = compute_transfer(g.positions, g.normals, 8, None, off, chunk=chunk, threads=threads)  # V = 1
     assert free.rays == 0
     assert _rel(free.matrix.toarray(), sparsify(haar_forward(dense_transfer(g.positions, g.normals, 8)[0])).toarray()) < REL
+
+
+# --- the fused precompute: rays traced by Embree's rtcOccluded8 from inside the numba kernel -------
+
+def _fused_or_skip():
+    import prt.transfer as T
+    from prt._embree import library_path
+
+    k = T._kernels()
+    if k is None:
+        pytest.skip("numba not importable (or PRT_NO_NUMBA set): no fused kernel")
+    if library_path() is None:
+        pytest.skip("no loadable Embree 4 library (or PRT_NO_DIRECT_EMBREE set): rays go through embreex")
+    # the library is there, so the self-check must have passed: a silent fallback would hide a bug
+    assert k.FUSED, "the fused kernel's self-check against embreex failed"
+    return k
+
+
+@pytest.mark.parametrize("R,grid,threads,chunk", [(8, 13, 1, 5), (8, 13, 2, 16), (32, 21, 2, 64)])
+def test_fused_transfer_equals_embreex_and_numpy_paths(monkeypatch, R, grid, threads, chunk):
+    """Packets traced from the kernel give the embreex-traced kernels' and the numpy path's matrix,
+    ray count and squared row norms bit for bit (same rays, same answers, same float32 operations)."""
+    import prt.criteria as C
+    import prt.transfer as T
+
+    _fused_or_skip()
+    scene = default_scene(grid)
+    g = scene.objects[0]
+    caster, off = scene_caster(scene), ray_offset(scene.scale())
+    runs = {}
+    for name, numba, direct in (("fused", True, True), ("embreex", True, False), ("numpy", False, False)):
+        monkeypatch.setattr(T, "USE_NUMBA", numba)
+        monkeypatch.setattr(T, "USE_DIRECT_EMBREE", direct)
+        before = caster.rays_cast
+        runs[name] = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
+        assert caster.rays_cast - before == runs[name].rays  # every path counts the rays it traced
+    fused = runs["fused"]
+    assert fused.rays > 0 and (fused.matrix.data != 0).all()
+    for name in ("embreex", "numpy"):
+        other = runs[name]
+        assert other.rays == fused.rays, name
+        for a in ("indptr", "indices", "data"):
+            assert np.array_equal(getattr(fused.matrix, a), getattr(other.matrix, a)), (name, a)
+        assert np.array_equal(fused.sqnorms, other.sqnorms), name
+    assert np.array_equal(fused.sqnorms, C.row_sqnorms(fused.matrix))
+
+
+def _random_rays(rng, lo, hi, n):
+    o = rng.uniform(lo, hi, size=(n, 3)).astype(np.float32)
+    d = rng.normal(size=(n, 3))
+    return o, (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+
+
+def test_direct_packets_answer_as_embreex_on_a_real_mesh(assets):
+    """Ray by ray, rtcOccluded8 packets over the direct scene answer as embreex's rtcOccluded1 loop,
+    on the Stanford bunny (69k triangles; rays from inside and outside its bounding box, in random
+    directions, so packets are incoherent and many rays graze triangles)."""
+    import trimesh
+
+    from prt.raytrace import RayCaster
+
+    k = _fused_or_skip()
+    path = assets / "meshes" / "bun_zipper_res3.ply"
+    if not path.exists():
+        pytest.skip(f"{path} is absent")
+    m = trimesh.load(path, force="mesh", process=False)
+    caster = RayCaster([(m.vertices, m.faces)], threads=1)
+    ds = caster.direct_scene()
+    assert ds is not None
+    lo, hi = m.bounds[0] - 0.05, m.bounds[1] + 0.05
+    o, d = _random_rays(np.random.default_rng(7), lo, hi, 200_000)
+    ref = caster.scene.run(o, d, query="OCCLUDED")
+    codes = np.empty(len(o), np.int32)
+    k.trace_rays8(ds.ptr, ds.args.ctypes.data, o, d, codes, *k.ray8_buffer())
+    assert 0.1 < np.mean(ref == 0) < 0.9  # a real mix of hits and misses
+    assert np.array_equal(codes, ref), f"{np.count_nonzero(codes != ref)} of {len(o)} rays answered differently"
+
+
+def test_store_precompute_equals_plain(small):
+    """compute_transfer(store=...) appends the same rows (and returns them as a view) as the plain call."""
+    from prt.transfer import RowStore
+
+    scene, g, caster, off, dense, rays = small
+    plain = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=9)
+    head = compute_transfer(g.positions[:20], g.normals[:20], 8, caster, off)
+    store = RowStore(head.matrix, rows_hint=len(g.positions) + 20)
+    tail = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=9, store=store)
+    assert (tail.matrix != plain.matrix).nnz == 0 and tail.rays == plain.rays
+    assert np.shares_memory(tail.matrix.data, store.data)  # no second copy of the rows
+    both = store.final()
+    assert (both[:20] != head.matrix).nnz == 0 and (both[20:] != plain.matrix).nnz == 0
+    assert np.array_equal(tail.sqnorms, plain.sqnorms)
+    with pytest.raises(ValueError, match="columns"):
+        compute_transfer(g.positions[:3], g.normals[:3], 4, caster, off, store=store)

@@ -149,7 +149,7 @@ def test_stats_split_timing():
     r = refine_scene(_scene(), RefineConfig(vertices=200, base_vertices=7), PRT)
     s = r.stats
     assert s["total_s"] == pytest.approx(s["transfer_s"] + s["bookkeeping_s"])
-    assert 0 < s["raycast_s"] and s["min_angle_deg"] >= np.degrees(np.arctan(1 / 3)) - 1e-9
+    assert 0 < s["transfer_s"] and s["rays"] > 0 and s["min_angle_deg"] >= np.degrees(np.arctan(1 / 3)) - 1e-9
 
 
 def test_render_command_refined(tmp_path):
