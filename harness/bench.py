@@ -251,6 +251,10 @@ def bench_relight(tr, scene, quick: bool) -> dict:
     return out
 
 
+#: refinements per mesh size in :func:`bench_refine` (the median is reported)
+REFINE_RUNS = 3
+
+
 def bench_refine(quick: bool) -> dict:
     try:
         from prt.refine import RefineConfig, refine_scene
@@ -262,20 +266,28 @@ def bench_refine(quick: bool) -> dict:
 
     from prt.criteria import warmup
 
-    # the goal is stated for a 10,000-vertex adaptive mesh: full mode measures 10,201 (the paper's count);
-    # the paper criterion, whose edge norms are the costliest bookkeeping
-    budget = 1681 if quick else 10201
+    # the paper criterion, whose edge norms are the costliest bookkeeping; the paper's two mesh sizes
+    # (quick: the smaller alone). Each size is refined REFINE_RUNS times: the median is reported (the
+    # share moves by a few points from run to run on a busy 2-core machine), with the range.
+    budgets = (1681,) if quick else (1681, 10201)
     load = warmup()  # numba kernels: loaded once per process, like an import (0 without numba)
-    res = refine_scene(default_scene(41), RefineConfig(method="adaptive", criterion="paper", vertices=budget),
-                       PRTConfig(R=32))
-    s = res.stats
-    book, total = float(s.get("bookkeeping_s", 0.0)), float(s.get("total_s", 0.0)) or 1e-30
-    out = dict(refine_bookkeeping_frac=book / total, refine_total_s=total, refine_numba_load_s=load)
-    _line(f"adaptive refinement (paper criterion, R=32) to {s.get('vertices')} vertices in {s.get('passes')} "
-          f"passes: {total:.2f} s, bookkeeping {book:.2f} s = {100 * book / total:.1f} % (goal <= 15 %), "
-          f"transfer {float(s.get('transfer_s', 0.0)):.2f} s ({int(s.get('rays', 0)):,} rays), "
-          f"{s.get('edges_evaluated')} edge terms; numba kernels loaded beforehand in {load:.2f} s "
-          f"({100 * (book + load) / (total + load):.1f} % if counted)")
+    out = dict(refine_numba_load_s=load)
+    scene = default_scene(41)
+    for budget in budgets:
+        runs = [refine_scene(scene, RefineConfig(method="adaptive", criterion="paper", vertices=budget),
+                             PRTConfig(R=32)).stats for _ in range(REFINE_RUNS)]
+        fr = np.array([r["bookkeeping_s"] / max(r["total_s"], 1e-30) for r in runs])
+        s = runs[int(np.argsort(fr)[len(fr) // 2])]  # the median run
+        book, total = float(s["bookkeeping_s"]), float(s["total_s"]) or 1e-30
+        key = "refine_bookkeeping_frac" if budget == budgets[-1] else f"refine_bookkeeping_frac_{budget}"
+        out[key] = book / total
+        out[f"refine_total_s_{budget}"] = total
+        _line(f"adaptive refinement (paper criterion, R=32) to {s.get('vertices')} vertices in {s.get('passes')} "
+              f"passes: {total:.2f} s, bookkeeping {book:.2f} s = {100 * book / total:.1f} % (goal <= 15 %; median "
+              f"of {len(runs)} runs, range {100 * fr.min():.1f}-{100 * fr.max():.1f} %), transfer "
+              f"{float(s.get('transfer_s', 0.0)):.2f} s ({int(s.get('rays', 0)):,} rays), "
+              f"{s.get('edges_evaluated')} edge terms; numba kernels loaded beforehand in {load:.2f} s "
+              f"({100 * (book + load) / (total + load):.1f} % if counted)")
     return out
 
 
@@ -397,7 +409,7 @@ def run_bench(quick: bool = False) -> dict:
     _line(f"bench took {time.perf_counter() - t_start:.1f} s")
     keys = ["ray_ratio", "packet_ratio", "cores_busy", "precompute_s", "relight_per_s_k200", "relight_per_s_kall",
             "relight_bw_frac_k200", "relight_bw_frac_kall", "relight_cold_per_s_k200", "relight_cold_per_s_kall",
-            "relight_1thread_per_s_k200", "relight_1thread_per_s_kall", "copy_GBps", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
+            "relight_1thread_per_s_k200", "relight_1thread_per_s_kall", "copy_GBps", "refine_bookkeeping_frac_1681", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
             "memory_ratio", "scaling_exponent", "relight_nnz_exponent"]
     _line(" ".join(f"{k}={res[k]:.4g}" for k in keys if k in res))
     return res

@@ -42,6 +42,9 @@ EDGE_CHUNK = 1 << 14
 #: edges per block of the numba kernel handed to a worker thread (~10 ms of work at 2,000 non-zeros)
 EDGE_BLOCK = 1 << 11
 
+#: smallest block (~0.5 ms of work at 2,000 non-zeros), for small edge sets split over the threads
+EDGE_MIN_BLOCK = 1 << 7
+
 
 def _threads() -> int:
     from .raytrace import default_threads
@@ -162,7 +165,10 @@ def edge_dots(T, a, b) -> np.ndarray:
         # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored
         args = (m.indptr.astype(np.int64, copy=False), m.indices, m.data)
         kern = _kernels()[1]
-        starts = range(0, len(a), EDGE_BLOCK)
+        # blocks of at most EDGE_BLOCK edges, at least two per thread when there are enough edges
+        # (a refinement pass of a small mesh has only a block's worth: one thread would do it all)
+        blk = int(min(EDGE_BLOCK, max(EDGE_MIN_BLOCK, -(-len(a) // (2 * _threads())))))
+        starts = range(0, len(a), blk)
         threads = min(_threads(), len(starts))
         if threads <= 1:
             kern(*args, a, b, m.shape[1], out)
@@ -170,7 +176,7 @@ def edge_dots(T, a, b) -> np.ndarray:
         from concurrent.futures import ThreadPoolExecutor
 
         def run(s):  # the kernel releases the GIL; blocks are taken dynamically by the workers
-            kern(*args, a[s:s + EDGE_BLOCK], b[s:s + EDGE_BLOCK], m.shape[1], out[s:s + EDGE_BLOCK])
+            kern(*args, a[s:s + blk], b[s:s + blk], m.shape[1], out[s:s + blk])
 
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(run, starts))

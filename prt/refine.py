@@ -145,8 +145,11 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     if not 0 <= index < len(scene.objects):
         raise InputError(f"index: no object {index} in a scene of {len(scene.objects)}")
     obj = scene.objects[index]
+    bvh_s = 0.0  # building the ray caster is precompute work (uniform meshes need it too): counted as transfer
     if caster is None and can_occlude(scene):
+        t_bvh = time.perf_counter()
         caster = scene_caster(scene)
+        bvh_s = time.perf_counter() - t_bvh
     rays0 = caster.rays_cast if caster is not None else 0
     offset = ray_offset(scene.scale())
 
@@ -155,8 +158,8 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         T = _transfer(new.positions, new.normals, prt_cfg, caster, offset)
         total = time.perf_counter() - t_start
         stats = dict(method="uniform", passes=0, vertices=new.n_vertices, triangles=len(new.faces), rays=T.rays,
-                     transfer_s=T.seconds,
-                     bookkeeping_s=total - T.seconds, total_s=total,
+                     transfer_s=T.seconds + bvh_s,
+                     bookkeeping_s=total - T.seconds - bvh_s, total_s=total,
                      min_angle_deg=min_angle(new.positions, new.faces))
         return RefineResult(scene.replace_object(index, new), index, T, stats)
 
@@ -179,7 +182,7 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     rays_total = T0.rays
     store = RowStore(T0.matrix, rows_hint=int(cfg.vertices) if cfg.vertices is not None else None)
     mat = store.view()
-    transfer_s = T0.seconds
+    transfer_s = T0.seconds + bvh_s
     sq = _sqnorms(T0) if L_Y is None else None
     rad = np.asarray(T0.matrix @ L_Y, np.float64).ravel() if L_Y is not None else None
     cache_k, cache_v = np.zeros(0, np.int64), np.zeros(0)
