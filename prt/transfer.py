@@ -441,8 +441,10 @@ def _kernels():
 
 
 def _warm_kernels(k) -> None:
-    """Run the kernels once on one vertex at R = 2 with the argument types of real use (the fused
-    tracing kernel against a one-triangle scene above the vertex, which must shadow some texels)."""
+    """Run the kernels once on one vertex at R = 2 with the argument types of real use, and set
+    ``k.FUSED``: whether the fused tracing kernel, against a one-triangle wall beside the vertex
+    that blocks some of its rays and not others, gives what :func:`finish` gives over embreex's
+    answers for the same rays (values, indices, squared norm and ray count)."""
     d32 = np.ascontiguousarray(texel_directions(2).reshape(-1, 3), dtype=np.float32)
     dT = np.ascontiguousarray(d32.T)
     n32 = np.array([[0.0, 1.0, 0.0]], np.float32)
