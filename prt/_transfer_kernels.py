@@ -104,7 +104,6 @@ def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, co
     c = n32.shape[0]
     M = dT.shape[1]
     F = R * R
-    tiny = np.float32(np.finfo(np.float32).tiny)
     zero = np.float32(0.0)
     k = 0
     nz = 0
@@ -128,21 +127,30 @@ def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, co
             k += nface[v, f]
             _haar_face(a, row, b, R)
             amax = max(amax, _absmax(row[b:b + F]))
-        thr = amax * rel
-        if thr < tiny:
-            thr = tiny
         start = nz
-        for f in range(6):
-            if nface[v, f] == 0:
-                continue
-            for t in range(f * F, (f + 1) * F):
-                x = row[t]
-                if abs(x) >= thr:
-                    data[nz] = x
-                    indices[nz] = t
-                    nz += 1
+        nz = _write_row(row, nface[v], amax, rel, F, data, indices, nz)
         counts[v] = nz - start
         sq[v] = _sqnorm(data, start, nz)
+    return nz
+
+
+@nb.njit(cache=True, nogil=True)
+def _write_row(row, face_rays, amax, rel, F, data, indices, nz):
+    # the row's CSR entries from data[nz]: |c| >= max(amax * rel, tiny) on the faces with rays
+    # (face_rays (6,) int64; a face without any is below the horizon: all 0, none kept); returns the new nz
+    thr = amax * rel
+    tiny = np.float32(np.finfo(np.float32).tiny)
+    if thr < tiny:
+        thr = tiny
+    for f in range(6):
+        if face_rays[f] == 0:
+            continue
+        for t in range(f * F, (f + 1) * F):
+            x = row[t]
+            if abs(x) >= thr:
+                data[nz] = x
+                indices[nz] = t
+                nz += 1
     return nz
 
 
@@ -209,7 +217,7 @@ def _trace8(scene, args, ray, valid, a, lane_q, lanes):
 
 @nb.njit(cache=True, nogil=True)
 def trace_finish(scene, args, n32, org, dT, d32, inv_pi, rel, R, data, indices, counts, sq, a, cb, row, ray, valid,
-                 lane_q, nonempty):
+                 lane_q, face_rays):
     """Transfer rows of vertices ``0..c-1`` with their visibility rays traced here; returns (nnz, rays).
 
     Same numbers as :func:`ray_setup`, an embreex OCCLUDED call and :func:`finish`: per face, the
@@ -220,12 +228,11 @@ def trace_finish(scene, args, n32, org, dT, d32, inv_pi, rel, R, data, indices, 
     (with its squared norm into ``sq (c,) float64``, as :func:`finish`).
 
     ray (96,) float32 32-byte-aligned RTCRay8, valid (8,) int32 all -1, lane_q (8,) int32,
-    nonempty (6,) bool, a and cb (R*R,) float32, row (M,) float32: scratch.
+    face_rays (6,) int64, a and cb (R*R,) float32, row (M,) float32: scratch.
     """
     c = n32.shape[0]
     M = dT.shape[1]
     F = R * R
-    tiny = np.float32(np.finfo(np.float32).tiny)
     zero = np.float32(0.0)
     tfar = np.float32(1e37)
     ri = ray.view(np.uint32)
@@ -270,24 +277,13 @@ def trace_finish(scene, args, n32, org, dT, d32, inv_pi, rel, R, data, indices, 
             if lanes:
                 _trace8(scene, args, ray, valid, a, lane_q, lanes)
             rays += pos
-            nonempty[f] = pos > 0
+            face_rays[f] = pos
             if pos == 0:  # face below the horizon: all its coefficients are 0, none kept
                 continue
             _haar_face(a, row, b, R)
             amax = max(amax, _absmax(row[b:b + F]))
-        thr = amax * rel
-        if thr < tiny:
-            thr = tiny
         start = nz
-        for f in range(6):
-            if not nonempty[f]:
-                continue
-            for t in range(f * F, (f + 1) * F):
-                x = row[t]
-                if abs(x) >= thr:
-                    data[nz] = x
-                    indices[nz] = t
-                    nz += 1
+        nz = _write_row(row, face_rays, amax, rel, F, data, indices, nz)
         counts[v] = nz - start
         sq[v] = _sqnorm(data, start, nz)
     return nz, rays

@@ -475,7 +475,7 @@ def _warm_kernels(k) -> None:
             sq_ref = sq.copy()
             nnz2, rays2 = k.trace_finish(ds.ptr, ds.args.ctypes.data, n32, np.zeros((1, 3), np.float32), dT, d32,
                                          inv_pi, np.float32(0.0), 2, data, idx, cnt, sq, sc.a, sc.cb, sc.row, sc.ray,
-                                         sc.valid, sc.lane_q, sc.nonempty)
+                                         sc.valid, sc.lane_q, sc.face_rays)
             k.FUSED = bool(rays2 == rays and np.any(codes == 0) and np.any(codes == -1) and nnz2 == nnz
                            and np.array_equal(data[:nnz], ref[0]) and np.array_equal(idx[:nnz], ref[1])
                            and np.array_equal(sq, sq_ref))
@@ -522,7 +522,7 @@ class _Scratch:
 
         self.ray, self.valid = ray8_buffer()
         self.lane_q = np.zeros(8, np.int32)
-        self.nonempty = np.zeros(6, np.bool_)
+        self.face_rays = np.zeros(6, np.int64)
 
 
 def _direct_scene(caster):
@@ -545,7 +545,7 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
     if direct is not None:
         nnz, rays = k.trace_finish(direct.ptr, direct.args.ctypes.data, n32, org, dT, d32, inv_pi,
                                    np.float32(rel_threshold), R, data, indices, counts, sq, scratch.a, scratch.cb,
-                                   scratch.row, scratch.ray, scratch.valid, scratch.lane_q, scratch.nonempty)
+                                   scratch.row, scratch.ray, scratch.valid, scratch.lane_q, scratch.face_rays)
         caster._count(rays)
         return nnz, rays
     from .raytrace import RayCaster
