@@ -230,8 +230,8 @@ def _random_rays(rng, lo, hi, n):
 
 def test_direct_packets_answer_as_embreex_on_a_real_mesh(assets):
     """Ray by ray, rtcOccluded8 packets over the direct scene answer as embreex's rtcOccluded1 loop,
-    on the Stanford bunny (69k triangles; rays from inside and outside its bounding box, in random
-    directions, so packets are incoherent and many rays graze triangles)."""
+    on the Stanford bunny at resolution 3 (3,851 triangles; 200,000 rays from in and around its
+    bounding box in random directions, so packets are incoherent; 15 % of them are occluded)."""
     import trimesh
 
     from prt.raytrace import RayCaster
