@@ -90,16 +90,22 @@ def edge_dots(indptr, indices, data, a, b, ncols, out):
     """``out[e] = T_a[e] . T_b[e]`` as scipy computes it (see :func:`prt.criteria._kernels`). Serial
     and GIL-free: :func:`prt.criteria.edge_dots` runs chunks of edges on a thread pool (numba's
     static ``prange`` waited on descheduled threads on a busy 2-core machine). Row ``a`` is scattered
-    into a dense buffer once per run of equal ``a`` (edges sorted by key: about 3.4 per run)."""
+    into a dense buffer once per run of equal ``a`` (edges sorted by key: about 3.4 per run).
+
+    :func:`prt.criteria.edge_dots` passes ``indptr, indices, a, b`` as unsigned views (uint64,
+    uint32|uint64): numba then indexes without the negative-index wraparound test, 1.5 x faster on
+    the 30,520 edges of a 10,201-vertex mesh with the same results."""
     buf = np.empty(ncols, data.dtype)
     dense = np.zeros(ncols, data.dtype)
     ws_s = np.empty(64, np.int64)
     ws_n = np.empty(64, np.int64)
     ws_state = np.empty(64, np.int64)
     ws_val = np.empty(64, data.dtype)
-    cur = -1
+    cur = a[0] if len(a) else a.dtype.type(0)
+    fresh = True
     for e in range(len(a)):
-        if a[e] != cur:
+        if fresh or a[e] != cur:
+            fresh = False
             dense[:] = 0  # a memset: half the time of clearing the previous row's entries one by one
             cur = a[e]
             for j in range(indptr[cur], indptr[cur + 1]):

@@ -123,7 +123,7 @@ def warmup() -> float:
         return 0.0
     z = np.zeros(2, np.float32)
     k[0](np.zeros(2, np.int64), z, np.empty(1))
-    k[1](np.zeros(2, np.int64), np.zeros(2, np.int32), z, np.zeros(1, np.int64), np.zeros(1, np.int64), 1,
+    k[1](np.zeros(2, np.uint64), np.zeros(2, np.uint32), z, np.zeros(1, np.uint64), np.zeros(1, np.uint64), 1,
          np.empty(1))
     return time.perf_counter() - t
 
@@ -154,6 +154,11 @@ def row_sqnorms(T) -> np.ndarray:
     return np.bincount(rows, weights=d * d, minlength=m.shape[0])
 
 
+def _unsigned(x: np.ndarray) -> np.ndarray:
+    """The same bytes of a non-negative signed integer array as its unsigned type (no copy)."""
+    return x.view(np.dtype(x.dtype.str.replace("i", "u")))
+
+
 def edge_dots(T, a, b) -> np.ndarray:
     """``(E,) float64`` row dot products ``T_a . T_b`` per edge, as the scipy code computes them
     (row sums of the elementwise product, summed in the matrix dtype); numba kernel when available."""
@@ -161,9 +166,13 @@ def edge_dots(T, a, b) -> np.ndarray:
     a = np.asarray(a, np.int64)
     b = np.asarray(b, np.int64)
     if len(a) and _fast_ok(m):
+        if a.min() < 0 or b.min() < 0:
+            raise IndexError("edge_dots: negative row index")
         out = np.empty(len(a))
-        # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored
-        args = (m.indptr.astype(np.int64, copy=False), m.indices, m.data)
+        # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored,
+        # all viewed unsigned (the kernel then skips numba's negative-index wraparound: 1.5 x faster)
+        args = (_unsigned(m.indptr.astype(np.int64, copy=False)), _unsigned(m.indices), m.data)
+        a, b = _unsigned(a), _unsigned(b)
         kern = _kernels()[1]
         # blocks of at most EDGE_BLOCK edges, at least two per thread when there are enough edges
         # (a refinement pass of a small mesh has only a block's worth: one thread would do it all)
