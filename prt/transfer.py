@@ -270,8 +270,11 @@ class RowStore:
         r1 = self.n if r1 is None else r1
         a, b = int(self.indptr[r0]), int(self.indptr[r1])
         idx = self.indices.dtype
-        m = sp.csr_matrix((self.data[a:b], self.indices[a:b], (self.indptr[r0:r1 + 1] - a).astype(idx)),
-                          shape=(r1 - r0, self.shape1), copy=False)
+        # assigned after construction: scipy's constructor copies views of a buffer twice their size
+        # or more (_prune_array), which a pass's rows in the refinement's store always are
+        m = sp.csr_matrix((r1 - r0, self.shape1), dtype=self.dtype)
+        m.indices, m.data = self.indices[a:b], self.data[a:b]
+        m.indptr = (self.indptr[r0:r1 + 1] - a).astype(idx)
         m.has_sorted_indices = m.has_canonical_format = self.canonical
         return m
 

@@ -267,5 +267,7 @@ def test_store_precompute_equals_plain(small):
     both = store.final()
     assert (both[:20] != head.matrix).nnz == 0 and (both[20:] != plain.matrix).nnz == 0
     assert np.array_equal(tail.sqnorms, plain.sqnorms)
+    few = store.rows(store.n - 3)  # a small part of the buffer: still a view, still right
+    assert np.shares_memory(few.data, store.data) and (few != plain.matrix[-3:]).nnz == 0
     with pytest.raises(ValueError, match="columns"):
         compute_transfer(g.positions[:3], g.normals[:3], 4, caster, off, store=store)
