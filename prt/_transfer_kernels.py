@@ -169,22 +169,26 @@ def _sqnorm(data, a, b):
 _OCC8_SYMBOL = "prt_embree_rtcOccluded8"
 
 
-def _bind_embree() -> bool:
+#: whether :func:`bind_embree` registered ``rtcOccluded8`` (the fused kernels need it)
+HAVE_EMBREE = False
+
+
+def bind_embree() -> bool:
     """Register the address of ``rtcOccluded8`` (of :func:`prt._embree.library_path`'s library) under
-    a private symbol name, for :func:`trace_finish` (compiled or loaded from the cache after this)."""
+    a private symbol name, for :func:`trace_finish` and :func:`trace_rays8` (compiled, or loaded
+    from numba's cache, after this). Called by :func:`prt.transfer._kernels`, not at import."""
+    global HAVE_EMBREE
     from . import _embree
 
-    if _embree.library_path() is None:
-        return False
-    import ctypes
+    if not HAVE_EMBREE and _embree.library_path() is not None:
+        import ctypes
 
-    import llvmlite.binding as llb
+        import llvmlite.binding as llb
 
-    llb.add_symbol(_OCC8_SYMBOL, ctypes.cast(_embree._LIB["lib"].rtcOccluded8, ctypes.c_void_p).value)
-    return True
+        llb.add_symbol(_OCC8_SYMBOL, ctypes.cast(_embree._LIB["lib"].rtcOccluded8, ctypes.c_void_p).value)
+        HAVE_EMBREE = True
+    return HAVE_EMBREE
 
-
-HAVE_EMBREE = _bind_embree()
 _u = nb.types.uintp
 _occ8 = nb.types.ExternalFunction(_OCC8_SYMBOL, nb.types.void(_u, _u, _u, _u))
 

@@ -436,6 +436,8 @@ def _kernels():
                 import importlib
 
                 k = importlib.import_module(__package__ + "._transfer_kernels")  # imports numba
+                if USE_DIRECT_EMBREE:
+                    k.bind_embree()
                 _warm_kernels(k)
             except Exception:  # noqa: BLE001 - numba missing or broken: the numpy path gives the same numbers
                 k = None
