@@ -15,7 +15,6 @@ divided by the reference's masked mean, so they are comparable with the total:
 from __future__ import annotations
 
 import csv
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,7 +117,7 @@ def decompose(scene, R: int = 32, k=200, spp: int = 256, width: int = 64, height
     Returns ``[Term, ...]``.
     """
     from prt.cubemap import check_resolution
-    from prt.pipeline import PRTConfig, lighting, render_prt, scene_caster, scene_transfers, vertex_colors
+    from prt.pipeline import PRTConfig, render_prt
 
     from .metrics import coverage_mask
     from .reference import render_reference, reference_noise

@@ -41,7 +41,7 @@ def run(args) -> int:
     from tqdm.auto import tqdm
 
     from harness.experiments import ReproduceConfig, run_scene
-    from harness.report import crossover, run_metadata, write_report
+    from harness.report import run_metadata, write_report
     from harness.scenes import load_scene
     from prt.errors import InputError
 

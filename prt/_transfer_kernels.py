@@ -102,7 +102,6 @@ def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, co
     float32 scratch.
     """
     c = n32.shape[0]
-    M = dT.shape[1]
     F = R * R
     zero = np.float32(0.0)
     k = 0
@@ -235,7 +234,6 @@ def trace_finish(scene, args, n32, org, dT, d32, inv_pi, rel, R, data, indices, 
     face_rays (6,) int64, a and cb (R*R,) float32, row (M,) float32: scratch.
     """
     c = n32.shape[0]
-    M = dT.shape[1]
     F = R * R
     zero = np.float32(0.0)
     tfar = np.float32(1e37)

@@ -35,7 +35,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from . import criteria as _crit
 from .errors import InputError
@@ -172,7 +171,6 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         raise InputError(f"vertices: {cfg.vertices} is below the base mesh's {nb} vertices; raise --vertices "
                          f"or lower --base-vertices (grid objects)")
     cap_total = int(cfg.vertices) if cfg.vertices is not None else int(cfg.max_vertices)
-    edge_fn = _crit.EDGE_TERMS[cfg.criterion]
     L_Y = None
     if cfg.criterion == "lighting":
         L_Y = _crit.luminance_lighting(lighting)

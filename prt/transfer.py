@@ -17,7 +17,6 @@ import scipy.sparse as sp
 
 from .cubemap import check_resolution, texel_directions
 from .errors import InputError
-from .wavelet import haar_forward
 
 #: Default sparsification: a wavelet coefficient is dropped when its magnitude is below this
 #: fraction of the largest coefficient magnitude of the same vertex. Chosen by measurement on the

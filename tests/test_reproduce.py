@@ -1,7 +1,6 @@
 """The quick reproduction of the built-in scene: CI thresholds (harness/thresholds.py) and the HTML
 report in a real browser."""
 import csv
-import os
 import shutil
 import subprocess
 import sys

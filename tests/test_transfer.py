@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 
 from prt import cubemap as cm
-from prt.pipeline import PRTConfig, lighting, render_prt
+from prt.pipeline import PRTConfig, render_prt
 from prt.raytrace import RayCaster
 from prt.relight import lighting_coefficients, relight, relight_dense
 from prt.scene import Environment, default_scene, make_grid_object, make_icosphere_object
 from prt.transfer import Transfer, compute_transfer, dense_transfer, sparsify
-from prt.wavelet import haar_forward, truncate
+from prt.wavelet import truncate
 
 CONSTANT_ENV_RTOL = 5e-3  # issue 2: unoccluded upward plane under constant L0: B = albedo L0 (0.5 % at R = 16)
 SPHERE_ACNE_RTOL = 1e-2  # issue 2: lone convex sphere within 1 % of its unoccluded cosine integral
