@@ -91,15 +91,29 @@ def _haar_face(a, out, base, R):
 
 
 @nb.njit(cache=True, nogil=True)
-def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, counts, sq, a, row):
+def _face_weights(nx, ny, nz, dT, b, F, inv_pi, a, cb):
+    # cosines of the face's texels b..b+F-1 into cb (float32, in :func:`ray_setup`'s order of
+    # operations) and the cosine weights max(cos, 0) / pi into a; branchless: vectorised
+    zero = np.float32(0.0)
+    for q in range(F):
+        t = b + q
+        cs = nx * dT[0, t]
+        cs += ny * dT[1, t]
+        cs += nz * dT[2, t]
+        cb[q] = cs
+        a[q] = (cs if cs > zero else zero) * inv_pi
+
+
+@nb.njit(cache=True, nogil=True)
+def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, counts, sq, a, cb, row):
     """Transfer rows of vertices ``0..c-1`` into CSR pieces; returns the non-zeros written.
 
     The cosines are recomputed (as in :func:`ray_setup`); codes (rays,) int32 embree OCCLUDED
     results in ray order (-1: unblocked), with tex and nface from :func:`ray_setup` (nface is used
     even when not ``traced``, to skip faces below the horizon); data (cap,) float32, indices (cap,)
     int32 (cap >= c * M), counts (c,) int64 out, sq (c,) float64 out: the squared norms of the kept
-    rows (float64 squares added in index order, as ``np.bincount`` adds them); a (R*R,) and row (M,)
-    float32 scratch.
+    rows (float64 squares added in index order, as ``np.bincount`` adds them); a and cb (R*R,) and
+    row (M,) float32 scratch.
     """
     c = n32.shape[0]
     F = R * R
@@ -113,12 +127,7 @@ def finish(n32, dT, codes, tex, nface, traced, inv_pi, rel, R, data, indices, co
             if nface[v, f] == 0:  # face below the horizon: all its coefficients are 0, none kept
                 continue
             b = f * F
-            for q in range(F):  # branchless: vectorised
-                t = b + q
-                cs = nx * dT[0, t]
-                cs += ny * dT[1, t]
-                cs += nzn * dT[2, t]
-                a[q] = (cs if cs > zero else zero) * inv_pi
+            _face_weights(nx, ny, nzn, dT, b, F, inv_pi, a, cb)
             if traced:  # occluded texels -> 0 (0 * inv_pi = 0: same as zeroing before the scaling)
                 for j in range(k, k + nface[v, f]):
                     if codes[j] != -1:
@@ -254,13 +263,7 @@ def trace_finish(scene, args, n32, org, dT, d32, inv_pi, rel, R, data, indices, 
         amax = zero
         for f in range(6):
             b = f * F
-            for q in range(F):  # branchless: vectorised
-                t = b + q
-                cs = nx * dT[0, t]
-                cs += ny * dT[1, t]
-                cs += nzn * dT[2, t]
-                cb[q] = cs
-                a[q] = (cs if cs > zero else zero) * inv_pi
+            _face_weights(nx, ny, nzn, dT, b, F, inv_pi, a, cb)
             lanes = 0
             pos = 0
             for q in range(F):

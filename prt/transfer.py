@@ -282,14 +282,11 @@ class RowStore:
         from .criteria import CSRView
 
         return CSRView(self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1],
-                             (self.n, self.shape1), self.canonical)
+                       (self.n, self.shape1), self.canonical)
 
     def csr(self):
-        idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
-        m = sp.csr_matrix((self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1].astype(idx)),
-                          shape=(self.n, self.shape1), copy=False)
-        m.has_sorted_indices = m.has_canonical_format = self.canonical
-        return m
+        """All rows so far as a CSR matrix viewing the buffers (:meth:`rows`)."""
+        return self.rows(0)
 
     def final(self):
         idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
@@ -303,7 +300,6 @@ def _grow(a, cap, used):
     out = np.empty(cap, a.dtype)
     out[:used] = a[:used]
     return out
-
 
 
 def sparsify(coeffs, rel_threshold: float = DEFAULT_REL_THRESHOLD) -> sp.csr_matrix:
@@ -459,7 +455,7 @@ def _warm_kernels(k) -> None:
     inv_pi = np.float32(1 / np.pi)
     sq = np.empty(1)
     nnz = k.finish(n32, dT, np.full(max(rays, 1), -1, np.int32), tex, nface, True, inv_pi, np.float32(0.0),
-                   2, data, idx, cnt, sq, np.empty(4, np.float32), np.empty(24, np.float32))
+                   2, data, idx, cnt, sq, np.empty(4, np.float32), np.empty(4, np.float32), np.empty(24, np.float32))
     if not (rays > 0 and nnz == cnt[0] > 0):
         raise RuntimeError("numba transfer kernels self-check failed")
     k.FUSED = False
@@ -473,7 +469,7 @@ def _warm_kernels(k) -> None:
             o0, d0 = _setup_rays(k, n32, dT, d32, rays)
             codes = RayCaster([wall], threads=1).scene.run(o0, d0, query="OCCLUDED")
             nnz = k.finish(n32, dT, codes.astype(np.int32), tex, nface, True, inv_pi, np.float32(0.0), 2, data, idx,
-                           cnt, sq, np.empty(4, np.float32), np.empty(24, np.float32))
+                           cnt, sq, np.empty(4, np.float32), np.empty(4, np.float32), np.empty(24, np.float32))
             ref = (data[:nnz].copy(), idx[:nnz].copy())
             sc = _Scratch(1, 24, 2, ray_arrays=False)
             sq_ref = sq.copy()
@@ -568,7 +564,7 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
                 codes = np.where(caster.occluded(o, d, threads=1), 0, -1).astype(np.int32)
             codes = np.ascontiguousarray(codes, dtype=np.int32)
     nnz = k.finish(n32, dT, codes, scratch.tex, scratch.nface, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
-                   indices, counts, sq, scratch.a, scratch.row)
+                   indices, counts, sq, scratch.a, scratch.cb, scratch.row)
     return nnz, rays
 
 
@@ -675,22 +671,18 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
             sqn[s:s + len(cnt)] = sq_c
             if store is not None:
                 store.append_pieces(vals, idx, cnt)
-                rays += r
-                del vals, idx, cnt
-                if bar is not None:
-                    bar.update(min(chunk, len(p) - s))
-                continue
-            need = used + len(vals)
-            if need > len(data):
-                done = s + len(cnt)
-                est = need if done >= len(p) else int(need / done * len(p) * 1.05) + 1
-                cap = max(need, min(est, len(p) * M))
-                data.resize(cap, refcheck=False)
-                indices.resize(cap, refcheck=False)
-            data[used:need] = vals
-            indices[used:need] = idx
-            counts[s:s + len(cnt)] = cnt
-            used = need
+            else:
+                need = used + len(vals)
+                if need > len(data):
+                    done = s + len(cnt)
+                    est = need if done >= len(p) else int(need / done * len(p) * 1.05) + 1
+                    cap = max(need, min(est, len(p) * M))
+                    data.resize(cap, refcheck=False)
+                    indices.resize(cap, refcheck=False)
+                data[used:need] = vals
+                indices[used:need] = idx
+                counts[s:s + len(cnt)] = cnt
+                used = need
             rays += r
             del vals, idx, cnt
             if bar is not None:
