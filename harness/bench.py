@@ -46,9 +46,9 @@ def _best(f, repeat: int, min_time: float = 0.0) -> float:
 
 def receiver_setup(grid: int):
     """Default scene with a ``grid x grid`` ground receiver, its caster and ray offset."""
-    from prt.pipeline import scene_caster
-    from prt.scene import default_scene
-    from prt.transfer import ray_offset
+    from prt.scene.model import default_scene
+    from prt.transfer.context import scene_caster
+    from prt.transfer.precompute import ray_offset
 
     scene = default_scene(grid)
     return scene, scene.objects[0], scene_caster(scene), ray_offset(scene.scale())
@@ -57,7 +57,7 @@ def receiver_setup(grid: int):
 def _packet_runner(caster):
     """``run(o, d)`` tracing prebuilt rays in bare rtcOccluded8 packets of the caster's direct
     Embree scene (the fused precompute's own ray calls, nothing else), or None where that path is off."""
-    from prt import transfer as tr_mod
+    from prt.transfer import precompute as tr_mod
 
     k = tr_mod._kernels()
     ds = caster.direct_scene() if k is not None and getattr(k, "FUSED", False) else None
@@ -88,7 +88,7 @@ def raw_occluded_seconds(caster, positions, normals, R: int, offset: float, thre
     workers calling ``EmbreeScene.run`` directly (or ``run(o, d)``, e.g. :func:`_packet_runner`'s).
     Returns (seconds, rays).
     """
-    from prt.cubemap import texel_directions
+    from prt.basis.cubemap import texel_directions
 
     d = np.ascontiguousarray(texel_directions(R).reshape(-1, 3), dtype=np.float32)
     dT = np.ascontiguousarray(d.T)
@@ -111,7 +111,7 @@ def raw_occluded_seconds(caster, positions, normals, R: int, offset: float, thre
 
 
 def bench_transfer(grid: int, R: int) -> dict:
-    from prt.transfer import compute_transfer, warmup
+    from prt.transfer.precompute import compute_transfer, warmup
 
     scene, obj, caster, offset = receiver_setup(grid)
     threads = caster.threads
@@ -162,7 +162,7 @@ RELIGHT_VARIANTS = 8
 
 
 def _lighting_variants(coeffs, k, count: int = RELIGHT_VARIANTS, seed: int = 0):
-    from prt.wavelet import truncate
+    from prt.lighting.coefficients import truncate
 
     rng = np.random.default_rng(seed)
     return [truncate(coeffs * (0.5 + rng.random((coeffs.shape[0], 1))), k) for _ in range(count)]
@@ -189,9 +189,9 @@ def _batch_times(f, Ls, repeat: int, min_time: float, between=None) -> np.ndarra
 
 
 def bench_relight(tr, scene, quick: bool) -> dict:
-    from prt.pipeline import lighting
-    from prt.raytrace import default_threads
-    from prt.relight import numba_kernel, relight, relight_simple
+    from prt.geometry.raytrace import default_threads
+    from prt.lighting.coefficients import lighting
+    from prt.relight.product import numba_kernel, relight, relight_simple
 
     obj = scene.objects[0]
     light = lighting(scene.environment, tr.R, "all")
@@ -257,14 +257,14 @@ REFINE_RUNS = 3
 
 def bench_refine(quick: bool) -> dict:
     try:
-        from prt.refine import RefineConfig, refine_scene
+        from prt.refine.adaptive import refine_scene
+        from prt.refine.config import RefineConfig
     except ImportError:
         _line("adaptive refinement: not available yet")
         return {}
-    from prt.pipeline import PRTConfig
-    from prt.scene import default_scene
-
-    from prt.criteria import warmup
+    from prt.config import PRTConfig
+    from prt.refine.criteria import warmup
+    from prt.scene.model import default_scene
 
     # the paper criterion, whose edge norms are the costliest bookkeeping; the paper's two mesh sizes
     # (quick: the smaller alone). Each size is refined REFINE_RUNS times: the median is reported (the
@@ -292,12 +292,12 @@ def bench_refine(quick: bool) -> dict:
 
 
 def bench_reference(quick: bool) -> dict:
-    from prt.scene import default_scene
+    from prt.scene.model import default_scene
 
     size, spp = (64, 16) if quick else (128, 32)
     scene = default_scene(41, size, size)
     try:
-        from harness.reference import render_reference
+        from harness.mitsuba.reference import render_reference
 
         render_reference(scene, 2, cache_dir=None, aov=False)  # JIT warm-up
         res = render_reference(scene, spp, cache_dir=None, aov=False)
@@ -327,7 +327,7 @@ def memory_probe(grid: int, R: int) -> dict:
     import resource
     import tracemalloc
 
-    from prt.transfer import compute_transfer, warmup
+    from prt.transfer.precompute import compute_transfer, warmup
 
     scene, obj, caster, offset = receiver_setup(grid)
     caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))
@@ -354,8 +354,8 @@ def bench_memory(grid: int, R: int) -> dict:
 
 
 def bench_scaling(sizes, tr_big=None) -> dict:
-    from prt.relight import relight
-    from prt.transfer import compute_transfer, warmup
+    from prt.relight.product import relight
+    from prt.transfer.precompute import compute_transfer, warmup
 
     warmup()
     xs, ts = [], []
@@ -391,7 +391,7 @@ def run_bench(quick: bool = False) -> dict:
           f"PRT_THREADS={os.environ.get('PRT_THREADS', 'unset')}")
     res, tr, scene = bench_transfer(grid, R)
     if quick:  # the relight figures are defined at 10,201 vertices: reuse a 101 x 101 transfer
-        from prt.transfer import compute_transfer
+        from prt.transfer.precompute import compute_transfer
 
         scene, obj, caster, offset = receiver_setup(101)
         tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)

@@ -32,9 +32,12 @@ import numpy as np
 #: bump when the layout of an entry changes
 FORMAT_VERSION = 1
 
-#: prt modules whose code determines a transfer or a refinement
-_CODE_MODULES = ("transfer", "refine", "subdivide", "criteria", "cubemap", "wavelet", "raytrace", "mesh",
-                 "pipeline", "relight", "envmap")
+
+#: prt subpackages and modules whose code determines a transfer or a refinement (every .py under a
+#: folder counts)
+_CODE_MODULES = ("backends", "basis", "geometry", "lighting", "refine", "relight", "transfer", "config.py",
+                 "pipeline.py")
+
 
 #: a ``.tmp-*`` file older than this (seconds) is a leftover of a killed run, not a write in progress
 STALE_TMP_S = 3600.0
@@ -48,9 +51,9 @@ def code_version() -> str:
     root = Path(prt.__file__).resolve().parent
     h = hashlib.sha256(str(FORMAT_VERSION).encode())
     for m in _CODE_MODULES:
-        p = root / f"{m}.py"
-        h.update(m.encode())
-        h.update(p.read_bytes() if p.exists() else b"")
+        for p in sorted((root / m).rglob("*.py")) if (root / m).is_dir() else [root / m]:
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes() if p.exists() else b"")
     return h.hexdigest()[:16]
 
 
@@ -105,7 +108,7 @@ class TransferCache:
     def get_transfer(self, key):
         """The cached :class:`Transfer` or None (absent or unreadable)."""
         from prt.errors import InputError
-        from prt.transfer import Transfer
+        from prt.transfer.matrix import Transfer
 
         p = self._tpath(key)
         if not p.is_file():
@@ -139,7 +142,7 @@ class TransferCache:
         """``(positions, faces, normals, Transfer, stats)`` or None."""
         import scipy.sparse as sp
 
-        from prt.transfer import Transfer
+        from prt.transfer.matrix import Transfer
 
         p = self._rpath(key)
         if not p.is_file():

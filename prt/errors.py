@@ -5,6 +5,6 @@ class InputError(ValueError):
     """Bad user input. The message names the file or field and says what is wrong."""
 
 
-def fail(where, what):
-    """Raise an :class:`InputError` reading ``"<where>: <what>"``."""
-    raise InputError(f"{where}: {what}")
+def one_line(s) -> str:
+    """``s`` with every run of whitespace (newlines included) collapsed to one space."""
+    return " ".join(str(s).split())

@@ -14,7 +14,7 @@ SHARED = REPO.parent / "shared"
 def mitsuba_variant():
     """``(mi, variant)`` from :func:`harness.mitsuba_env.setup_mitsuba`; skips when none works."""
     try:
-        from harness.mitsuba_env import setup_mitsuba
+        from harness.mitsuba.variant import setup_mitsuba
 
         return setup_mitsuba()
     except ImportError as exc:

@@ -8,10 +8,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from prt.pipeline import PRTConfig, render_prt
-from prt.scene import Camera, Environment, Scene, default_scene, make_grid_object
-
 from helpers import save_failure_image
+from prt.config import PRTConfig
+from prt.pipeline import render_prt
+from prt.scene.model import Camera, Environment, Scene, default_scene, make_grid_object
 
 pytestmark = pytest.mark.mitsuba
 
@@ -40,7 +40,7 @@ def _rel_report(name, prt, ref, mask):
 
 def _suite_scene_paths():
     try:
-        from prt.scenefile import list_suite_scenes
+        from prt.scene.assets import list_suite_scenes
     except ImportError:
         return []
     return list_suite_scenes()
@@ -48,7 +48,8 @@ def _suite_scene_paths():
 
 def _load_suite(name, size):
     try:
-        from prt.scenefile import load_scene_file, scene_assets_missing
+        from prt.scene.assets import scene_assets_missing
+        from prt.scene.build import load_scene_file
     except ImportError:
         pytest.skip("prt.scenefile not available yet")
     paths = [p for p in _suite_scene_paths() if p.stem == name]
@@ -62,8 +63,8 @@ def _load_suite(name, size):
 
 
 def _mask_agreement(scene, cache):
-    from harness.reference import render_aov
-    from prt.render import render
+    from harness.mitsuba.reference import render_aov
+    from prt.render.raster import render
 
     colors = [np.zeros((o.n_vertices, 3), np.float32) for o in scene.objects]
     r = render(scene, colors, spp_side=1)
@@ -89,8 +90,8 @@ def test_mask_agreement_suite(mitsuba_variant, reference_cache, name):
 
 
 def test_constant_environment_plane_within_noise(mitsuba_variant, reference_cache):
-    from harness.metrics import coverage_mask, mean_ratio, rel_rmse
-    from harness.reference import reference_noise, render_reference
+    from harness.evaluation.metrics import coverage_mask, mean_ratio, rel_rmse
+    from harness.mitsuba.reference import reference_noise, render_reference
 
     L0, albedo = 1.5, np.array([0.5, 0.6, 0.7])
     env = Environment(np.full((64, 128, 3), L0, np.float32), 25.0, "constant")
@@ -109,9 +110,9 @@ def test_constant_environment_plane_within_noise(mitsuba_variant, reference_cach
 
 
 def _agreement(scene, R, spp, grid, cache, name):
-    from harness.agreement import uniform_receiver
-    from harness.metrics import coverage_mask, rel_rmse
-    from harness.reference import render_reference
+    from harness.evaluation.agreement import uniform_receiver
+    from harness.evaluation.metrics import coverage_mask, rel_rmse
+    from harness.mitsuba.reference import render_reference
 
     ref = render_reference(scene, spp, 0, cache)
     s = uniform_receiver(scene, grid)
@@ -131,7 +132,7 @@ def test_sharp_sun_default_scene(mitsuba_variant, reference_cache):
 
 def test_overcast_builtin_sky(mitsuba_variant, reference_cache):
     """The default scene under its sky with the sun switched off: smooth lighting, soft shadows."""
-    from prt.envmap import procedural_sky
+    from prt.lighting.envmap import procedural_sky
 
     s = default_scene(width=SUN_SIZE, height=SUN_SIZE)
     s = dataclasses.replace(s, environment=Environment(procedural_sky(256, sun_irradiance=0.0), 0.0, "sky, no sun"))
@@ -152,7 +153,7 @@ def test_overcast_suite_scene(mitsuba_variant, reference_cache):
 def test_decomposition_terms(mitsuba_variant, reference_cache, tmp_path):
     """Every term is finite and positive and the total is explained by them (root sum of squares
     within a factor of 1.5 either way: the terms are not exactly independent)."""
-    from harness.agreement import decompose, write_csv
+    from harness.evaluation.agreement import decompose, write_csv
 
     s = default_scene(21, 32, 32)
     terms = decompose(s, R=8, k=50, spp=64, width=32, cache_dir=reference_cache, verbose=False)

@@ -69,7 +69,7 @@ def _tree_hash(root) -> str:
 
 def _files(tmp):
     """Bad input files in ``tmp``: scenes that use them."""
-    from prt.envmap import write_exr
+    from prt.lighting.envmap import write_exr
 
     (tmp / "corrupt.exr").write_bytes(b"\x76\x2f\x31\x01" + bytes(500))
     (tmp / "corrupt.hdr").write_bytes(b"#?RADIANCE\ngarbage")

@@ -21,10 +21,11 @@ import numpy as np
 import pytest
 
 from harness.cache import TransferCache, code_version, refined_key, transfer_key
-from harness.experiments import ReproduceConfig, SceneRun
-from prt.pipeline import PRTConfig
-from prt.refine import RefineConfig
-from prt.scene import default_scene
+from harness.experiments.config import ReproduceConfig
+from harness.experiments.run import SceneRun
+from prt.config import PRTConfig
+from prt.refine.config import RefineConfig
+from prt.scene.model import default_scene
 from tests.helpers import REPO
 
 #: metrics.csv columns that measure wall time (they differ between runs by nature)
@@ -76,7 +77,7 @@ def test_keys_follow_what_results_depend_on():
     s3.objects[1].positions = s3.objects[1].positions + [0.0, 0.01, 0.0]
     assert k != refined_key(s3, 0, rc, p) and transfer_key(s, 1, p) != transfer_key(s3, 1, p)
     # the environment matters for the lighting criterion only
-    from prt.scene import Environment
+    from prt.scene.model import Environment
 
     env = Environment(np.ones((8, 16, 3), np.float32), 0.0, "white")
     assert k == refined_key(s, 0, rc, p, env)
@@ -107,7 +108,7 @@ def test_failed_write_leaves_no_entry(tmp_path, monkeypatch):
     import prt.io
 
     cache = TransferCache(tmp_path)
-    from prt.transfer import compute_transfer
+    from prt.transfer.precompute import compute_transfer
 
     t = compute_transfer(np.zeros((3, 3)), np.tile([0.0, 1.0, 0.0], (3, 1)), 4)
 

@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from prt import criteria
-from prt.pipeline import PRTConfig
-from prt.refine import RefineConfig, refine_scene
-from prt.transfer import RowStore
-from prt.scene import default_scene
+from prt import backends
+from prt.config import PRTConfig
+from prt.refine import criteria
+from prt.refine.adaptive import refine_scene
+from prt.refine.config import RefineConfig
+from prt.scene.model import default_scene
+from prt.transfer.store import RowStore
 
 #: fast vs scipy edge terms: the contract of the fast path (both sum float32 products; the kernel
 #: reproduces scipy's order, so the measured difference is 0)
@@ -43,12 +45,9 @@ def _random_csr(rng, n, M, dtype=np.float32, max_fill=0.6):
 def _both(m, a, b):
     fast = criteria.paper_edge_terms(m, a, b)
     sq_fast = criteria.row_sqnorms(m)
-    criteria.USE_NUMBA = False
-    try:
+    with backends.use():
         slow = criteria.paper_edge_terms(m, a, b)
         sq_slow = criteria.row_sqnorms(m)
-    finally:
-        criteria.USE_NUMBA = True
     return fast, slow, sq_fast, sq_slow
 
 
@@ -92,11 +91,8 @@ def test_refinement_identical_with_and_without_numba():
     scene = default_scene(grid_vertices=11, width=24, height=24)
     cfg = RefineConfig(method="adaptive", criterion="paper", vertices=700, alpha=1.0)
     fast = refine_scene(scene, cfg, PRTConfig(R=8))
-    criteria.USE_NUMBA = False
-    try:
+    with backends.use():
         slow = refine_scene(scene, cfg, PRTConfig(R=8))
-    finally:
-        criteria.USE_NUMBA = True
     of, os_ = fast.scene.objects[fast.index], slow.scene.objects[slow.index]
     assert of.n_vertices == os_.n_vertices == 700
     np.testing.assert_array_equal(of.faces, os_.faces)
@@ -125,7 +121,7 @@ def test_without_numba_the_scipy_code_runs(monkeypatch):
     a, b = rng.integers(0, 50, 200), rng.integers(0, 50, 200)
     want = criteria.paper_edge_terms(m, a, b)
     monkeypatch.setitem(sys.modules, "numba", None)
-    monkeypatch.setitem(sys.modules, "prt._edge_kernels", None)
-    monkeypatch.setattr(criteria, "_KERNELS", None)
+    monkeypatch.setitem(sys.modules, "prt.backends.edge_kernels", None)
+    monkeypatch.setattr(criteria, "_KERNELS", {})
     assert criteria._kernels() is None and criteria.warmup() == 0.0
     np.testing.assert_allclose(criteria.paper_edge_terms(m, a, b), want, rtol=EDGE_RTOL, atol=EDGE_ATOL)

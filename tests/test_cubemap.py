@@ -2,11 +2,12 @@
 import numpy as np
 import pytest
 
-from prt import cubemap as cm
-from prt import envmap as em
-from prt.errors import InputError
-
 from helpers import asset
+from prt import backends
+from prt.basis import cubemap as cm
+from prt.errors import InputError
+from prt.lighting import envmap as em
+from prt.lighting import projection as proj
 
 SOLID_ANGLE_RTOL = 1e-6  # issue 2: solid angles sum to 4 pi (rel 1e-6); exact formula gives ~1e-15
 FLUX_RTOL = 5e-3  # issue 2: total flux conserved to 0.5 %
@@ -92,7 +93,7 @@ def test_pixel_solid_angles_sum_to_4pi():
 
 def test_constant_environment_projects_to_constant_cube():
     env = np.full((32, 64, 3), 2.5, np.float32)
-    cube = cm.from_latlong(env, 8)
+    cube = proj.from_latlong(env, 8)
     assert np.allclose(cube, 2.5, rtol=1e-5)
 
 
@@ -103,14 +104,14 @@ def test_flux_conserved_subpixel_sun():
     ref = em.latlong_flux(env)
     assert ref[0] == pytest.approx(50.0, rel=1e-6)
     for R in (8, 32):
-        got = cm.cube_flux(cm.from_latlong(env, R))
+        got = proj.cube_flux(proj.from_latlong(env, R))
         assert np.allclose(got, ref, rtol=FLUX_RTOL)
 
 
 def test_flux_conserved_rooitou_park():
     env = em.read_envmap(asset("envmaps", "rooitou_park_1k.exr"))
     assert env.dtype == np.float32 and env.max() > 65504  # beyond float16
-    got = cm.cube_flux(cm.from_latlong(env, 32, rotate_y=20.0))
+    got = proj.cube_flux(proj.from_latlong(env, 32, rotate_y=20.0))
     assert np.allclose(got, em.latlong_flux(env), rtol=FLUX_RTOL)
 
 
@@ -156,12 +157,11 @@ def test_exr_roundtrip_float32(tmp_path):
 
 def test_numba_projection_equals_numpy_path(monkeypatch):
     """The compiled projection (prt/_cube_kernels.py) is the same quadrature as the numpy one."""
-    if cm._numba_project() is None:
+    if proj._numba_project() is None:
         pytest.skip("numba is not available: only the numpy path exists")
     env = em.procedural_sky(128, sun_elevation=17.0, sun_azimuth=200.0)
     for rot in (0.0, 33.0):
-        fast = cm.from_latlong(env, 8, rot)
-        monkeypatch.setattr(cm, "USE_NUMBA", False)
-        slow = cm.from_latlong(env, 8, rot)
-        monkeypatch.setattr(cm, "USE_NUMBA", True)
+        fast = proj.from_latlong(env, 8, rot)
+        with backends.use():
+            slow = proj.from_latlong(env, 8, rot)
         assert np.allclose(fast, slow, rtol=1e-6, atol=1e-7 * slow.max())

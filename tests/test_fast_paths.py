@@ -3,12 +3,14 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from prt.pipeline import scene_caster
-from prt.relight import relight, relight_columns, relight_simple
-from prt.scene import default_scene
-from prt.transfer import (Transfer, compute_transfer, dense_transfer, haar_cube_f32, ray_offset,
-                          sparsify)
-from prt.wavelet import haar_forward, truncate
+from prt import backends
+from prt.basis.wavelet import haar_cube_f32, haar_forward
+from prt.lighting.coefficients import truncate
+from prt.relight.product import relight, relight_columns, relight_simple
+from prt.scene.model import default_scene
+from prt.transfer.context import scene_caster
+from prt.transfer.matrix import Transfer, sparsify
+from prt.transfer.precompute import compute_transfer, dense_transfer, ray_offset
 
 #: fast vs simple agreement asked of issue 6 (relative to the largest magnitude); float32 rounding of
 #: a different summation order is ~1e-7 per term, so 1e-5 leaves room for thousands of terms
@@ -52,10 +54,10 @@ KS = (1, 5, 40, 200, "all", 0)
 
 
 def _numba_or_skip():
-    from prt.relight import numba_kernel
+    from prt.relight.product import numba_kernel
 
     if numba_kernel() is None:
-        pytest.skip("numba not importable (or PRT_NO_NUMBA set): only the scipy fallback is exercised")
+        pytest.skip("numba not importable (or the numba backend off): only the scipy fallback is exercised")
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +85,7 @@ def _check(got, ref, what):
 @pytest.mark.parametrize("block", [1024, 16])
 def test_column_layout_relight_equals_dense(small_transfer, block):
     """Fallback and numba kernel over one vertex block and over many (block 16: 11 blocks)."""
-    from prt.transfer import ColumnLayout
+    from prt.transfer.layout import ColumnLayout
 
     tr = small_transfer
     lay = ColumnLayout(tr.matrix, block=block)
@@ -96,8 +98,8 @@ def test_column_layout_relight_equals_dense(small_transfer, block):
 
 @pytest.mark.parametrize("block", [1024, 16])
 def test_numba_kernel_equals_dense_and_simple(small_transfer, block):
-    from prt.relight import relight_numba
-    from prt.transfer import ColumnLayout
+    from prt.relight.product import relight_numba
+    from prt.transfer.layout import ColumnLayout
 
     _numba_or_skip()
     tr = small_transfer
@@ -115,7 +117,7 @@ def test_numba_kernel_equals_dense_and_simple(small_transfer, block):
 
 
 def test_relight_falls_back_without_numba(small_transfer, monkeypatch):
-    import prt.relight as rl
+    import prt.relight.product as rl
 
     tr = small_transfer
     monkeypatch.setitem(rl._NUMBA, "kernel", None)  # as if numba failed to import
@@ -128,7 +130,7 @@ def test_relight_falls_back_without_numba(small_transfer, monkeypatch):
 
 def test_layout_storage_roundtrip(small_transfer):
     """The blocked sparse part (uint16 local rows) plus the dense block give back the matrix."""
-    from prt.transfer import ColumnLayout
+    from prt.transfer.layout import ColumnLayout
 
     tr = small_transfer
     lay = ColumnLayout(tr.matrix, block=16)
@@ -158,20 +160,19 @@ def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small):
 def test_numba_transfer_equals_numpy_path(small, monkeypatch, threads, chunk):
     """The numba precompute kernels cast the same rays and give the numpy chunk path's sparsity
     pattern and values bit for bit (same float32 operations in the same order)."""
-    import prt.transfer as T
+    import prt.transfer.precompute as T
 
     if T._kernels() is None:
-        pytest.skip("numba not importable (or PRT_NO_NUMBA set): only the numpy path is exercised")
+        pytest.skip("numba not importable (or the numba backend off): only the numpy path is exercised")
     scene, g, caster, off, dense, rays = small
     fast = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
-    monkeypatch.setattr(T, "USE_NUMBA", False)
-    slow = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+    with backends.use():
+        slow = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
     assert fast.rays == slow.rays == rays
     for a in ("indptr", "indices", "data"):
         assert np.array_equal(getattr(fast.matrix, a), getattr(slow.matrix, a)), a
     ref = sparsify(haar_forward(dense)).toarray()
     assert _rel(fast.matrix.toarray(), ref) < REL
-    monkeypatch.setattr(T, "USE_NUMBA", True)
     free = compute_transfer(g.positions, g.normals, 8, None, off, chunk=chunk, threads=threads)  # V = 1
     assert free.rays == 0
     assert _rel(free.matrix.toarray(), sparsify(haar_forward(dense_transfer(g.positions, g.normals, 8)[0])).toarray()) < REL
@@ -180,14 +181,14 @@ def test_numba_transfer_equals_numpy_path(small, monkeypatch, threads, chunk):
 # --- the fused precompute: rays traced by Embree's rtcOccluded8 from inside the numba kernel -------
 
 def _fused_or_skip():
-    import prt.transfer as T
-    from prt._embree import library_path
+    import prt.transfer.precompute as T
+    from prt.backends.embree import library_path
 
     k = T._kernels()
     if k is None:
-        pytest.skip("numba not importable (or PRT_NO_NUMBA set): no fused kernel")
+        pytest.skip("numba not importable (or the numba backend off): no fused kernel")
     if library_path() is None:
-        pytest.skip("no loadable Embree 4 library (or PRT_NO_DIRECT_EMBREE set): rays go through embreex")
+        pytest.skip("no loadable Embree 4 library (or the embree backend off): rays go through embreex")
     # the library is there, so the self-check must have passed: a silent fallback would hide a bug
     assert k.FUSED, "the fused kernel's self-check against embreex failed"
     return k
@@ -197,8 +198,8 @@ def _fused_or_skip():
 def test_fused_transfer_equals_embreex_and_numpy_paths(monkeypatch, R, grid, threads, chunk):
     """Packets traced from the kernel give the embreex-traced kernels' and the numpy path's matrix,
     ray count and squared row norms bit for bit (same rays, same answers, same float32 operations)."""
-    import prt.criteria as C
-    import prt.transfer as T
+    import prt.refine.criteria as C
+    import prt.transfer.precompute as T
 
     _fused_or_skip()
     scene = default_scene(grid)
@@ -206,8 +207,7 @@ def test_fused_transfer_equals_embreex_and_numpy_paths(monkeypatch, R, grid, thr
     caster, off = scene_caster(scene), ray_offset(scene.scale())
     runs = {}
     for name, numba, direct in (("fused", True, True), ("embreex", True, False), ("numpy", False, False)):
-        monkeypatch.setattr(T, "USE_NUMBA", numba)
-        monkeypatch.setattr(T, "USE_DIRECT_EMBREE", direct)
+        monkeypatch.setattr(backends, "_OVERRIDE", [frozenset(n for n, on in (("numba", numba), ("embree", direct)) if on)])
         before = caster.rays_cast
         runs[name] = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
         assert caster.rays_cast - before == runs[name].rays  # every path counts the rays it traced
@@ -234,7 +234,7 @@ def test_direct_packets_answer_as_embreex_on_a_real_mesh(assets):
     bounding box in random directions, so packets are incoherent; 15 % of them are occluded)."""
     import trimesh
 
-    from prt.raytrace import RayCaster
+    from prt.geometry.raytrace import RayCaster
 
     k = _fused_or_skip()
     path = assets / "meshes" / "bun_zipper_res3.ply"
@@ -255,7 +255,7 @@ def test_direct_packets_answer_as_embreex_on_a_real_mesh(assets):
 
 def test_store_precompute_equals_plain(small):
     """compute_transfer(store=...) appends the same rows (and returns them as a view) as the plain call."""
-    from prt.transfer import RowStore
+    from prt.transfer.store import RowStore
 
     scene, g, caster, off, dense, rays = small
     plain = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=9)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from harness import metrics
+from harness.evaluation import metrics
 from prt.errors import InputError
 
 #: float32 input rounding, relative (inputs are float32, reductions float64)

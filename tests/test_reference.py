@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from prt.errors import InputError
-from prt.scene import default_scene
+from prt.scene.model import default_scene
 
 pytestmark = pytest.mark.mitsuba
 
@@ -20,14 +20,14 @@ def _scene():
 
 
 def test_variant_is_a_preferred_one(mitsuba_variant):
-    from harness.mitsuba_env import PREFERRED
+    from harness.mitsuba.variant import PREFERRED
 
     mi, variant = mitsuba_variant
     assert variant in PREFERRED and mi.variant() == variant
 
 
 def test_reference_image_and_cache(mitsuba_variant, tmp_path):
-    from harness import reference
+    from harness.mitsuba import reference
 
     s = _scene()
     n0 = reference.RENDER_COUNT
@@ -48,12 +48,12 @@ def test_reference_image_and_cache(mitsuba_variant, tmp_path):
 
 def test_aov_positions_match_prt_hits(mitsuba_variant, tmp_path):
     """Mitsuba's pixel-centre hit points are PRT's centre-ray hits (camera alignment)."""
-    from harness.reference import render_aov
+    from harness.mitsuba.reference import render_aov
 
     s = _scene()
     aov = render_aov(s, str(tmp_path))
-    from prt.camera import primary_rays
-    from prt.raytrace import RayCaster
+    from prt.geometry.raytrace import RayCaster
+    from prt.render.camera import primary_rays
 
     o, d = primary_rays(s.camera, 1, 0, jitter=False)
     h = RayCaster(s.meshes()).intersect(o, d)
@@ -65,9 +65,9 @@ def test_aov_positions_match_prt_hits(mitsuba_variant, tmp_path):
 
 
 def test_xml_export_renders_the_same(mitsuba_variant, tmp_path):
-    from harness.export_xml import export_mitsuba_xml
-    from harness.metrics import rel_rmse
-    from harness.reference import render_reference
+    from harness.evaluation.metrics import rel_rmse
+    from harness.mitsuba.export_xml import export_mitsuba_xml
+    from harness.mitsuba.reference import render_reference
 
     mi, _ = mitsuba_variant
     s = _scene()
@@ -78,7 +78,7 @@ def test_xml_export_renders_the_same(mitsuba_variant, tmp_path):
 
 
 def test_bad_spp(mitsuba_variant):
-    from harness.reference import render_reference
+    from harness.mitsuba.reference import render_reference
 
     with pytest.raises(InputError, match="spp"):
         render_reference(_scene(), 0, cache_dir=None)

@@ -3,14 +3,16 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from prt import criteria
-from prt.cubemap import texel_directions
+from prt.basis.cubemap import texel_directions
+from prt.config import PRTConfig
 from prt.errors import InputError
-from prt.mesh import grid_plane
-from prt.pipeline import PRTConfig
-from prt.refine import RefineConfig, refine_scene, uniform_object
-from prt.scene import default_scene
-from prt.transfer import compute_transfer, ray_offset
+from prt.geometry.mesh import grid_plane
+from prt.refine import criteria
+from prt.refine.adaptive import refine_scene
+from prt.refine.config import RefineConfig
+from prt.refine.uniform import uniform_object
+from prt.scene.model import default_scene
+from prt.transfer.precompute import compute_transfer, ray_offset
 
 #: small cube maps keep the ray casting cheap (6 x 8 x 8 = 384 directions)
 PRT = PRTConfig(R=8)
@@ -74,7 +76,7 @@ def _hemisphere_rays(R):
 
 @pytest.mark.parametrize("criterion", ["paper", "lighting"])
 def test_budget_exact_and_only_new_vertices_cast(criterion):
-    from prt.pipeline import scene_caster
+    from prt.transfer.context import scene_caster
 
     scene = _scene()
     caster = scene_caster(scene)

@@ -5,12 +5,12 @@ import sys
 import numpy as np
 import pytest
 
-from prt.camera import camera_frame, film_to_directions, primary_rays
-from prt.pipeline import PRTConfig, render_prt
-from prt.render import render
-from prt.scene import Camera, Environment, Scene, default_scene, make_grid_object
-
 from helpers import REPO, save_failure_image
+from prt.config import PRTConfig
+from prt.pipeline import render_prt
+from prt.render.camera import camera_frame, film_to_directions, primary_rays
+from prt.render.raster import render
+from prt.scene.model import Camera, Environment, Scene, default_scene, make_grid_object
 
 SHADOW_RATIO = 2.0  # issue 2: shadowed pixels at least 2x darker than lit ones of the same surface
 

@@ -7,8 +7,7 @@ import sys
 
 import pytest
 
-from harness import thresholds as T
-
+from harness.experiments import thresholds as T
 from helpers import REPO
 
 pytestmark = pytest.mark.slow

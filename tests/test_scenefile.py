@@ -15,11 +15,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from prt import scenefile
 from prt.errors import InputError
-from prt.scene import default_scene
-from prt.scenefile import (list_suite_scenes, load_scene_file, load_scene_text, parse_scene_text,
-                           scene_assets_missing, validate_scene_dict)
+from prt.geometry import meshio, shapes
+from prt.scene import assets, build, parse
+from prt.scene.assets import list_suite_scenes, scene_assets_missing
+from prt.scene.build import load_scene_file, load_scene_text
+from prt.scene.model import default_scene
+from prt.scene.parse import parse_scene_text, validate_scene_dict
 from tests.helpers import ASSETS, REPO
 
 PAPER = REPO / "scenes" / "paper.toml"
@@ -57,15 +59,15 @@ def test_paper_scene_is_the_default_scene_exactly():
 def test_list_suite_scenes_paper_first_and_all_exist():
     paths = list_suite_scenes()
     assert paths[0].name == "paper.toml"
-    assert [p.name for p in paths] == list(scenefile.SUITE)
+    assert [p.name for p in paths] == list(assets.SUITE)
     for p in paths:
         assert p.is_file(), p
         # every shipped scene is valid as a document, assets or not
-        scenefile.read_scene_spec(p)
+        parse.read_scene_spec(p)
 
 
 @needs_assets
-@pytest.mark.parametrize("name", [n for n in scenefile.SUITE if n != "paper.toml"])
+@pytest.mark.parametrize("name", [n for n in assets.SUITE if n != "paper.toml"])
 def test_suite_scene_loads(name):
     path = REPO / "scenes" / name
     assert scene_assets_missing(path) is None
@@ -128,10 +130,10 @@ def test_spot_is_welded_into_one_connected_mesh():
 @needs_assets
 def test_assets_env_var_overrides_and_missing_assets(tmp_path, monkeypatch):
     path = REPO / "scenes" / "spot_studio.toml"
-    monkeypatch.setenv(scenefile.ASSETS_ENV, os.fspath(tmp_path))
+    monkeypatch.setenv(assets.ASSETS_ENV, os.fspath(tmp_path))
     reason = scene_assets_missing(path)
     assert reason is not None and "\n" not in reason
-    assert os.fspath(path) in reason and "environment.file" in reason and scenefile.ASSETS_ENV in reason
+    assert os.fspath(path) in reason and "environment.file" in reason and assets.ASSETS_ENV in reason
     with pytest.raises(InputError, match=r"spot_studio\.toml: environment\.file: environment file not found"):
         load_scene_file(path)
     # a copy of the assets elsewhere is found through PRT_ASSETS
@@ -146,14 +148,14 @@ def test_assets_env_var_overrides_and_missing_assets(tmp_path, monkeypatch):
 
 
 def test_box_and_torus_are_closed_outward_with_unit_normals():
-    for p, f, n in (scenefile.box_mesh((1.0, 2.0, 0.5), 3), scenefile.torus_mesh(0.3, 0.1, 12, 8)):
+    for p, f, n in (shapes.box_mesh((1.0, 2.0, 0.5), 3), shapes.torus_mesh(0.3, 0.1, 12, 8)):
         fn = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
         assert (np.einsum("ij,ij->i", fn, n[f[:, 0]]) > 0).all()
         assert np.abs(np.linalg.norm(n, axis=1) - 1).max() < UNIT_TOL
         # divergence theorem: volume = sum over faces of (p0 . (p1 x p2)) / 6 (closed, outward)
         vol = np.einsum("ij,ij->", p[f[:, 0]], np.cross(p[f[:, 1]], p[f[:, 2]])) / 6
         assert vol > 0
-    p, f, _ = scenefile.box_mesh((1.0, 2.0, 0.5), 3)
+    p, f, _ = shapes.box_mesh((1.0, 2.0, 0.5), 3)
     assert np.einsum("ij,ij->", p[f[:, 0]], np.cross(p[f[:, 1]], p[f[:, 2]])) / 6 == pytest.approx(1.0, rel=1e-12)
     assert np.allclose(p.max(0), [0.5, 1.0, 0.25]) and np.allclose(p.min(0), [-0.5, -1.0, -0.25])
 
@@ -172,17 +174,17 @@ def test_transform_order_place_and_rotation():
 def test_weld_vertices_merges_duplicates_and_drops_degenerate():
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 0, 0], [5, 5, 5], [0, 0, 1]], float)
     f = np.array([[0, 1, 2], [0, 3, 5], [1, 3, 2]])  # face 2 becomes degenerate after welding 1 == 3
-    q, g = scenefile.weld_vertices(p, f)
+    q, g = meshio.weld_vertices(p, f)
     assert q.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
     assert g.tolist() == [[0, 1, 2], [0, 1, 3]]
 
 
 def test_shipped_name_and_suite_resolution():
-    from harness.scenes import load_scene, resolve_many
+    from harness.cli.scenes import load_scene, resolve_many
 
     assert load_scene("paper").key() == default_scene().key()
     rows = resolve_many(["suite"])
-    assert [Path(p).name for p, _ in rows] == list(scenefile.SUITE)
+    assert [Path(p).name for p, _ in rows] == list(assets.SUITE)
     assert rows[0][1] is None
     with pytest.raises(InputError, match="nope_scene: scene file not found"):
         load_scene("nope_scene")
@@ -334,7 +336,7 @@ def test_quad_mesh_is_triangulated(tmp_path):
 
 @pytest.mark.parametrize("kind", ["corrupt.exr", "corrupt.hdr", "nan.exr", "negative.exr"])
 def test_bad_environment_file(tmp_path, kind):
-    from prt.envmap import write_exr
+    from prt.lighting.envmap import write_exr
 
     p = tmp_path / kind
     if kind.startswith("corrupt"):
@@ -408,7 +410,7 @@ def test_cli_main_bad_scene(tmp_path, capsys, case):
 def test_cli_scene_with_missing_assets(tmp_path, capsys, monkeypatch):
     from harness.cli import main
 
-    monkeypatch.setenv(scenefile.ASSETS_ENV, os.fspath(tmp_path / "nowhere"))
+    monkeypatch.setenv(assets.ASSETS_ENV, os.fspath(tmp_path / "nowhere"))
     out = tmp_path / "out"
     assert main(["render", os.fspath(REPO / "scenes" / "bunny_rooitou.toml"), "--out", os.fspath(out)]) == 2
     err = capsys.readouterr().err
@@ -441,7 +443,7 @@ def to_toml(doc: dict) -> str:
     return "\n".join(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in doc.items()) + "\n"
 
 
-KEYS = sorted(scenefile._field_names()) + ["x", "colour"]
+KEYS = sorted(parse._field_names()) + ["x", "colour"]
 scalars = st.one_of(st.booleans(), st.integers(-10, 10), st.integers(-2**63, 2**63 - 1),
                     st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 0.5, 1.0, 2.0, 41, 3]),
                     st.text(max_size=8), st.sampled_from(["on_ground", "${ASSETS}/x.exr", "m.obj", "", "."]))
@@ -525,6 +527,6 @@ def test_fuzz_mutated_paper_scene(edits):
     try:
         spec = validate_scene_dict(doc, "f.toml")
         if _cheap(spec):
-            scenefile.build_scene(spec, REPO / "scenes", "f.toml")
+            build.build_scene(spec, REPO / "scenes", "f.toml")
     except InputError as exc:
         assert "\n" not in str(exc) and str(exc).startswith("f.toml: ")

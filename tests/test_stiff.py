@@ -7,11 +7,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from prt import cubemap
-from prt.envmap import latlong_flux, procedural_sky
-from prt.pipeline import PRTConfig, lighting, scene_transfers, vertex_colors
-from prt.refine import RefineConfig, refine_scene
-from prt.scene import Camera, Environment, Scene, SceneObject, default_scene, make_grid_object
+from prt.basis import cubemap
+from prt.config import PRTConfig
+from prt.lighting import projection
+from prt.lighting.coefficients import lighting
+from prt.lighting.envmap import latlong_flux, procedural_sky
+from prt.pipeline import scene_transfers, vertex_colors
+from prt.refine.adaptive import refine_scene
+from prt.refine.config import RefineConfig
+from prt.scene.model import Camera, Environment, Scene, SceneObject, default_scene, make_grid_object
 
 #: cube projection keeps lat-long flux (tests/test_cubemap.py: sub-pixel sun to 0.1 %)
 FLUX_RTOL = 2e-3
@@ -50,8 +54,8 @@ def test_sub_pixel_sun_of_radiance_1e6_keeps_its_flux_and_stays_finite():
     img = procedural_sky(128, sun_radius_deg=r, sun_irradiance=1e6 * omega)
     assert img.max() < 1e6 * 1.01  # area integrated over a pixel: below the disc's radiance
     flux = latlong_flux(img)
-    cube = cubemap.from_latlong(img, 8)
-    cflux = cubemap.cube_flux(cube)
+    cube = projection.from_latlong(img, 8)
+    cflux = projection.cube_flux(cube)
     assert np.allclose(cflux, flux, rtol=FLUX_RTOL)
     s = _small_scene(_env(img))
     ts, cols, _ = _relit(s)
@@ -64,7 +68,7 @@ def test_beyond_float16_every_path_float32():
     img = np.full((16, 32, 3), 0.5, np.float32)
     img[3, 7] = 70_000.0  # float16 max is 65,504
     s = _small_scene(_env(img))
-    cube = cubemap.from_latlong(img, 8)
+    cube = projection.from_latlong(img, 8)
     assert cube.dtype == np.float32 and np.isfinite(cube).all()
     ts, cols, L = _relit(s)
     assert L.coeffs.dtype == np.float64
@@ -73,15 +77,15 @@ def test_beyond_float16_every_path_float32():
 
 
 def test_rooitou_park_float32(assets):
-    from prt.envmap import read_envmap
+    from prt.lighting.envmap import read_envmap
 
     p = assets / "envmaps" / "rooitou_park_1k.exr"
     if not p.exists():
         pytest.skip(f"{p} absent")
     img = read_envmap(p)
     assert img.dtype == np.float32 and img.max() > 65504
-    cube = cubemap.from_latlong(img, 8)
-    assert np.allclose(cubemap.cube_flux(cube), latlong_flux(img), rtol=FLUX_RTOL)
+    cube = projection.from_latlong(img, 8)
+    assert np.allclose(projection.cube_flux(cube), latlong_flux(img), rtol=FLUX_RTOL)
 
 
 def test_near_black_environment_scale_invariance():
@@ -166,9 +170,9 @@ def test_cube_resolutions_and_k1():
     _, c1, L1 = _relit(s, R=4, k=1)
     assert np.count_nonzero(np.abs(L1.kept).sum(axis=1)) == 1 and all(np.isfinite(c).all() for c in c1)
     # R = 128 on a handful of vertices: cube flux still equals the lat-long flux
-    cube = cubemap.from_latlong(s.environment.latlong, 128, supersample=2)
-    assert np.allclose(cubemap.cube_flux(cube), latlong_flux(s.environment.latlong), rtol=FLUX_RTOL)
-    from prt.transfer import compute_transfer
+    cube = projection.from_latlong(s.environment.latlong, 128, supersample=2)
+    assert np.allclose(projection.cube_flux(cube), latlong_flux(s.environment.latlong), rtol=FLUX_RTOL)
+    from prt.transfer.precompute import compute_transfer
 
     t = compute_transfer(np.zeros((2, 3)), np.tile([0.0, 1.0, 0.0], (2, 1)), 128)
     assert t.matrix.shape == (2, 6 * 128 ** 2) and np.isfinite(t.matrix.data).all()

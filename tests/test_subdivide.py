@@ -4,8 +4,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prt import subdivide as sd
-from prt.mesh import face_areas, grid_plane, vertex_normals
+from prt.geometry.mesh import face_areas, grid_plane, vertex_normals
+from prt.refine import subdivide as sd
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 BUNNY = SHARED / "assets" / "meshes" / "bun_zipper_res3.ply"

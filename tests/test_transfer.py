@@ -2,13 +2,16 @@
 import numpy as np
 import pytest
 
-from prt import cubemap as cm
-from prt.pipeline import PRTConfig, render_prt
-from prt.raytrace import RayCaster
-from prt.relight import lighting_coefficients, relight, relight_dense
-from prt.scene import Environment, default_scene, make_grid_object, make_icosphere_object
-from prt.transfer import Transfer, compute_transfer, dense_transfer, sparsify
-from prt.wavelet import truncate
+from prt.basis import cubemap as cm
+from prt.config import PRTConfig
+from prt.geometry.raytrace import RayCaster
+from prt.lighting import projection as proj
+from prt.lighting.coefficients import lighting_coefficients, truncate
+from prt.pipeline import render_prt
+from prt.relight.product import relight, relight_dense
+from prt.scene.model import Environment, default_scene, make_grid_object, make_icosphere_object
+from prt.transfer.matrix import Transfer, sparsify
+from prt.transfer.precompute import compute_transfer, dense_transfer
 
 CONSTANT_ENV_RTOL = 5e-3  # issue 2: unoccluded upward plane under constant L0: B = albedo L0 (0.5 % at R = 16)
 SPHERE_ACNE_RTOL = 1e-2  # issue 2: lone convex sphere within 1 % of its unoccluded cosine integral
@@ -75,7 +78,7 @@ def test_sparse_product_equals_dense_sum():
     Tp, rays = dense_transfer(g.positions, g.normals, R, caster, 1e-4)
     t = compute_transfer(g.positions, g.normals, R, caster, 1e-4, rel_threshold=0.0)
     assert t.rays == rays > 0
-    cube = cm.from_latlong(scene.environment.latlong, R)
+    cube = proj.from_latlong(scene.environment.latlong, R)
     dense = relight_dense(Tp, cube, g.albedo)
     sparse = relight(t, lighting_coefficients(cube), g.albedo)
     assert np.allclose(sparse, dense, rtol=PRODUCT_RTOL, atol=PRODUCT_RTOL * dense.max())
@@ -86,7 +89,7 @@ def test_error_decreases_with_k():
     R = 16
     g = scene.objects[0]
     t = compute_transfer(g.positions, g.normals, R, RayCaster(scene.meshes()), 1e-4, rel_threshold=0.0)
-    coeffs = lighting_coefficients(cm.from_latlong(scene.environment.latlong, R))
+    coeffs = lighting_coefficients(proj.from_latlong(scene.environment.latlong, R))
     full = relight(t, coeffs).astype(np.float64)
     errs = [np.linalg.norm(relight(t, truncate(coeffs, k)) - full) for k in (1, 10, 50, 200, 1000)]
     assert all(a >= b - 1e-9 for a, b in zip(errs, errs[1:]))
@@ -121,7 +124,7 @@ def test_save_load_roundtrip(tmp_path):
 
 def test_unoccludable_scene_casts_no_rays():
     from prt.pipeline import scene_transfers
-    from prt.scene import Camera, Scene
+    from prt.scene.model import Camera, Scene
 
     g = make_grid_object("g", 2.0, 5)
     scene = Scene("plane", [g], Camera(), Environment(np.ones((8, 16, 3), np.float32)))

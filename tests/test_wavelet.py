@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from prt import wavelet as wv
+from prt.basis import wavelet as wv
+from prt.lighting import coefficients as lc
 
 ROUNDTRIP_RTOL = 1e-6  # issue 2: inverse(forward(x)) == x (rel 1e-6)
 PARSEVAL_RTOL = 1e-10  # float64 orthonormal transform: rounding only
@@ -46,19 +47,19 @@ def test_constant_face_has_one_scaling_coefficient_per_face():
 
 
 def test_support_area():
-    a = wv.support_area(4).reshape(6, 4, 4)[0]
+    a = lc.support_area(4).reshape(6, 4, 4)[0]
     assert a[0, 0] == 16 and a[0, 1] == 16 and a[1, 1] == 16 and a[0, 2] == 4 and a[3, 3] == 4
 
 
 def test_truncate_keeps_k_and_largest():
     rng = np.random.default_rng(3)
     c = rng.normal(size=(6 * 16, 3))
-    t = wv.truncate(c, 10, "magnitude")
+    t = lc.truncate(c, 10, "magnitude")
     kept = np.flatnonzero(np.any(t != 0, axis=1))
     assert len(kept) == 10
     score = np.abs(c).sum(1)
     assert score[kept].min() >= np.delete(score, kept).max()
-    assert np.array_equal(wv.truncate(c, "all"), c)
-    assert np.count_nonzero(np.any(wv.truncate(c, 5, "area") != 0, axis=1)) == 5
+    assert np.array_equal(lc.truncate(c, "all"), c)
+    assert np.count_nonzero(np.any(lc.truncate(c, 5, "area") != 0, axis=1)) == 5
     with pytest.raises(ValueError):
-        wv.truncate(c, "some")
+        lc.truncate(c, "some")

@@ -8,10 +8,14 @@ import sys
 
 import numpy as np
 
-from harness.experiments import ReproduceConfig, SceneRun
-from prt.pipeline import PRTConfig, can_occlude, scene_transfers
-from prt.refine import RefineConfig, refine_scene
-from prt.scene import Camera, Environment, Scene, default_scene, make_grid_object
+from harness.experiments.config import ReproduceConfig
+from harness.experiments.run import SceneRun
+from prt.config import PRTConfig
+from prt.pipeline import scene_transfers
+from prt.refine.adaptive import refine_scene
+from prt.refine.config import RefineConfig
+from prt.scene.model import Camera, Environment, Scene, default_scene, make_grid_object
+from prt.transfer.context import can_occlude
 from tests.helpers import REPO
 
 #: white furnace at R = 4: texel-centre cosine quadrature against the exact hemisphere integral (measured 2.1e-2)
@@ -29,7 +33,8 @@ def test_nothing_can_occlude_casts_no_rays():
     (t,) = scene_transfers(s, PRTConfig(R=4))
     assert t.rays == 0
     # V = 1 under a white environment: B = albedo * integral of cos / pi over the hemisphere = albedo
-    from prt.pipeline import lighting, vertex_colors
+    from prt.lighting.coefficients import lighting
+    from prt.pipeline import vertex_colors
 
     (c,) = vertex_colors(s, [t], lighting(s.environment, 4).kept)
     assert np.allclose(c, 0.8, rtol=WHITE_FURNACE_RTOL)
@@ -70,7 +75,9 @@ def test_render_never_imports_mitsuba(tmp_path):
 
 
 def test_prt_never_imports_mitsuba():
-    code = ("import sys, prt.pipeline, prt.refine, prt.scenefile, prt.render; "
+    # every module of prt/, the optional kernels included
+    code = ("import importlib, pkgutil, sys, prt; "
+            "[importlib.import_module(m.name) for m in pkgutil.walk_packages(prt.__path__, 'prt.')]; "
             "print([m for m in sys.modules if m.split('.')[0] in ('mitsuba', 'drjit')])")
     p = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0 and p.stdout.strip() == "[]", p.stdout + p.stderr
@@ -78,7 +85,7 @@ def test_prt_never_imports_mitsuba():
 
 def test_references_reused_across_experiments_and_runs(tmp_path, mitsuba_variant):
     """Two SceneRuns (two 'runs') on one cache: the second renders nothing."""
-    from harness import reference
+    from harness.mitsuba import reference
 
     cfg = ReproduceConfig(quick=True, R=4, width=16, spp=4, cache_dir=os.fspath(tmp_path)).resolved()
     n0 = reference.render_count()
@@ -93,7 +100,7 @@ def test_references_reused_across_experiments_and_runs(tmp_path, mitsuba_variant
 
 
 def test_only_requested_experiments_run(tmp_path, mitsuba_variant):
-    from harness.experiments import run_scene
+    from harness.experiments.run import run_scene
 
     cfg = ReproduceConfig(quick=True, R=4, width=16, spp=4, cache_dir=os.fspath(tmp_path), experiments="fig2",
                           criteria="paper")

@@ -1,0 +1,106 @@
+"""``prt-harness compare``: PRT (uniform mesh) against the Mitsuba reference, with metrics and heat maps."""
+from __future__ import annotations
+
+import csv
+import os
+
+NAME = "compare"
+
+
+HELP = ("Render a scene with PRT (uniform N x N receiver) and with Mitsuba; writes DIR/metrics.csv, "
+        "DIR/decomposition.csv, images and heat maps, and prints the table.")
+
+
+#: metrics.csv columns
+COLUMNS = ["scene", "experiment", "method", "criterion", "vertices", "triangles", "data_bytes", "rmse", "rel_rmse",
+           "ssim", "flip", "precompute_s", "relight_ms", "reference_spp", "R", "k", "width", "height"]
+
+
+def add_arguments(p):
+    p.add_argument("scene", help="scene file (TOML), a shipped scene's name, or 'default'")
+    p.add_argument("--out", default="out/compare", help="output directory (default: out/compare)")
+    p.add_argument("--vertices", type=int, default=41, help="uniform receiver N x N (default: 41)")
+    p.add_argument("--spp", type=int, default=None, help="reference spp (default 256; 64 with --quick)")
+    p.add_argument("--R", type=int, default=32, help="cube face resolution (default 32; 16 with --quick)")
+    p.add_argument("--k", default="200", help="lighting terms kept, or 'all' (default 200)")
+    p.add_argument("--width", type=int, default=None, help="image width (default: the scene's; 96 with --quick)")
+    p.add_argument("--quick", action="store_true", help="small and fast: 96 px wide, R=16, 64 spp")
+    p.add_argument("--no-decomposition", action="store_true", help="skip the error decomposition")
+    p.add_argument("--cache", default=".cache/reference", help="reference cache directory ('' for none)")
+
+
+def run(args) -> int:
+    from harness.cli.scenes import load_scene
+    from harness.evaluation.agreement import decompose, format_terms, uniform_receiver, write_csv
+    from harness.evaluation.metrics import all_metrics, coverage_mask, exposure_from, write_heatmap
+    from harness.mitsuba.reference import render_reference
+    from prt.basis.cubemap import check_resolution
+    from prt.config import PRTConfig
+    from prt.errors import InputError
+    from prt.io import atomic_path, tonemap, write_png
+    from prt.lighting.envmap import write_exr
+    from prt.pipeline import render_prt
+
+    k = args.k if args.k == "all" else _int(args.k, "--k")
+    if k != "all" and k < 0:
+        raise InputError(f"--k: must be >= 0 or 'all', got {k}")
+    R = 16 if args.quick and args.R == 32 else args.R
+    check_resolution(R, "--R")
+    spp = args.spp or (64 if args.quick else 256)
+    if spp < 1:
+        raise InputError(f"--spp: must be >= 1, got {spp}")
+    if args.vertices < 2:
+        raise InputError(f"--vertices: need at least 2 per side, got {args.vertices}")
+    width = args.width if args.width is not None else (96 if args.quick else None)
+    scene = load_scene(args.scene, width)
+    from harness.cli.reproduce import check_camera_sees_geometry
+
+    check_camera_sees_geometry(scene, scene.camera.width)  # before the reference is rendered and cached
+    ref = render_reference(scene, spp, 0, args.cache or None)
+    s = uniform_receiver(scene, args.vertices)
+    res = render_prt(s, PRTConfig(R=R, k=k), progress=True)
+    mask = coverage_mask(res.render)
+    if not mask.any():
+        raise InputError(f"{scene.name}: no pixel is fully covered by geometry at this resolution")
+    e = exposure_from(ref.image, mask)
+    met = all_metrics(res.render.image, ref.image, mask, e)
+    os.makedirs(args.out, exist_ok=True)
+    tag = f"uniform_{args.vertices}"
+    write_exr(os.path.join(args.out, "reference.exr"), ref.image)
+    write_exr(os.path.join(args.out, f"prt_{tag}.exr"), res.render.image)
+    write_png(os.path.join(args.out, "reference.png"), tonemap(ref.image, e))
+    write_png(os.path.join(args.out, f"prt_{tag}.png"), tonemap(res.render.image, e))
+    write_heatmap(os.path.join(args.out, f"heat_{tag}.png"), res.render.image, ref.image, mask,
+                  title=f"{scene.name} {tag}: rel RMSE {100 * met['rel_rmse']:.2f} %")
+    H, W = ref.image.shape[:2]
+    row = {"scene": scene.name, "experiment": "compare", "method": "uniform", "criterion": "",
+           "vertices": res.vertices, "triangles": sum(len(o.faces) for o in s.objects),
+           "data_bytes": res.data_bytes, "rmse": f"{met['rmse']:.6g}", "rel_rmse": f"{met['rel_rmse']:.6g}",
+           "ssim": f"{met['ssim']:.6g}", "flip": "" if met["flip"] is None else f"{met['flip']:.6g}",
+           "precompute_s": f"{res.timings['precompute_s']:.3f}", "relight_ms": f"{res.timings['relight_ms']:.3f}",
+           "reference_spp": spp, "R": R, "k": k, "width": W, "height": H}
+    path = os.path.join(args.out, "metrics.csv")
+    with atomic_path(path, suffix=".csv") as tmp:
+        with open(tmp, "w", newline="") as f:
+            wr = csv.DictWriter(f, COLUMNS)
+            wr.writeheader()
+            wr.writerow(row)
+    print(f"reference: {ref.variant}, {spp} spp, {ref.seconds:.2f} s{' (cached)' if ref.cached else ''}")
+    print(" ".join(f"{c}={row[c]}" for c in COLUMNS))
+    print(f"wrote {path}, images and heat map in {args.out}")
+    if not args.no_decomposition:
+        dw = min(W, 64)
+        terms = decompose(scene, R=R, k=k, spp=spp, width=dw, cache_dir=args.cache or None,
+                          mesh_vertices=args.vertices, verbose=False)
+        print(format_terms(scene.name, terms))
+        write_csv(os.path.join(args.out, "decomposition.csv"), scene.name, terms, decompose.last["meta"])
+    return 0
+
+
+def _int(v, where):
+    from prt.errors import InputError
+
+    try:
+        return int(v)
+    except ValueError:
+        raise InputError(f"{where}: must be an integer or 'all', got {v!r}") from None

@@ -1,0 +1,185 @@
+"""``prt-harness render``: the PRT image of a scene, optionally with the receiver subdivided
+(uniform N x N or adaptive Eq. 4 refinement, :mod:`prt.refine`)."""
+from __future__ import annotations
+
+import os
+
+from harness.cli.options import add_dataclass_args, dataclass_from_args
+
+NAME = "render"
+
+
+HELP = ("Render a scene with PRT (precompute transfer, relight, rasterise); writes DIR/prt.exr and DIR/prt.png, "
+        "plus DIR/mesh.ply (receiver mesh, vertex colours = tone-mapped radiance) and DIR/wireframe.png. "
+        "--method uniform|adaptive subdivides the receiver first.")
+
+
+#: RefineConfig options that switch refinement on when given
+_REFINE_TRIGGERS = ("method", "vertices", "threshold")
+
+
+def add_arguments(p):
+    from prt.config import PRTConfig
+    from prt.refine.config import RefineConfig
+
+    p.add_argument("scene", help="scene file (TOML), a shipped scene's name, or 'default' for the built-in scene")
+    p.add_argument("--out", default="out/render", help="output directory (default: out/render)")
+    p.add_argument("--width", type=int, default=None, help="image width (default: the scene's)")
+    p.add_argument("--height", type=int, default=None, help="image height (default: keeps the aspect)")
+    add_dataclass_args(p, PRTConfig)
+    g = p.add_argument_group("subdivision of the receiver (on when --method, --vertices or --threshold is given)")
+    add_dataclass_args(g, RefineConfig)
+
+
+def run(args) -> int:
+    import time
+
+    from harness.cli.scenes import load_scene
+    from prt.basis.cubemap import check_resolution
+    from prt.config import PRTConfig, check_config
+    from prt.io import tonemap, write_png
+    from prt.lighting.envmap import write_exr
+    from prt.pipeline import object_transfer, render_prt
+    from prt.refine.adaptive import refine_scene
+    from prt.refine.config import RefineConfig
+    from prt.transfer.context import can_occlude, scene_caster
+
+    cfg = check_config(dataclass_from_args(PRTConfig, args))
+    check_resolution(cfg.R, "--R")
+    scene = load_scene(args.scene, args.width, args.height)
+    refining = any(getattr(args, k, None) is not None for k in _REFINE_TRIGGERS)
+    rr = None
+    if refining:
+        rcfg = dataclass_from_args(RefineConfig, args)
+        from prt.errors import InputError
+
+        if rcfg.max_vertices < 1 or rcfg.max_passes < 0:
+            raise InputError(f"--max-vertices / --max-passes: must be >= 1 / >= 0, got {rcfg.max_vertices} / "
+                             f"{rcfg.max_passes}")
+        light = None
+        t_l = time.perf_counter()
+        if rcfg.criterion == "lighting":  # memoised: render_prt below reuses it
+            from prt.lighting.coefficients import lighting
+
+            light = lighting(scene.environment, cfg.R, "all", cfg.weighting, cfg.env_supersample)
+        t_l = time.perf_counter() - t_l
+        t0 = time.perf_counter()
+        rr = refine_scene(scene, rcfg, cfg, lighting=light, progress=True)
+        scene = rr.scene
+        caster = scene_caster(scene) if can_occlude(scene) else None
+        transfers = [rr.transfer if i == rr.index else
+                     object_transfer(scene, i, cfg, caster, progress=f"transfer {o.name}")
+                     for i, o in enumerate(scene.objects)]
+        t_pre = time.perf_counter() - t0
+        res = render_prt(scene, cfg, transfers=transfers, progress=True)
+        res.timings["precompute_s"] = t_pre
+        res.timings["lighting_s"] += t_l
+        index = rr.index
+    else:
+        res = render_prt(scene, cfg, progress=True)
+        index = scene.receiver_index()
+    os.makedirs(args.out, exist_ok=True)
+    exposure = auto_exposure(res.render)
+    write_exr(os.path.join(args.out, "prt.exr"), res.render.image)
+    write_png(os.path.join(args.out, "prt.png"), tonemap(res.render.image, exposure))
+    obj = scene.objects[index]
+    write_mesh_ply(os.path.join(args.out, "mesh.ply"), obj, tonemap(res.colors[index][None], exposure)[0])
+    write_wireframe(os.path.join(args.out, "wireframe.png"), scene, index, tonemap(res.render.image, exposure))
+    t = res.timings
+    print(f"scene {scene.name}: {res.vertices:,} vertices, {sum(len(o.faces) for o in scene.objects):,} triangles, "
+          f"R={cfg.R}, k={cfg.k}")
+    print(f"precomputed data {res.data_bytes / 1e6:.2f} MB ({res.data_bytes / max(res.vertices, 1):.0f} B/vertex), "
+          f"rays {sum(x.rays for x in res.transfers):,}")
+    print(f"precompute {t['precompute_s']:.2f} s, lighting {t['lighting_s']:.2f} s, relight {t['relight_ms']:.1f} ms, "
+          f"render {t['render_s']:.2f} s")
+    if rr is not None:
+        s = rr.stats
+        what = s["method"] + (f" ({s['criterion']})" if s["method"] == "adaptive" else "")
+        print(f"refine {what} of {obj.name!r}: {s['vertices']:,} vertices, {s['triangles']:,} triangles, "
+              f"{s['passes']} passes, min angle {s['min_angle_deg']:.1f} deg"
+              + (f", eps max {s['eps_max']:.4g}, stop: {s['stop']}" if "eps_max" in s else ""))
+        print(f"refine time {s['total_s']:.2f} s: transfer (rays + Haar) {s['transfer_s']:.2f} s "
+              f"({s['rays']:,} rays), bookkeeping {s['bookkeeping_s']:.2f} s "
+              f"({100 * s['bookkeeping_s'] / max(s['total_s'], 1e-12):.1f} %)")
+    print(f"wrote {os.path.join(args.out, 'prt.exr')} and {os.path.join(args.out, 'prt.png')}")
+    print(f"wrote {os.path.join(args.out, 'mesh.ply')} and {os.path.join(args.out, 'wireframe.png')}")
+    return 0
+
+
+def auto_exposure(render_result) -> float:
+    """Exposure mapping the 99th percentile of covered pixels' luminance to 0.9."""
+    from harness.evaluation.metrics import exposure_from
+
+    return exposure_from(render_result.image, render_result.coverage > 0.5)
+
+
+def write_mesh_ply(path, obj, colors01) -> None:
+    """The object's mesh as binary PLY with ``colors01 (n, 3)`` in [0, 1] as 8-bit vertex colours."""
+    import numpy as np
+    import trimesh
+
+    from prt.io import atomic_path
+
+    rgba = np.concatenate([np.clip(np.round(np.asarray(colors01) * 255), 0, 255),
+                           np.full((len(colors01), 1), 255)], axis=1).astype(np.uint8)
+    m = trimesh.Trimesh(obj.positions, obj.faces, vertex_colors=rgba, vertex_normals=obj.normals, process=False)
+    with atomic_path(path, suffix=".ply") as tmp:
+        m.export(tmp, file_type="ply")
+
+
+def project(camera, points):
+    """World points ``(n, 3)`` to pixel coordinates ``(n, 2) float64`` (x right, y down, pixel (0, 0) top
+    left, centres at i + 0.5) and camera depth ``(n,)`` (<= 0 behind the camera): the inverse of
+    :func:`prt.camera.film_to_directions`."""
+    import numpy as np
+
+    from prt.render.camera import camera_frame
+
+    F = camera_frame(camera)
+    q = (np.asarray(points, np.float64) - np.asarray(camera.origin, np.float64)) @ F.T
+    z = q[:, 2]
+    zs = np.where(np.abs(z) > 1e-12, z, 1e-12)
+    tx = np.tan(np.deg2rad(camera.fov) / 2)
+    aspect = camera.width / camera.height
+    sx = (1 - (q[:, 0] / zs) / tx) / 2
+    sy = (1 - (q[:, 1] / zs) * aspect / tx) / 2
+    return np.stack([sx * camera.width, sy * camera.height], 1), z
+
+
+def write_wireframe(path, scene, index, image01) -> None:
+    """The edges of object ``index`` projected through the camera over ``image01 (H, W, 3)``; edges whose
+    midpoint is hidden from the camera (by any object) are left out."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    from prt.geometry.raytrace import RayCaster
+    from prt.io import atomic_path
+    from prt.refine.subdivide import unique_edges
+
+    cam = scene.camera
+    obj = scene.objects[index]
+    e = unique_edges(obj.faces)
+    xy, z = project(cam, obj.positions)
+    keep = (z[e[:, 0]] > 0) & (z[e[:, 1]] > 0)
+    mid = 0.5 * (obj.positions[e[:, 0]] + obj.positions[e[:, 1]])
+    o = np.asarray(cam.origin, np.float64)
+    d = mid - o
+    dist = np.linalg.norm(d, axis=1)
+    hit = RayCaster(scene.meshes()).intersect(np.broadcast_to(o, d.shape), d / dist[:, None])
+    visible = ~((hit["geom"] >= 0) & (hit["t"] < dist * (1 - 1e-3)))
+    e = e[keep & visible]
+    W, H = int(cam.width), int(cam.height)
+    scale = max(1.0, 1024 / max(W, H))
+    fig = Figure(figsize=(W * scale / 100, H * scale / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.imshow(np.clip(image01, 0, 1), extent=(0, W, H, 0), interpolation="nearest")
+    ax.add_collection(LineCollection(np.stack([xy[e[:, 0]], xy[e[:, 1]]], 1), colors=(0.0, 0.9, 1.0, 0.8),
+                                     linewidths=0.4))
+    ax.set_xlim(0, W)
+    ax.set_ylim(H, 0)
+    ax.axis("off")
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")

@@ -1,0 +1,187 @@
+"""``prt-harness reproduce-paper``: the paper's experiments on the default scenes, with reports."""
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+from harness.cli.options import add_dataclass_args, dataclass_from_args
+
+NAME = "reproduce-paper"
+
+
+HELP = ("Replicate the paper's figures against Mitsuba ground truth: writes DIR/metrics.csv, DIR/claims.csv "
+        "and DIR/index.html (default DIR: reports/latest).")
+
+
+def add_arguments(p):
+    from harness.experiments.config import ReproduceConfig
+
+    p.add_argument("--scene", action="append", default=None, metavar="FILE",
+                   help="scene file (repeatable; 'default' is the built-in scene). Default: the built-in paper "
+                        "scene plus every suite scene whose assets are present")
+    p.add_argument("--out", default=None, help="output directory (default: reports/latest, quick: reports/quick)")
+    add_dataclass_args(p, ReproduceConfig, skip=("quick",))
+    p.add_argument("--quick", action="store_true", help="smaller images, cube maps and spp; same experiments")
+
+
+def default_scene_specs():
+    """``[(spec, skip_reason or None)]``: the built-in scene, then the suite scenes in scenes/."""
+    specs = [("default", None)]
+    try:
+        from prt.scene.assets import list_suite_scenes, scene_assets_missing
+    except ImportError:
+        return specs
+    for p in list_suite_scenes():
+        if os.path.basename(str(p)) == "paper.toml":
+            continue  # the built-in scene as a file
+        specs.append((str(p), scene_assets_missing(p)))
+    return specs
+
+
+def run(args) -> int:
+    from tqdm.auto import tqdm
+
+    from harness.cli.scenes import load_scene
+    from harness.experiments.config import ReproduceConfig
+    from harness.experiments.run import run_scene
+    from harness.report.report import run_metadata, write_report
+    from prt.errors import InputError
+
+    cfg = dataclass_from_args(ReproduceConfig, args)
+    check_config(cfg)  # before resolved(): 0 would read as "unset"
+    cfg = cfg.__class__(**{**vars(cfg), "quick": bool(args.quick)}).resolved()
+    from prt.basis.cubemap import check_resolution
+
+    check_resolution(cfg.R, "--R")
+    unknown = set(cfg.list("criteria")) - {"paper", "lighting", "krivanek"}
+    if unknown:
+        raise InputError(f"--criteria: unknown criterion {sorted(unknown)[0]!r} (choose from paper, lighting)")
+    out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
+    if args.scene:
+        specs = [(s, None) for s in args.scene]
+        scenes = [load_scene(s) for s in args.scene]  # named alone: a missing asset is an error (exit 2)
+        skipped = []
+    else:
+        specs = default_scene_specs()
+        skipped = [f"{s}: {why}" for s, why in specs if why]
+        scenes = [load_scene(s) for s, why in specs if not why]
+    for scene in scenes:
+        check_camera_sees_geometry(scene, cfg.width)
+    for s in skipped:
+        print(f"skipped {s}", file=sys.stderr)
+    t0 = time.perf_counter()
+    runs = []
+    bar = tqdm(scenes, desc="reproduce-paper", unit="scene")
+    for scene in bar:
+        bar.set_description(f"scene {scene.name}")
+        runs.append(run_scene(scene, cfg, log=bar.write, progress=bar))
+    seconds = time.perf_counter() - t0
+    variant = runs[0].reference()[0].variant if runs else "none"
+    path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))
+    _summary(runs, out, path, seconds)
+    return 0
+
+
+#: experiments reproduce-paper knows
+EXPERIMENTS = ("fig2", "fig3", "sweep", "mitsuba_time", "robustness")
+
+
+def check_config(cfg) -> None:
+    """Every option of ``reproduce-paper`` checked before anything runs (one InputError naming it)."""
+    import math
+
+    from harness.cli.scenes import check_size
+    from prt.basis.cubemap import check_resolution
+    from prt.errors import InputError
+
+    check_size(cfg.width, "--width")
+    if cfg.R is not None:
+        check_resolution(cfg.R, "--R")
+    if cfg.spp is not None and int(cfg.spp) < 1:
+        raise InputError(f"--spp: must be >= 1, got {cfg.spp}")
+    k = cfg.k
+    if (isinstance(k, str) and k != "all") or (not isinstance(k, str) and int(k) < 0):
+        raise InputError(f"--k: expected a count >= 0 or 'all', got {k!r}")
+    if not (math.isfinite(cfg.alpha) and cfg.alpha >= 0):
+        raise InputError(f"--alpha: must be a finite number >= 0, got {cfg.alpha}")
+    unknown = [e for e in cfg.list("experiments") if e not in EXPERIMENTS]
+    if unknown or not cfg.list("experiments"):
+        raise InputError(f"--experiments: unknown experiment {unknown[0] if unknown else '(none)'!r} "
+                         f"(choose from {', '.join(EXPERIMENTS)})")
+    for name, lo in (("sweep_sides", 2), ("spp_sweep", 1)):
+        if getattr(cfg, name) is None:
+            continue
+        opt = "--" + name.replace("_", "-")
+        vals = cfg.list(name)
+        if not vals:
+            raise InputError(f"{opt}: expected comma-separated integers, got {getattr(cfg, name)!r}")
+        for v in vals:
+            try:
+                iv = int(v)
+            except ValueError:
+                raise InputError(f"{opt}: expected comma-separated integers, got {v!r}") from None
+            if iv < lo:
+                raise InputError(f"{opt}: each value must be >= {lo}, got {iv}")
+    if os.path.exists(cfg.cache_dir) and not os.path.isdir(cfg.cache_dir):
+        raise InputError(f"--cache-dir: {cfg.cache_dir} exists and is not a directory")
+
+
+def check_camera_sees_geometry(scene, width: int) -> None:
+    """A camera that sees no geometry leaves every metric empty: an error for reproduce-paper.
+
+    Casts one ray per pixel of a ``min(width, 64)``-wide view (no Mitsuba, nothing written). A camera
+    inside a closed object (every hit seen from behind, i.e. against the geometric normal) is an error too.
+    """
+    import numpy as np
+
+    from prt.errors import InputError
+    from prt.geometry.raytrace import RayCaster
+    from prt.render.camera import primary_rays
+
+    cam = scene.camera.resized(min(int(width), 64))
+    o, d = primary_rays(cam, 1, 0, jitter=False)[:2]
+    hit = RayCaster(scene.meshes(), threads=1).intersect(o, d)
+    g = hit["geom"]
+    if not (g >= 0).any():
+        raise InputError(f"{scene.path or scene.name}: camera: sees no geometry (origin {list(cam.origin)}, target "
+                         f"{list(cam.target)}): every metric would be empty; point it at the objects")
+    sel = np.flatnonzero(g >= 0)
+    back = np.zeros(len(sel), bool)
+    for gi in np.unique(g[sel]):
+        ob = scene.objects[int(gi)]
+        m = g[sel] == gi
+        f = ob.faces[hit["prim"][sel[m]]]
+        p = ob.positions
+        n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+        back[m] = np.einsum("ij,ij->i", n, d[sel[m]]) > 0
+    if back.all():
+        names = sorted({scene.objects[int(i)].name for i in np.unique(g[sel])})
+        raise InputError(f"{scene.path or scene.name}: camera: origin {list(cam.origin)} sees only "
+                         f"the back of {', '.join(names)} (it is inside an object or behind a one-sided surface); "
+                         f"move it outside")
+
+
+def _summary(runs, out, path, seconds):
+    from harness.experiments.claims import claims
+    from harness.report.report import crossover
+
+    print()
+    print(f"{'scene':<20} {'experiment':<10} {'method':<9} {'criterion':<9} {'vertices':>8} {'MB':>7} {'RMSE':>9} {'SSIM':>7} {'meshRMSE':>9}")
+    for run in runs:
+        for r in run.rows:
+            if r["experiment"] in ("fig2", "fig3"):
+                print(f"{r['scene']:<20} {r['experiment']:<10} {r['method']:<9} {r['criterion']:<9} {r['vertices']:>8} "
+                      f"{r['data_bytes'] / 1e6:>7.2f} {r['rmse']:>9.4g} {r['ssim']:>7.4f} {r['mesh_rmse']:>9.4g}")
+    print()
+    for run in runs:
+        for c in claims(run):
+            print(f"[{c['holds']:>3}] {c['scene']}: {c['claim']} ({c['criterion']}): {c['measured_value']}")
+        x = crossover(run)
+        if x:
+            print(f"      {run.scene.name}: Mitsuba needs {x['mitsuba_seconds']:.3g} s to reach PRT's best relative RMSE "
+                  f"{x['prt_rel_rmse']:.3g} ({x['prt_label']}; precompute {x['prt_precompute_s']:.3g} s, "
+                  f"relight {x['prt_relight_ms']:.3g} ms)")
+        for s in run.skipped:
+            print(f"      skipped: {s}")
+    print(f"\nwrote {os.path.join(out, 'metrics.csv')}, {os.path.join(out, 'claims.csv')} and {path} in {seconds:.0f} s")

@@ -1,0 +1,83 @@
+"""Resolving SCENE arguments: ``default`` (the built-in scene), a scene file, a shipped scene's name
+(``bunny_rooitou`` for ``scenes/bunny_rooitou.toml``), or ``suite`` (every shipped scene, paper first).
+
+A scene named alone whose assets are missing is an error (exit 2). Commands that run many scenes use
+:func:`resolve_many` and skip such scenes with a one-line reason.
+"""
+from __future__ import annotations
+
+import os
+
+from prt.errors import InputError
+
+#: SCENE values that mean the built-in scene
+BUILTIN = ("default", "builtin")
+
+
+#: SCENE values that mean every shipped scene
+SUITE_WORDS = ("suite", "all")
+
+
+def scene_path(spec: str) -> str:
+    """The file behind a SCENE argument (``default`` stays ``default``)."""
+    from prt.scene.assets import SCENES_DIR
+
+    spec = os.fspath(spec)
+    if spec in BUILTIN or os.path.exists(spec):
+        return spec
+    named = SCENES_DIR / f"{spec}.toml"
+    if os.sep not in spec and "/" not in spec and not spec.endswith(".toml") and named.is_file():
+        return os.fspath(named)
+    shipped = ", ".join(p.stem for p in _suite())
+    raise InputError(f"{spec}: scene file not found (give a .toml path, 'default', 'suite', or one of: {shipped})")
+
+
+def _suite():
+    from prt.scene.assets import list_suite_scenes
+
+    return list_suite_scenes()
+
+
+def load_scene(spec: str, width: int | None = None, height: int | None = None):
+    """``default`` gives :func:`prt.scene.default_scene`; otherwise a TOML scene file (or a shipped
+    scene's name). Raises :class:`InputError` for anything wrong, missing assets included."""
+    from prt.scene.model import default_scene
+
+    check_size(width, "--width")
+    check_size(height, "--height")
+    path = scene_path(spec)
+    if path in BUILTIN:
+        scene = default_scene()
+    else:
+        from prt.scene.build import load_scene_file
+
+        scene = load_scene_file(path)
+    if width is not None or height is not None:
+        scene.camera = scene.camera.resized(width if width is not None else scene.camera.width, height)
+    return scene
+
+
+def check_size(v, where: str) -> None:
+    """An image size from the command line: None (keep the scene's) or an integer in [1, MAX_RESOLUTION]."""
+    from prt.scene.schema import MAX_RESOLUTION
+
+    if v is None:
+        return
+    if isinstance(v, bool) or int(v) != v or not 1 <= int(v) <= MAX_RESOLUTION:
+        raise InputError(f"{where}: must be an integer in [1, {MAX_RESOLUTION}] pixels, got {v}")
+
+
+def resolve_many(specs) -> list:
+    """SCENE arguments (``suite`` expands to the shipped scenes) -> ``[(path, skip_reason), ...]``.
+
+    ``skip_reason`` is None for a scene that can run, else a one-line reason (its assets are missing).
+    A scene file that is itself invalid raises :class:`InputError`.
+    """
+    from prt.scene.assets import scene_assets_missing
+
+    out = []
+    for spec in specs:
+        paths = [os.fspath(p) for p in _suite()] if spec in SUITE_WORDS else [scene_path(spec)]
+        for p in paths:
+            out.append((p, None if p in BUILTIN else scene_assets_missing(p)))
+    return out

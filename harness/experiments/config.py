@@ -1,0 +1,52 @@
+"""Settings of ``prt-harness reproduce-paper`` and the columns of metrics.csv."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+CSV_COLUMNS = ["scene", "experiment", "method", "criterion", "setting", "environment", "vertices", "triangles",
+               "data_bytes", "rmse", "rel_rmse", "ssim", "flip", "mesh_rmse", "mesh_rel_rmse", "receiver_rmse",
+               "precompute_s", "relight_ms", "render_s", "reference_spp", "rays", "passes", "min_angle_deg"]
+
+
+@dataclass
+class ReproduceConfig:
+    """Settings of ``prt-harness reproduce-paper``."""
+
+    quick: bool = False
+    """smaller images, cube maps and spp; same experiments"""
+    width: int | None = None
+    """image width and height in pixels (default 256; quick 96)"""
+    R: int | None = None
+    """cube-map face resolution (default 32; quick 16)"""
+    k: int | str = "all"
+    """lighting wavelet terms kept, or "all" (the mesh comparison isolates mesh error with all terms)"""
+    spp: int | None = None
+    """Mitsuba reference samples per pixel (default 512; quick 128)"""
+    criteria: str = "paper,lighting"
+    """comma-separated subdivision criteria to compare with uniform"""
+    alpha: float = 1.0
+    """Eq. 4's normal-angle constant alpha"""
+    sweep_sides: str | None = None
+    """comma-separated uniform grid sides for the sweeps (default 21,31,41,71,101; quick 21,41,101)"""
+    spp_sweep: str | None = None
+    """comma-separated spp for Mitsuba's error-vs-time curve (default 1,4,16,64,256; quick 1,4,16,64)"""
+    experiments: str = "fig2,fig3,sweep,mitsuba_time,robustness"
+    """comma-separated experiments to run"""
+    seed: int = 0
+    """seed of the reference and of the PRT renderer's jitter"""
+    cache_dir: str = ".cache"
+    """where references and other reusable results are cached"""
+    no_exr: bool = False
+    """write PNGs only (no float32 EXR beside each image), e.g. for a report to publish"""
+
+    def resolved(self) -> "ReproduceConfig":
+        q = self.quick
+        return dataclasses.replace(
+            self, width=self.width or (96 if q else 256), R=self.R or (16 if q else 32),
+            spp=self.spp or (128 if q else 512),
+            sweep_sides=self.sweep_sides or ("21,41,101" if q else "21,31,41,71,101"),
+            spp_sweep=self.spp_sweep or ("1,4,16,64" if q else "1,4,16,64,256"))
+
+    def list(self, name) -> list:
+        return [s.strip() for s in str(getattr(self, name)).split(",") if s.strip()]

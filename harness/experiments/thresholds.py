@@ -1,0 +1,30 @@
+"""The figures that define success, checked in CI (tests/test_reproduce.py) on the quick reproduction
+of the built-in scene (``prt-harness reproduce-paper --quick --scene default``).
+
+Every threshold is a measured value with a stated margin. The measured values come from the quick run
+(llvm_ad_rgb, R = 16, 96 x 96, 128 spp, adaptive base grid 21 x 21) on this project's 2-core machine,
+2026-12-13; tests/test_reproduce.py prints them on every run. If a change moves them, re-measure and
+update both the number and its source here; never loosen a threshold to turn a failure into a pass.
+"""
+
+
+
+#: PRT (uniform 101 x 101, all lighting terms) against Mitsuba: masked relative RMSE.
+#: Measured 0.0750 (quick: R = 16 blurs the sun's shadow edge, and the reference's own noise at
+#: 128 spp is part of it). Margin: x 1.25.
+MAX_REL_RMSE_UNIFORM_HQ = 0.094
+
+
+#: At equal vertex count (1,681): the best adaptive criterion's mesh error (against per-pixel PRT)
+#: divided by uniform 41 x 41's. Measured 0.445 (lighting criterion: 0.0539 / 0.1211). Margin: +0.1.
+MAX_BEST_ADAPTIVE_MESH_RATIO_1681 = 0.55
+
+
+#: ... and its error against Mitsuba must be strictly below uniform's (measured 0.1179 vs 0.1340).
+BEST_ADAPTIVE_BEATS_UNIFORM_VS_MITSUBA = True
+
+
+#: Equal quality by mesh error: the best criterion's smallest mesh (bisection from the 441-vertex
+#: base) no worse than uniform 101 x 101, as a fraction of 10,201 vertices. Measured 0.127 (lighting,
+#: 1,298 vertices). Margin: +0.08 (the bisection's result moves with small error changes).
+MAX_EQUAL_QUALITY_VERTEX_RATIO = 0.21

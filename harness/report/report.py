@@ -1,0 +1,269 @@
+"""Writing a reproduction's outputs: metrics.csv, claims.csv, images, plots and index.html."""
+from __future__ import annotations
+
+import csv
+import os
+import platform
+
+import numpy as np
+
+from harness.experiments.config import CSV_COLUMNS
+
+CLAIM_COLUMNS = ["scene", "claim", "criterion", "paper_value", "measured_value", "holds"]
+
+
+def write_csv(path, rows, columns) -> None:
+    from prt.io import atomic_path
+
+    with atomic_path(path, suffix=".csv") as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: _fmt(r.get(k, "")) for k in columns})
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if v is None:
+        return ""
+    return v
+
+
+def crossover(run) -> dict | None:
+    """When Mitsuba reaches the best PRT error of the equal-count experiment: interpolate Mitsuba's
+    (log time, log rel_rmse) curve at that error."""
+    curve = getattr(run, "mitsuba_curve", None)
+    rows = [r for r in run.rows if r["experiment"] in ("fig2", "sweep") and r["method"] in ("uniform", "adaptive")]
+    if not curve or not rows:
+        return None
+    best = min(rows, key=lambda r: r["rel_rmse"])
+    t = np.array([c["seconds"] for c in curve])
+    e = np.array([c["rel_rmse"] for c in curve])
+    o = np.argsort(t)
+    t, e = t[o], e[o]
+    target = best["rel_rmse"]
+    if e.min() > target:
+        # extrapolate with the Monte Carlo rate e ~ t^-1/2 from the last point
+        tm = float(t[-1] * (e[-1] / target) ** 2)
+        how = "extrapolated (error ~ time^-1/2)"
+    elif e[0] <= target:
+        tm, how = float(t[0]), "at the smallest spp already"
+    else:
+        i = int(np.argmax(e <= target))
+        x0, x1, y0, y1 = np.log(t[i - 1]), np.log(t[i]), np.log(e[i - 1]), np.log(e[i])
+        tm = float(np.exp(x0 + (np.log(target) - y0) * (x1 - x0) / (y1 - y0)))
+        how = "interpolated"
+    return {"prt_rel_rmse": target, "prt_label": f"{best['method']} {best['criterion']} {best['vertices']} v",
+            "prt_precompute_s": best["precompute_s"], "prt_relight_ms": best["relight_ms"],
+            "mitsuba_seconds": tm, "how": how}
+
+
+def scene_plots(run, out_dir) -> list:
+    """Sweep plots of one scene; returns ``[(title, relative path)]``."""
+    from harness.report.figures import sweep_plot
+
+    name = run.scene.name
+    rows = [r for r in run.rows if r["experiment"] == "sweep"]
+    if not rows:
+        return []
+    groups = {}
+    for r in rows:
+        label = "uniform" if r["method"] == "uniform" else f"adaptive ({r['criterion']})"
+        groups.setdefault(label, []).append(r)
+    plots = []
+    specs = [("rmse", "vertices", "RMSE vs vertex count", "vertices of the receiver", True, True),
+             ("mesh_rmse", "vertices", "mesh error (vs per-pixel PRT) vs vertex count", "vertices of the receiver", True, True),
+             ("ssim", "vertices", "SSIM vs vertex count", "vertices of the receiver", True, False),
+             ("rmse", "data_bytes", "RMSE vs precomputed data", "transfer data (bytes)", True, True),
+             ("rmse", "precompute_s", "RMSE vs precompute time", "precompute (s)", True, True),
+             ("rmse", "relight_ms", "RMSE vs relight time", "relight (ms)", True, True)]
+    fig3 = getattr(run, "fig3", None)
+    for metric, x, title, xl, lx, ly in specs:
+        series = {lab: ([r[x] for r in g], [r[metric] for r in g]) for lab, g in groups.items()}
+        hl = None
+        if fig3 and metric in ("rmse", "ssim", "mesh_rmse"):
+            hl = (fig3["uniform"][metric], "uniform 101x101")
+        fn = f"{name}/plot_{metric}_vs_{x}.png"
+        sweep_plot(os.path.join(out_dir, fn), series, xl, metric.upper(), f"{name}: {title}", lx, ly, hl)
+        plots.append((title, fn))
+    curve = getattr(run, "mitsuba_curve", None)
+    if curve:
+        series = {"Mitsuba render": ([c["seconds"] for c in curve], [c["rel_rmse"] for c in curve])}
+        for lab, g in groups.items():
+            series[f"PRT {lab}: precompute"] = ([r["precompute_s"] for r in g], [r["rel_rmse"] for r in g])
+            series[f"PRT {lab}: relight"] = ([r["relight_ms"] / 1e3 for r in g], [r["rel_rmse"] for r in g])
+        fn = f"{name}/plot_error_vs_time.png"
+        sweep_plot(os.path.join(out_dir, fn), series, "time (s)", "relative RMSE",
+                   f"{name}: error against run time", True, True)
+        plots.append(("Error against run time (Mitsuba spp sweep vs PRT)", fn))
+    return plots
+
+
+def scene_images(run, out_dir, exr: bool = True) -> list:
+    """Reference, PRT images, heat maps and wireframes of one scene: ``[dict]`` for the HTML."""
+    from harness.evaluation import metrics
+    from harness.report.figures import wireframe_png
+    from prt.io import tonemap, write_png
+    from prt.lighting.envmap import write_exr
+
+    name = run.scene.name
+    os.makedirs(os.path.join(out_dir, name), exist_ok=True)
+    ref, noise = run.reference()
+    mask = ref.mask
+    exposure = metrics.exposure_from(ref.image, mask)
+    write_png(os.path.join(out_dir, name, "reference.png"), tonemap(ref.image, exposure))
+    write_exr(os.path.join(out_dir, name, "reference.exr"), ref.image)  # always: the ground truth
+    items = []
+    for key, (rr, v, m, r) in run.images.items():
+        if r is not ref:
+            continue
+        base = os.path.join(name, key)
+        img01 = tonemap(rr.image, exposure)
+        write_png(os.path.join(out_dir, base + ".png"), img01)
+        if exr:
+            write_exr(os.path.join(out_dir, base + ".exr"), rr.image)
+        metrics.write_heatmap(os.path.join(out_dir, base + "_error.png"), rr.image, ref.image, m,
+                              title=f"{key}: |PRT - Mitsuba| / mean")
+        rec = v.receiver
+        wireframe_png(os.path.join(out_dir, base + "_wire.png"), run.scene.camera, img01, rec.positions, rec.faces,
+                      title=f"{rec.n_vertices} vertices")
+        row = next((x for x in run.rows if x["method"] == v.method and x["criterion"] == v.criterion
+                    and x["setting"] == v.setting and x["experiment"] in ("fig2", "fig3")), {})
+        items.append({"key": key, "png": base + ".png", "err": base + "_error.png", "wire": base + "_wire.png",
+                      "row": row})
+    return items
+
+
+def write_report(out_dir, runs, skipped, meta) -> str:
+    """Write metrics.csv, claims.csv, images, plots and index.html; returns the HTML path."""
+    import jinja2
+
+    from harness.experiments.claims import claims
+
+    os.makedirs(out_dir, exist_ok=True)
+    all_rows = [r for run in runs for r in run.rows]
+    all_claims = [c for run in runs for c in claims(run)]
+    write_csv(os.path.join(out_dir, "metrics.csv"), all_rows, CSV_COLUMNS)
+    write_csv(os.path.join(out_dir, "claims.csv"), all_claims, CLAIM_COLUMNS)
+    scenes = []
+    for run in runs:
+        ref, noise = run.reference()
+        scenes.append({"name": run.scene.name, "images": scene_images(run, out_dir, not run.cfg.no_exr), "plots": scene_plots(run, out_dir),
+                       "noise": noise, "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
+                       "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
+                       "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
+                       "robust": [r for r in run.rows if r["experiment"] == "robustness"],
+                       "crossover": crossover(run), "skipped": run.skipped, "work": run.work})
+    env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
+    env.filters["g"] = lambda v, p=4: (f"{v:.{p}g}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
+    page = env.from_string(TEMPLATE).render(scenes=scenes, claims=all_claims, skipped=skipped, meta=meta,
+                                            columns=["experiment", "method", "criterion", "vertices", "triangles",
+                                                     "data_bytes", "rmse", "rel_rmse", "ssim", "flip",
+                                                     "receiver_rmse", "mesh_rmse", "mesh_rel_rmse",
+                                                     "precompute_s", "relight_ms"])
+    from prt.io import atomic_path
+
+    path = os.path.join(out_dir, "index.html")
+    with atomic_path(path, suffix=".html") as tmp:
+        with open(tmp, "w") as f:
+            f.write(page)
+    return path
+
+
+def run_metadata(cfg, seconds, variant) -> dict:
+    import importlib.metadata as md
+
+    vers = {}
+    for p in ("numpy", "scipy", "embreex", "mitsuba", "drjit", "PyWavelets", "trimesh", "scikit-image"):
+        try:
+            vers[p] = md.version(p)
+        except md.PackageNotFoundError:
+            vers[p] = "absent"
+    import subprocess
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__)))).stdout.strip()
+    except OSError:
+        commit = ""
+    import datetime
+
+    return {"date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "commit": commit or "unknown",
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
+            "python": platform.python_version(), "versions": vers, "variant": variant,
+            "seconds": seconds, "config": {k: v for k, v in vars(cfg).items()}}
+
+
+TEMPLATE = r"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8">
+<title>PRT adaptive subdivision: reproduction report</title>
+<style>
+body{font-family:system-ui,sans-serif;margin:1.5em;max-width:1400px;color:#222}
+table{border-collapse:collapse;font-size:12px;margin:.5em 0}
+td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
+th{background:#f0f0f0} td.l,th.l{text-align:left}
+.yes{background:#d9f2d9}.no{background:#f7d4d4}
+.grid{display:flex;flex-wrap:wrap;gap:10px}
+figure{margin:0;font-size:11px} figure img{display:block;max-width:300px}
+table.imgs img{width:256px;height:auto;image-rendering:pixelated;display:block}
+table.imgs td{vertical-align:top}
+.plots img{max-width:460px}
+code{background:#f4f4f4;padding:0 3px}
+</style></head><body>
+<h1>Adaptive mesh subdivision for PRT: reproduction against Mitsuba 3</h1>
+<p>Nishimoto, Iwasaki, Takagi, Yoshimoto, "Adaptive mesh subdivision method for Precomputed Radiance Transfer",
+on Ng et al. 2003's Haar-wavelet PRT; every number below was measured in this run
+({{ meta.date }}, commit <code>{{ meta.commit }}</code>, {{ meta.seconds|g(4) }} s).</p>
+
+<h2>Claims</h2>
+<table><tr><th class="l">scene</th><th class="l">claim</th><th class="l">criterion</th><th class="l">paper</th><th class="l">measured</th><th>holds</th></tr>
+{% for c in claims %}<tr><td class="l">{{ c.scene }}</td><td class="l">{{ c.claim }}</td><td class="l">{{ c.criterion }}</td>
+<td class="l">{{ c.paper_value }}</td><td class="l">{{ c.measured_value }}</td><td class="{{ c.holds }}">{{ c.holds }}</td></tr>
+{% endfor %}</table>
+{% if skipped %}<h3>Skipped</h3><ul>{% for s in skipped %}<li>{{ s }}</li>{% endfor %}</ul>{% endif %}
+
+{% for s in scenes %}
+<h2 id="{{ s.name }}">Scene: {{ s.name }}</h2>
+<p>Reference: Mitsuba <code>{{ s.variant }}</code>, {{ s.spp }} spp, {{ s.ref_seconds|g(3) }} s; its own noise
+(relative RMSE, from a second seed): {{ s.noise|g(3) }}.
+{% if s.crossover %}Mitsuba reaches the best PRT error of the sweep ({{ s.crossover.prt_rel_rmse|g(3) }} relative RMSE,
+{{ s.crossover.prt_label }}: precompute {{ s.crossover.prt_precompute_s|g(3) }} s, relight {{ s.crossover.prt_relight_ms|g(3) }} ms)
+after {{ s.crossover.mitsuba_seconds|g(3) }} s of rendering ({{ s.crossover.how }}).{% endif %}
+Work done: {{ s.work.rays }} visibility rays, {{ s.work.variants }} meshes, {{ s.work.references }} Mitsuba renders (cache misses).</p>
+{% if s.skipped %}<p>Skipped: {% for x in s.skipped %}{{ x }}; {% endfor %}</p>{% endif %}
+<table class="imgs"><tr><th class="l">setting</th><th>PRT image</th><th>|PRT - Mitsuba| / mean</th><th>mesh over the image</th></tr>
+<tr><td class="l">Mitsuba reference<br>{{ s.spp }} spp</td><td><img src="{{ s.name }}/reference.png" alt="reference"></td><td></td><td></td></tr>
+{% for im in s.images %}
+<tr><td class="l"><b>{{ im.key }}</b><br>{{ im.row.vertices }} vertices<br>{{ (im.row.data_bytes / 1e6)|g(3) }} MB<br>
+RMSE {{ im.row.rmse|g(3) }}<br>SSIM {{ im.row.ssim|g(4) }}<br>mesh RMSE {{ im.row.mesh_rmse|g(3) }}</td>
+<td><img src="{{ im.png }}" alt="{{ im.key }}"></td><td><img src="{{ im.err }}" alt="{{ im.key }} error"></td>
+<td><img src="{{ im.wire }}" alt="{{ im.key }} wireframe"></td></tr>
+{% endfor %}</table>
+<h3>Fig. 2 and Fig. 3</h3>
+<table><tr>{% for c in columns %}<th>{{ c }}</th>{% endfor %}</tr>
+{% for r in s.rows %}<tr>{% for c in columns %}<td>{{ r[c]|g(4) }}</td>{% endfor %}</tr>{% endfor %}</table>
+{% if s.search %}<h3>Equal-quality search (adaptive vertex counts tried against uniform 101 x 101)</h3>
+<table><tr><th class="l">criterion</th><th class="l">metric</th><th>found</th><th class="l">tried (vertices: value)</th></tr>
+{% for c, m, n, trail in s.search %}<tr><td class="l">{{ c }}</td><td class="l">{{ m }}</td><td>{{ n if n else "not reached" }}</td>
+<td class="l">{% for v, x in trail %}{{ v }}: {{ x|g(4) }}; {% endfor %}</td></tr>{% endfor %}</table>{% endif %}
+{% if s.robust %}<h3>Relighting robustness (meshes refined under the scene's environment)</h3>
+<table><tr><th class="l">environment</th><th>method</th><th>criterion</th><th class="l">setting</th><th>vertices</th><th>RMSE</th><th>SSIM</th><th>mesh RMSE</th><th>reference spp</th></tr>
+{% for r in s.robust %}<tr><td class="l">{{ r.environment }}</td><td>{{ r.method }}</td><td>{{ r.criterion }}</td><td class="l">{{ r.setting }}</td>
+<td>{{ r.vertices }}</td><td>{{ r.rmse|g(4) }}</td><td>{{ r.ssim|g(4) }}</td><td>{{ r.mesh_rmse|g(4) }}</td><td>{{ r.reference_spp }}</td></tr>{% endfor %}</table>
+<p>The mesh RMSE (against PRT evaluated at every pixel, free of the reference's noise) is the fair comparison here:
+the references of these environments use a quarter of the spp.</p>{% endif %}
+<div class="grid plots">{% for t, p in s.plots %}<figure><img src="{{ p }}" alt="{{ t }}"><figcaption>{{ t }}</figcaption></figure>{% endfor %}</div>
+{% endfor %}
+
+<h2>Run metadata</h2>
+<table>{% for k, v in meta.versions.items() %}<tr><td class="l">{{ k }}</td><td class="l">{{ v }}</td></tr>{% endfor %}
+<tr><td class="l">Mitsuba variant</td><td class="l">{{ meta.variant }}</td></tr>
+<tr><td class="l">machine</td><td class="l">{{ meta.machine }}</td></tr>
+<tr><td class="l">python</td><td class="l">{{ meta.python }}</td></tr>
+{% for k, v in meta.config.items() %}<tr><td class="l">{{ k }}</td><td class="l">{{ v }}</td></tr>{% endfor %}
+</table>
+<p>Files: <a href="metrics.csv">metrics.csv</a>, <a href="claims.csv">claims.csv</a>.</p>
+</body></html>
+"""

@@ -1,0 +1,125 @@
+"""numba kernels of :mod:`prt.criteria` (imported lazily: only when numba is installed and a
+criterion runs). Compiled on first use and cached on disk (``cache=True``). See
+:func:`prt.criteria._kernels` for why they reproduce the scipy code's numbers bit for bit.
+
+Arrays: ``indptr (n+1,) int``, ``indices (nnz,) int`` (sorted within rows), ``data (nnz,)
+float32|float64`` of a canonical CSR matrix; ``a, b (E,) int64`` rows; ``out (E,) float64``.
+"""
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, nogil=True)
+def _block(x, s, n):
+    # numpy's pairwise_sum for n <= 128 (loops_utils.h.src) over x[s:s+n], n >= 1, in x's dtype
+    if n < 8:
+        res = x[s]
+        for i in range(s + 1, s + n):
+            res += x[i]
+        return res
+    r0, r1, r2, r3 = x[s], x[s + 1], x[s + 2], x[s + 3]
+    r4, r5, r6, r7 = x[s + 4], x[s + 5], x[s + 6], x[s + 7]
+    i = 8
+    stop = n - n % 8
+    while i < stop:
+        j = s + i
+        r0 += x[j]
+        r1 += x[j + 1]
+        r2 += x[j + 2]
+        r3 += x[j + 3]
+        r4 += x[j + 4]
+        r5 += x[j + 5]
+        r6 += x[j + 6]
+        r7 += x[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += x[s + i]
+        i += 1
+    return res
+
+
+@nb.njit(cache=True, nogil=True)
+def pairwise(x, s, n, ws_s, ws_n, ws_state, ws_val):
+    """numpy's pairwise_sum over ``x[s:s+n]`` (n >= 1): blocks of <= 128 by :func:`_block`, above
+    that ``sum(first n2) + sum(rest)`` with ``n2 = n // 2`` rounded down to a multiple of 8. The
+    recursion runs on explicit stacks ``ws_*`` (64 frames: numba cannot cache recursive functions)."""
+    if n <= 128:
+        return _block(x, s, n)
+    top = 0
+    ws_s[0], ws_n[0], ws_state[0] = s, n, 0
+    vt = 0
+    while top >= 0:
+        cs, cn = ws_s[top], ws_n[top]
+        if cn <= 128:
+            ws_val[vt] = _block(x, cs, cn)
+            vt += 1
+            top -= 1
+        elif ws_state[top] == 0:
+            ws_state[top] = 1
+            n2 = cn // 2
+            n2 -= n2 % 8
+            ws_s[top + 1], ws_n[top + 1], ws_state[top + 1] = cs + n2, cn - n2, 0  # right
+            ws_s[top + 2], ws_n[top + 2], ws_state[top + 2] = cs, n2, 0  # left, evaluated first
+            top += 2
+        else:
+            ws_val[vt - 2] = ws_val[vt - 2] + ws_val[vt - 1]
+            vt -= 1
+            top -= 1
+    return ws_val[0]
+
+
+@nb.njit(cache=True, nogil=True)
+def dot_rows(indptr, indices, data, dense, rb, buf, ws_s, ws_n, ws_state, ws_val):
+    # products of row rb with the row scattered in `dense` (zero where absent), in rb's column
+    # order, zeros dropped: the entries of scipy's elementwise product row, in its order
+    k = 0
+    for j in range(indptr[rb], indptr[rb + 1]):
+        p = dense[indices[j]] * data[j]  # 0 where row a has no entry (finite data)
+        if p != 0:  # measured faster than a branch-free compaction (0.28 s vs 0.43 s, 30,520 edges)
+            buf[k] = p
+            k += 1
+    if k == 0:
+        return 0.0
+    if k == 1:
+        return np.float64(buf[0])
+    return np.float64(buf[0] + pairwise(buf, 1, k - 1, ws_s, ws_n, ws_state, ws_val))
+
+
+@nb.njit(cache=True, nogil=True)
+def edge_dots(indptr, indices, data, a, b, ncols, out):
+    """``out[e] = T_a[e] . T_b[e]`` as scipy computes it (see :func:`prt.criteria._kernels`). Serial
+    and GIL-free: :func:`prt.criteria.edge_dots` runs chunks of edges on a thread pool (numba's
+    static ``prange`` waited on descheduled threads on a busy 2-core machine). Row ``a`` is scattered
+    into a dense buffer once per run of equal ``a`` (edges sorted by key: about 3.4 per run).
+
+    :func:`prt.criteria.edge_dots` passes ``indptr, indices, a, b`` as unsigned views (uint64,
+    uint32|uint64): numba then indexes without the negative-index wraparound test, 1.5 x faster on
+    the 30,520 edges of a 10,201-vertex mesh with the same results."""
+    buf = np.empty(ncols, data.dtype)
+    dense = np.zeros(ncols, data.dtype)
+    ws_s = np.empty(64, np.int64)
+    ws_n = np.empty(64, np.int64)
+    ws_state = np.empty(64, np.int64)
+    ws_val = np.empty(64, data.dtype)
+    cur = a[0] if len(a) else a.dtype.type(0)
+    fresh = True
+    for e in range(len(a)):
+        if fresh or a[e] != cur:
+            fresh = False
+            dense[:] = 0  # a memset: half the time of clearing the previous row's entries one by one
+            cur = a[e]
+            for j in range(indptr[cur], indptr[cur + 1]):
+                dense[indices[j]] = data[j]
+        out[e] = dot_rows(indptr, indices, data, dense, b[e], buf, ws_s, ws_n, ws_state, ws_val)
+
+
+@nb.njit(cache=True, nogil=True)
+def sqnorms(indptr, data, out):
+    for r in range(len(out)):
+        s = 0.0
+        for j in range(indptr[r], indptr[r + 1]):
+            x = np.float64(data[j])
+            s += x * x
+        out[r] = s

@@ -1,0 +1,116 @@
+"""numba kernels of the relight (:func:`prt.relight.relight_numba`), imported lazily: only when
+numba is installed and the ``numba`` backend is on (:mod:`prt.backends`)."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: dense columns summed in float32 before the partial sum is added to the float64 accumulators:
+#: float32 FMAs are about twice as fast as float64 ones here (AVX2 on 2 cores), and a 32-term float32
+#: sum keeps the error near 1e-7 of its magnitude (a float32 sum of all 2,000+ terms reaches 1e-5)
+F32_CHUNK = 32
+
+
+@njit(cache=True, nogil=True)
+def select(L, pos, spos):  # pragma: no cover - jitted
+    """Kept (non-zero) rows of L (M, 3) f64 split by storage: dense rows of D with (kd, 3) f32
+    lighting, sparse column indices with (ks, 3) f64 lighting (pos, spos as in ColumnLayout)."""
+    M = L.shape[0]
+    kd = 0
+    ks = 0
+    for j in range(M):
+        if L[j, 0] != 0.0 or L[j, 1] != 0.0 or L[j, 2] != 0.0:
+            if pos[j] >= 0:
+                kd += 1
+            else:
+                ks += 1
+    dsel = np.empty(kd, np.int64)
+    dL = np.empty((kd, 3), np.float32)
+    ssel = np.empty(ks, np.int64)
+    sL = np.empty((ks, 3), np.float64)
+    kd = 0
+    ks = 0
+    for j in range(M):
+        if L[j, 0] != 0.0 or L[j, 1] != 0.0 or L[j, 2] != 0.0:
+            if pos[j] >= 0:
+                dsel[kd] = pos[j]
+                for c in range(3):
+                    dL[kd, c] = np.float32(L[j, c])
+                kd += 1
+            else:
+                ssel[ks] = spos[j]
+                for c in range(3):
+                    sL[ks, c] = L[j, c]
+                ks += 1
+    return dsel, dL, ssel, sL
+
+@njit(fastmath=True, cache=True, nogil=True)
+def block_kernel(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, alb, out):  # pragma: no cover
+    """Vertex blocks b0 .. b1-1 of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * alb.
+
+    D (Kd, n) f32; sptr (nb*Ks+1,) i64 (Ks sparse columns); srow (nnz,) u16; sval (nnz,) f32;
+    alb (1 or n, 3) f64. float64 accumulators in L1; dense columns four at a time into float32
+    partial sums of ``F32_CHUNK`` columns; then the block's non-zeros of the kept sparse columns.
+    """
+    n = out.shape[0]
+    kd = dsel.shape[0]
+    ks = ssel.shape[0]
+    kd4 = kd - kd % 4
+    per_vertex = alb.shape[0] > 1
+    for b in range(b0, b1):
+        a = b * block
+        m = min(n, a + block) - a
+        a0 = np.zeros(m, np.float64)
+        a1 = np.zeros(m, np.float64)
+        a2 = np.zeros(m, np.float64)
+        t0 = np.empty(m, np.float32)
+        t1 = np.empty(m, np.float32)
+        t2 = np.empty(m, np.float32)
+        for c0 in range(0, kd4, F32_CHUNK):
+            t0[:] = 0.0
+            t1[:] = 0.0
+            t2[:] = 0.0
+            for jj in range(c0, min(c0 + F32_CHUNK, kd4), 4):
+                r0 = D[dsel[jj], a:a + m]
+                r1 = D[dsel[jj + 1], a:a + m]
+                r2 = D[dsel[jj + 2], a:a + m]
+                r3 = D[dsel[jj + 3], a:a + m]
+                l00, l01, l02 = dL[jj, 0], dL[jj, 1], dL[jj, 2]
+                l10, l11, l12 = dL[jj + 1, 0], dL[jj + 1, 1], dL[jj + 1, 2]
+                l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
+                l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
+                for v in range(m):
+                    x0 = r0[v]
+                    x1 = r1[v]
+                    x2 = r2[v]
+                    x3 = r3[v]
+                    t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
+                    t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
+                    t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
+            for v in range(m):
+                a0[v] += t0[v]
+                a1[v] += t1[v]
+                a2[v] += t2[v]
+        for jj in range(kd4, kd):
+            r0 = D[dsel[jj], a:a + m]
+            l00, l01, l02 = np.float64(dL[jj, 0]), np.float64(dL[jj, 1]), np.float64(dL[jj, 2])
+            for v in range(m):
+                x0 = np.float64(r0[v])
+                a0[v] += l00 * x0
+                a1[v] += l01 * x0
+                a2[v] += l02 * x0
+        base = b * Ks
+        for jj in range(ks):
+            s = ssel[jj]
+            l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
+            for i in range(sptr[base + s], sptr[base + s + 1]):
+                r = np.int64(srow[i])
+                x0 = np.float64(sval[i])
+                a0[r] += l00 * x0
+                a1[r] += l01 * x0
+                a2[r] += l02 * x0
+        for v in range(m):
+            q = a + v if per_vertex else 0
+            out[a + v, 0] = np.float32(a0[v] * alb[q, 0])
+            out[a + v, 1] = np.float32(a1[v] * alb[q, 1])
+            out[a + v, 2] = np.float32(a2[v] * alb[q, 2])

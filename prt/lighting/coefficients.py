@@ -1,0 +1,109 @@
+"""Lighting in the wavelet domain: cube radiance -> Haar coefficients of radiance x solid angle,
+the non-linear truncation to the k most important terms (Ng et al. 2003), and :func:`lighting`,
+the memoised environment -> :class:`Lighting` step of the pipeline."""
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from prt.basis.cubemap import check_resolution, solid_angles
+from prt.basis.wavelet import haar_forward
+from prt.errors import InputError
+from prt.lighting.projection import from_latlong
+
+
+@dataclass
+class Lighting:
+    cube: np.ndarray
+    """(6, R, R, 3) float32 average radiance per texel"""
+    coeffs: np.ndarray
+    """(6 R^2, 3) float64 all wavelet coefficients of radiance x solid angle"""
+    kept: np.ndarray
+    """(6 R^2, 3) float64 truncated coefficients"""
+    seconds: float = 0.0
+
+
+_LIGHTING_CACHE: dict = {}
+
+
+def lighting(environment, R: int, k="all", weighting="area", supersample=8) -> Lighting:
+    """Cube map and (truncated) wavelet lighting of an Environment (memoised on content)."""
+    key = (environment.key(), R, supersample)
+    t0 = time.perf_counter()
+    if key not in _LIGHTING_CACHE:
+        cube = from_latlong(environment.latlong, R, environment.rotate_y, supersample)
+        _LIGHTING_CACHE[key] = (cube, lighting_coefficients(cube))
+        if len(_LIGHTING_CACHE) > 16:
+            _LIGHTING_CACHE.pop(next(iter(_LIGHTING_CACHE)))
+    cube, coeffs = _LIGHTING_CACHE[key]
+    return Lighting(cube, coeffs, truncate(coeffs, k, weighting), time.perf_counter() - t0)
+
+
+@functools.lru_cache(maxsize=8)
+def _support_area(R: int) -> np.ndarray:
+    """Support of each basis function in texels, ``(6*R*R,) float64`` (R*R for scaling and coarsest details)."""
+    levels = int(np.log2(R))
+    a = np.empty((R, R))
+    a[0, 0] = R * R
+    for lev in range(levels):  # detail block at level lev occupies [2^lev, 2^(lev+1)) rows/cols
+        n = 2 ** lev
+        area = (R // n) ** 2
+        a[:n, n:2 * n] = area
+        a[n:2 * n, :n] = area
+        a[n:2 * n, n:2 * n] = area
+    out = np.tile(a.ravel(), 6)
+    out.setflags(write=False)
+    return out
+
+
+def support_area(R: int) -> np.ndarray:
+    """Texels under each Haar basis function, ``(6*R*R,) float64`` in the coefficient layout."""
+    return _support_area(check_resolution(R))
+
+
+def truncate(coeffs, k="all", weighting: str = "area") -> np.ndarray:
+    """Non-linear approximation of lighting: keep the k most important coefficients, zero the rest.
+
+    Parameters
+    ----------
+    coeffs : (M, C) float lighting coefficients (C colour channels), M = 6 R^2
+    k : int or "all"
+    weighting : "magnitude" ranks by ``sum_c |coeff|``; "area" (Ng 2003's best below 1,000 terms)
+        ranks by ``sum_c |coeff| * support area``.
+
+    Returns
+    -------
+    (M, C) array of the same dtype with all but k rows zeroed (ties broken by index, stable).
+    """
+    coeffs = np.asarray(coeffs)
+    M = coeffs.shape[0]
+    if isinstance(k, str):
+        if k != "all":
+            raise InputError(f"k: expected an integer or 'all', got {k!r}")
+        return coeffs.copy()
+    k = int(k)
+    if k < 0:
+        raise InputError(f"k: must be >= 0, got {k}")
+    if k >= M:
+        return coeffs.copy()
+    score = np.abs(coeffs).reshape(M, -1).sum(axis=1).astype(np.float64)
+    if weighting == "area":
+        R = int(round(np.sqrt(M / 6)))
+        score = score * support_area(R)
+    elif weighting != "magnitude":
+        raise InputError(f"weighting: expected 'magnitude' or 'area', got {weighting!r}")
+    keep = np.argsort(-score, kind="stable")[:k]
+    out = np.zeros_like(coeffs)
+    out[keep] = coeffs[keep]
+    return out
+
+
+def lighting_coefficients(cube) -> np.ndarray:
+    """Cube radiance ``(6, R, R, 3)`` to wavelet coefficients of radiance times solid angle, ``(6R^2, 3) float64``."""
+    cube = np.asarray(cube, dtype=np.float64)
+    R = cube.shape[1]
+    weighted = cube * solid_angles(R)[..., None]
+    return np.stack([haar_forward(weighted[..., c]) for c in range(cube.shape[-1])], axis=-1)

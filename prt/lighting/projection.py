@@ -1,0 +1,97 @@
+"""Environment -> cube map: the energy-conserving projection of a lat-long map onto ``(6, R, R)``
+texels (a sun smaller than a texel keeps its flux)."""
+from __future__ import annotations
+
+import numpy as np
+
+from prt import backends
+from prt.basis.cubemap import FACE_FRAMES, _corner_term, check_resolution, solid_angles
+from prt.lighting.envmap import lookup
+
+
+def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
+                 max_samples: int = 1 << 21) -> np.ndarray:
+    """Project a lat-long map onto a cube map, conserving energy.
+
+    Each cube texel is split into ``sub x sub`` sub-texels with exact solid angles; the continuous
+    environment Mitsuba sees (bilinear interpolation of ``env``, rotated) is evaluated at each
+    sub-texel centre and the texel holds the solid-angle-weighted mean. ``sub`` is chosen so that the
+    sub-texel spacing is about ``1/supersample`` of a lat-long pixel, so a sun smaller than a pixel
+    (whose bilinear footprint is two pixels wide) is integrated, not skipped between texel centres.
+    A constant environment gives exactly that constant (the partition of the sphere is exact).
+
+    Parameters
+    ----------
+    env : (H, W, 3) float32 lat-long radiance
+    R : cube face resolution, a power of two
+    rotate_y : degrees about +y (the emitter's to_world)
+    supersample : sub-texel samples per lat-long pixel width
+
+    Returns
+    -------
+    cube : (6, R, R, 3) float32 average radiance of each texel
+    """
+    R = check_resolution(R)
+    env = np.asarray(env, dtype=np.float32)
+    H, W = env.shape[:2]
+    # texel angular width ~ (pi/2)/R ; lat-long pixel width 2 pi / W
+    sub = max(1, int(np.ceil(supersample * (np.pi / 2 / R) / (2 * np.pi / W))))
+    n = R * sub
+    e = np.arange(n + 1) / n * 2 - 1
+    A = _corner_term(e[None, :], e[:, None])
+    w_sub = A[1:, 1:] - A[:-1, 1:] - A[1:, :-1] + A[:-1, :-1]  # (n, n) exact sub-texel solid angles
+    c = (np.arange(n) + 0.5) / n * 2 - 1
+    out = np.zeros((6, R, R, 3), dtype=np.float64)
+    kernel = _numba_project()
+    if kernel is not None:
+        from prt.lighting.envmap import rotation_y
+
+        rot = rotation_y(rotate_y) if rotate_y else np.eye(3)
+        kernel(np.ascontiguousarray(env), FACE_FRAMES, c, w_sub, rot, sub, out)
+        return (out / solid_angles(R)[..., None]).astype(np.float32)
+    rows_per = max(1, max_samples // n)
+    for f in range(6):
+        N, U, V = FACE_FRAMES[f]
+        for r0 in range(0, n, rows_per):
+            r1 = min(n, r0 + rows_per)
+            y = c[r0:r1, None, None]
+            d = N + c[None, :, None] * U + y * V  # (rows, n, 3)
+            rad = lookup(env, d, rotate_y).astype(np.float64) * w_sub[r0:r1, :, None]
+            # sum sub-texels into texels: rows r0..r1 are whole texel rows when rows_per % sub == 0
+            out[f] += _block_sum(rad, r0, sub, R)
+    return (out / solid_angles(R)[..., None]).astype(np.float32)
+
+
+_KERNEL: dict = {}
+
+
+def _numba_project():
+    """The compiled projection kernel (:func:`prt.backends.cube_kernels.project`) when the ``numba``
+    backend is enabled (:mod:`prt.backends`), else None (the numpy quadrature gives the same cube
+    to float32 rounding)."""
+    if not backends.enabled("numba"):
+        return None
+    if "k" not in _KERNEL:
+        try:
+            from prt.backends.cube_kernels import project
+
+            _KERNEL["k"] = project
+        except Exception:  # noqa: BLE001 - numba missing or broken: the numpy path is exact too
+            _KERNEL["k"] = None
+    return _KERNEL["k"]
+
+
+def _block_sum(rad, r0, sub, R):
+    """Sum a ``(rows, R*sub, 3)`` slab of sub-texel values into a ``(R, R, 3)`` texel array."""
+    rows = rad.shape[0]
+    j = (r0 + np.arange(rows)) // sub
+    col = rad.reshape(rows, R, sub, 3).sum(axis=2)  # (rows, R, 3)
+    acc = np.zeros((R, R, 3))
+    np.add.at(acc, j, col)
+    return acc
+
+
+def cube_flux(cube) -> np.ndarray:
+    """``(3,) float64`` integral over the sphere of a ``(6, R, R, 3)`` cube map."""
+    cube = np.asarray(cube, dtype=np.float64)
+    return np.einsum("fjic,fji->c", cube, solid_angles(cube.shape[1]))

@@ -1,0 +1,275 @@
+"""Per-triangle refinement criteria on the sparse wavelet transfer.
+
+Every criterion has the form of the paper's Eq. 4,
+
+    eps(ABC) = (e(A, B) + e(B, C) + e(C, A)) / (1 + alpha * angle(n_A, normalize(n_A + n_B + n_C)))
+
+and differs only in the edge term ``e``:
+
+``paper``
+    ``e = ||T_A - T_B||_2`` over all wavelet coefficients (Eq. 4 exactly; by Parseval this is also
+    the L2 distance of the pixel-domain transfer functions). Lighting-independent.
+``lighting``
+    ``e = |(T_A - T_B) . L_Y|``: the difference of the vertices' relit radiance (before albedo),
+    with ``L_Y`` the luminance (Rec. 709 weights) of the lighting coefficients. This is the quantity
+    Gouraud interpolation actually gets wrong along an edge: a transfer change in directions where
+    the environment is dark (most of a sky with a small sun) costs nothing in the image, while the
+    sun's shadow edge, carried by a few coefficients, dominates. It ties the mesh to the lighting
+    (the trade-off of any lighting-aware refinement): pass all coefficients (``Lighting.coeffs``),
+    not the truncated ones, so the mesh follows the true radiance, not the k-term approximation.
+
+A Křivánek et al. 2004 (SCCG, "Adaptive mesh subdivision for PRT") criterion is not offered: the
+public material we could read states only its "ideal" estimate (maximum relative deviation of the
+interpolated exit radiance over unit-power lighting), not the practical estimate the paper uses,
+and guessing it would not be that paper's criterion.
+
+Norms are computed on sparse rows without densifying:
+``||a - b||^2 = ||a||^2 + ||b||^2 - 2 a.b`` with ``a.b`` the row sums of an elementwise sparse product.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from prt import backends
+from prt.errors import InputError
+from prt.transfer.store import CSRView
+
+#: Rec. 709 luminance weights for RGB lighting coefficients
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+#: rows per chunk of the elementwise sparse products (bounds memory)
+EDGE_CHUNK = 1 << 14
+
+
+#: edges per block of the numba kernel handed to a worker thread (~10 ms of work at 2,000 non-zeros)
+EDGE_BLOCK = 1 << 11
+
+
+#: smallest block (~0.5 ms of work at 2,000 non-zeros), for small edge sets split over the threads
+EDGE_MIN_BLOCK = 1 << 7
+
+
+def _threads() -> int:
+    from prt.geometry.raytrace import default_threads
+
+    return default_threads()
+
+
+def _csr(T):
+    m = getattr(T, "matrix", T)
+    if isinstance(m, CSRView):
+        return m
+    if not sp.issparse(m):
+        m = sp.csr_matrix(np.asarray(m, np.float32))
+    return m.tocsr()
+
+
+_KERNELS: dict = {}  # "k": (row_sqnorms, edge_dots), or None when they failed to load
+
+
+def _kernels():
+    """The numba kernels, compiled (and cached on disk) on first use, when the ``numba`` backend is
+    enabled (:mod:`prt.backends`); else ``None`` (then the scipy code runs, with the same bits).
+
+    They reproduce the scipy code's arithmetic bit for bit, so that the refinement selects the
+    same triangles with or without numba:
+
+    * squared row norms: ``np.bincount`` adds ``float64(x)**2`` sequentially in index order;
+    * ``a.b``: scipy's ``csr_elmul_csr`` merges the two sorted index lists, keeps the non-zero
+      products in the matrix dtype (float32 for a transfer), and ``sum(axis=1)`` reduces each row
+      with ``np.add.reduceat``, i.e. ``p[0] + pairwise_sum(p[1:])`` in that dtype, numpy's pairwise
+      summation (8 accumulators up to blocks of 128, halving above). The kernel scatters row a into
+      a dense buffer (once per run of edges with the same a: edges sorted by key share it), walks
+      row b's sorted indices, keeps the same non-zero products in the same order and sums them in
+      the same order; ``prange`` over chunks of edges. (A two-list merge gave the same numbers at
+      twice the time: its compare branches are unpredictable.) Requires finite data: an explicit
+      zero in row a times an inf/nan in row b is dropped here but kept by scipy.
+    """
+    if not backends.enabled("numba"):
+        return None
+    if "k" not in _KERNELS:
+        try:
+            from prt.backends import edge_kernels as k  # imports numba
+
+            _KERNELS["k"] = (k.sqnorms, k.edge_dots)
+        except Exception:  # noqa: BLE001 - numba broken: the scipy code is the fallback
+            _KERNELS["k"] = None
+    return _KERNELS["k"]
+
+
+def warmup() -> float:
+    """Load the numba kernels now (compiled once per install into ``__pycache__``, loaded once per
+    process: about 1 s, most of it numba's own start-up). Returns the seconds it took; 0 without
+    numba. Call it before timing a refinement, as one would import a module first."""
+    import time
+
+    t = time.perf_counter()
+    k = _kernels()
+    if k is None:
+        return 0.0
+    z = np.zeros(2, np.float32)
+    k[0](np.zeros(2, np.int64), z, np.empty(1))
+    k[1](np.zeros(2, np.uint64), np.zeros(2, np.uint32), z, np.zeros(1, np.uint64), np.zeros(1, np.uint64), 1,
+         np.empty(1))
+    return time.perf_counter() - t
+
+
+def _fast_ok(m) -> bool:
+    """The numba path applies: float32/float64 CSR in canonical format (sorted, no duplicates)."""
+    return (m.data.dtype in (np.float32, np.float64) and m.has_canonical_format
+            and _kernels() is not None)
+
+
+def row_sqnorms(T) -> np.ndarray:
+    """``(n,) float64`` squared L2 norms of the rows of a sparse matrix."""
+    m = _csr(T)
+    if _fast_ok(m):
+        out = np.empty(m.shape[0])
+        _kernels()[0](m.indptr.astype(np.int64, copy=False), m.data, out)
+        return out
+    d = m.data.astype(np.float64)
+    rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
+    return np.bincount(rows, weights=d * d, minlength=m.shape[0])
+
+
+def _unsigned(x: np.ndarray) -> np.ndarray:
+    """The same bytes of a non-negative signed integer array as its unsigned type (no copy)."""
+    return x.view(np.dtype(x.dtype.str.replace("i", "u")))
+
+
+def edge_dots(T, a, b) -> np.ndarray:
+    """``(E,) float64`` row dot products ``T_a . T_b`` per edge, as the scipy code computes them
+    (row sums of the elementwise product, summed in the matrix dtype); numba kernel when available."""
+    m = _csr(T)
+    a = np.asarray(a, np.int64)
+    b = np.asarray(b, np.int64)
+    if len(a) and _fast_ok(m):
+        if a.min() < 0 or b.min() < 0:
+            raise IndexError("edge_dots: negative row index")
+        out = np.empty(len(a))
+        # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored,
+        # all viewed unsigned (the kernel then skips numba's negative-index wraparound: 1.5 x faster)
+        args = (_unsigned(m.indptr.astype(np.int64, copy=False)), _unsigned(m.indices), m.data)
+        a, b = _unsigned(a), _unsigned(b)
+        kern = _kernels()[1]
+        # blocks of at most EDGE_BLOCK edges, at least two per thread when there are enough edges
+        # (a refinement pass of a small mesh has only a block's worth: one thread would do it all)
+        blk = int(min(EDGE_BLOCK, max(EDGE_MIN_BLOCK, -(-len(a) // (2 * _threads())))))
+        starts = range(0, len(a), blk)
+        threads = min(_threads(), len(starts))
+        if threads <= 1:
+            kern(*args, a, b, m.shape[1], out)
+            return out
+        from concurrent.futures import ThreadPoolExecutor
+
+        def run(s):  # the kernel releases the GIL; blocks are taken dynamically by the workers
+            kern(*args, a[s:s + blk], b[s:s + blk], m.shape[1], out[s:s + blk])
+
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(run, starts))
+        return out
+    return _edge_dots_scipy(m, a, b)
+
+
+def _edge_dots_scipy(m, a, b) -> np.ndarray:
+    m = m.tocsr()
+    dot = np.empty(len(a))
+    for s in range(0, len(a), EDGE_CHUNK):
+        prod = m[a[s:s + EDGE_CHUNK]].multiply(m[b[s:s + EDGE_CHUNK]]).tocsr()
+        dot[s:s + EDGE_CHUNK] = np.asarray(prod.sum(axis=1, dtype=np.float64)).ravel()
+    return dot
+
+
+def paper_edge_terms(T, a, b, lighting=None, sqnorms=None) -> np.ndarray:
+    """``||T_a - T_b||_2`` per edge, ``(E,) float64``; ``a, b (E,) int`` vertex rows; ``sqnorms (n,)``
+    precomputed squared row norms (optional).
+
+    ``sqrt(||a||^2 + ||b||^2 - 2 a.b)`` with ``a.b`` the row sums of the elementwise product of the
+    two fancy-indexed row sets, chunked over edges. Measured here against two alternatives (rows of
+    ``S @ T`` with S the signed incidence matrix; densifying the chunk's rows): this was the fastest
+    of the scipy formulations (0.5 s against 1.4 s and 1.2 s for 20,000 edges of 1,000 non-zeros
+    each). With numba the same numbers come from a scatter-gather kernel per edge (:func:`_kernels`,
+    bit-identical; measured on the 30,520 edges of a 10,201-vertex refined mesh at R=32, 1,818
+    non-zeros per row, busy 2-core machine: 0.31 s on 2 threads, 0.49 s on 1, scipy 3.4 s).
+    ``T`` may be a :class:`CSRView`.
+    Its cancellation where a ~ b is at the float32 level of the stored coefficients (relative 1e-3
+    of ||a|| at worst), far below the differences that decide a split."""
+    m = _csr(T)
+    a = np.asarray(a, np.int64)
+    b = np.asarray(b, np.int64)
+    sq = row_sqnorms(m) if sqnorms is None else sqnorms
+    dot = edge_dots(m, a, b)
+    return np.sqrt(np.maximum(sq[a] + sq[b] - 2.0 * dot, 0.0))
+
+
+def luminance_lighting(lighting) -> np.ndarray:
+    """``(M,) float64``: lighting coefficients ``(M, 3)`` (or ``(M,)``) to luminance."""
+    if lighting is None:
+        raise InputError("criterion lighting: needs the scene's lighting coefficients (got None)")
+    L = np.asarray(getattr(lighting, "coeffs", lighting), np.float64)
+    return L @ LUMINANCE if L.ndim == 2 else L
+
+
+def lighting_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
+    """``|(T_a - T_b) . L_Y|`` per edge, ``(E,) float64`` (``radiance`` = precomputed ``T @ L_Y``)."""
+    if radiance is None:
+        radiance = np.asarray(_csr(T).tocsr() @ luminance_lighting(lighting), np.float64).ravel()
+    s = radiance
+    return np.abs(s[np.asarray(a, np.int64)] - s[np.asarray(b, np.int64)])
+
+
+EDGE_TERMS = {"paper": paper_edge_terms, "lighting": lighting_edge_terms}
+
+
+def normal_angle(faces, normals) -> np.ndarray:
+    """``(m,) float64`` angle in radians between ``n_A`` and ``normalize(n_A + n_B + n_C)``."""
+    f = np.asarray(faces, np.int64)
+    n = np.asarray(normals, np.float64)
+    nA = n[f[:, 0]]
+    s = n[f[:, 0]] + n[f[:, 1]] + n[f[:, 2]]
+    return np.arctan2(np.linalg.norm(np.cross(nA, s), axis=1), np.einsum("ij,ij->i", nA, s))
+
+
+def combine(edge_sum, faces, normals, alpha: float) -> np.ndarray:
+    """Eq. 4's denominator applied to per-face sums of edge terms: ``(m,) float64``."""
+    alpha = float(alpha)
+    if not np.isfinite(alpha) or alpha < 0:
+        raise InputError(f"alpha: must be a finite number >= 0, got {alpha}")
+    edge_sum = np.asarray(edge_sum, np.float64)
+    if alpha == 0:
+        return edge_sum
+    return edge_sum / (1.0 + alpha * normal_angle(faces, normals))
+
+
+def face_eps(edge_fn, T, faces, normals, alpha=0.0, lighting=None) -> np.ndarray:
+    """eps per face for an edge term, each unique edge evaluated once."""
+    f = np.asarray(faces, np.int64)
+    k = np.stack([f, np.roll(f, -1, axis=1)], -1).reshape(-1, 2)
+    lo, hi = np.minimum(k[:, 0], k[:, 1]), np.maximum(k[:, 0], k[:, 1])
+    e, inv = np.unique(np.stack([lo, hi], 1), axis=0, return_inverse=True)
+    t = edge_fn(T, e[:, 0], e[:, 1], lighting)
+    return combine(t[inv.ravel()].reshape(-1, 3).sum(axis=1), f, normals, alpha)
+
+
+def paper(T, faces, normals, alpha=0.0, lighting=None) -> np.ndarray:
+    """Eq. 4 exactly: ``T csr (n, M) float32`` wavelet coefficients, ``faces (m, 3)``,
+    ``normals (n, 3)`` -> ``eps (m,) float64`` (``lighting`` is ignored)."""
+    return face_eps(paper_edge_terms, T, faces, normals, alpha, None)
+
+
+def lighting(T, faces, normals, alpha=0.0, lighting=None) -> np.ndarray:
+    """Lighting-weighted Eq. 4 (edge term ``|(T_A - T_B) . L_Y|``); ``lighting (M, 3)`` required."""
+    luminance_lighting(lighting)
+    return face_eps(lighting_edge_terms, T, faces, normals, alpha, lighting)
+
+
+CRITERIA = {"paper": paper, "lighting": lighting}
+
+
+def get(name: str):
+    """The criterion function of a name (InputError listing the choices otherwise)."""
+    if name not in CRITERIA:
+        raise InputError(f"criterion: unknown {name!r}, choose one of {', '.join(CRITERIA)}")
+    return CRITERIA[name]

@@ -1,0 +1,104 @@
+"""The transfer laid out by lighting coefficient (Ng et al. 2003), so a relight reads only the kept
+columns: dense rows for well-filled columns, per-vertex-block sparse storage for the rest."""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from prt.errors import InputError
+
+#: a column is stored dense (4 bytes a row) when at least this fraction of its rows are non-zero
+#: (sparse storage costs 6 bytes a non-zero: float32 value and uint16 row within its vertex block;
+#: the dense inner loop is also several times faster per element than the sparse scatter, so the
+#: break-even is taken below 2/3. On the default scene the column fills are bimodal, < 0.5 or > 0.8,
+#: so any value in 0.5 .. 0.8 gives the same layout)
+DENSE_FILL = 0.5
+
+
+#: vertices per block of the relight kernel: a block's three float64 accumulators (24 KB) stay in L1
+#: and a dense column's piece of a block is 4 KB contiguous; must be <= 65536 (uint16 local rows)
+RELIGHT_BLOCK = 1024
+
+
+class ColumnLayout:
+    """Transfer stored by lighting coefficient, so a relight reads only the kept columns (Ng 2003).
+
+    Columns with fill >= :data:`DENSE_FILL` form a dense block ``dense (Kd, n) float32`` (one
+    contiguous row per column, ``dense_cols (Kd,)`` their lighting indices). The other columns,
+    ``sparse_cols (Ks,)``, are stored per vertex block of :data:`RELIGHT_BLOCK` rows: the non-zeros
+    of block ``b`` and sparse column ``s`` are ``sval[sptr[b*Ks + s] : sptr[b*Ks + s + 1]]``
+    (float32) at local rows ``srow`` (uint16, row - b * block), so a block is done entirely in cache.
+
+    ``pos (M,) int64``: index into ``dense`` or -1; ``spos (M,) int64``: index into ``sparse_cols``
+    or -1.
+
+    matrix : csr (n, M) float32
+    """
+
+    def __init__(self, matrix, block: int = RELIGHT_BLOCK):
+        if not 1 <= block <= 65536:
+            raise InputError(f"block: must be in 1 .. 65536 (uint16 local rows), got {block}")
+        csc = sp.csc_matrix(matrix, dtype=np.float32)
+        csc.sort_indices()
+        self.shape = tuple(matrix.shape)
+        self.block = int(block)
+        n, M = self.shape
+        counts = np.diff(csc.indptr)
+        is_dense = (counts >= DENSE_FILL * max(n, 1)) & (counts > 0)
+        self.dense_cols = np.flatnonzero(is_dense)
+        self.pos = np.full(M, -1, dtype=np.int64)
+        self.pos[self.dense_cols] = np.arange(len(self.dense_cols))
+        self.dense = np.zeros((len(self.dense_cols), n), dtype=np.float32)
+        for a in range(0, len(self.dense_cols), 256):  # bounded temporaries
+            cols = self.dense_cols[a:a + 256]
+            self.dense[a:a + len(cols)] = csc[:, cols].toarray().T
+        keep = ~is_dense
+        self.sparse_cols = np.flatnonzero(keep)
+        self.spos = np.full(M, -1, dtype=np.int64)
+        self.spos[self.sparse_cols] = np.arange(len(self.sparse_cols))
+        Ks = len(self.sparse_cols)
+        self.n_blocks = max(1, -(-n // self.block))
+        mask = np.repeat(keep, counts)
+        rows = csc.indices[mask].astype(np.int64)
+        scol = np.repeat(self.spos[keep], counts[keep])
+        blk = rows // self.block
+        order = np.argsort(blk, kind="stable")  # CSC order is (column, row): now (block, column, row)
+        key = blk[order] * Ks + scol[order]
+        self.sptr = np.zeros(self.n_blocks * Ks + 1, dtype=np.int64)
+        np.cumsum(np.bincount(key, minlength=self.n_blocks * Ks), out=self.sptr[1:])
+        self.srow = (rows[order] - blk[order] * self.block).astype(np.uint16)
+        self.sval = csc.data[mask][order]
+        self.counts = counts
+        self._csc = None
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.dense.nbytes + self.sptr.nbytes + self.srow.nbytes + self.sval.nbytes)
+
+    def touched_bytes(self, cols) -> int:
+        """Bytes a relight over lighting columns ``cols`` reads: dense rows, sparse values + rows, pointers."""
+        cols = np.asarray(cols, dtype=np.int64)
+        d = self.pos[cols] >= 0
+        s = cols[~d]
+        per_nz = self.sval.itemsize + self.srow.itemsize
+        return (int(d.sum()) * self.shape[0] * self.dense.itemsize + int(self.counts[s].sum()) * per_nz
+                + len(s) * self.n_blocks * 2 * self.sptr.itemsize)
+
+    def sparse_csc(self):
+        """The sparse columns as CSC over all M columns (for the scipy fallback), built once.
+
+        Returns (indptr (M+1,), indices (nnz,) both int32 (int64 past 2^31 non-zeros), data (nnz,) float32).
+        """
+        if self._csc is None:
+            n, M = self.shape
+            Ks = len(self.sparse_cols)
+            seg = np.diff(self.sptr)
+            b_of = np.repeat(np.arange(self.n_blocks * Ks) // max(Ks, 1), seg)
+            s_of = np.repeat(np.arange(self.n_blocks * Ks) % max(Ks, 1), seg)
+            rows = b_of * self.block + self.srow
+            cols = self.sparse_cols[s_of] if Ks else np.zeros(0, np.int64)
+            m = sp.csc_matrix((self.sval, (rows, cols)), shape=(n, M), dtype=np.float32)
+            m.sort_indices()
+            idx = np.int32 if m.nnz < np.iinfo(np.int32).max else np.int64  # scipy kernels want one dtype
+            self._csc = (m.indptr.astype(idx), m.indices.astype(idx), m.data)
+        return self._csc
