@@ -1,4 +1,4 @@
-"""Shared fixtures: a working Mitsuba variant (or a skip with the reason), the shared assets folder."""
+"""Shared fixtures: a working Mitsuba variant (or a skip with the reason), the assets folder."""
 from __future__ import annotations
 
 import os
@@ -25,10 +25,10 @@ def mitsuba_variant():
 
 @pytest.fixture(scope="session")
 def assets() -> Path:
-    """The shared assets folder (PRT_ASSETS, else ../shared/assets); skips when absent."""
-    p = Path(os.environ.get("PRT_ASSETS", SHARED / "assets"))
+    """The suite's assets folder: PRT_ASSETS, else the copies shipped in scenes/assets."""
+    p = Path(os.environ.get("PRT_ASSETS", REPO / "scenes" / "assets"))
     if not p.is_dir():
-        pytest.skip(f"shared assets folder {p} is absent on this machine")
+        pytest.skip(f"assets folder {p} is absent")
     return p
 
 

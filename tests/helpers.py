@@ -1,4 +1,4 @@
-"""Shared test helpers: where ../shared/assets is, diagnostic images on failure."""
+"""Shared test helpers: where the assets are, diagnostic images on failure."""
 from __future__ import annotations
 
 import os
@@ -9,16 +9,19 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
-ASSETS = Path(os.environ.get("PRT_ASSETS", SHARED / "assets"))
+#: the suite scenes' own assets, shipped in the repository (scenes/assets/SOURCES.md); PRT_ASSETS overrides
+ASSETS = Path(os.environ.get("PRT_ASSETS", REPO / "scenes" / "assets"))
 FAILURES = REPO / "tests" / "_failures"
 
 
 def asset(*parts) -> Path:
-    """Path of a shared asset, or skip the test with the reason."""
-    p = ASSETS.joinpath(*parts)
-    if not p.exists():
-        pytest.skip(f"shared asset {p} not present (../shared/assets is absent on this machine)")
-    return p
+    """Path of an asset: the shipped ones (:data:`ASSETS`), else ../shared/assets (the .exr copies and
+    the full-resolution bunny live only there); skips the test with the reason when it is in neither."""
+    for root in (ASSETS, SHARED / "assets"):
+        p = root.joinpath(*parts)
+        if p.exists():
+            return p
+    pytest.skip(f"asset {'/'.join(parts)} is neither shipped ({ASSETS}) nor in {SHARED / 'assets'}")
 
 
 def save_failure_image(name, img) -> Path:

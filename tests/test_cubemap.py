@@ -109,17 +109,21 @@ def test_flux_conserved_subpixel_sun():
 
 
 def test_flux_conserved_rooitou_park():
-    env = em.read_envmap(asset("envmaps", "rooitou_park_1k.exr"))
+    env = em.read_envmap(asset("envmaps", "rooitou_park_1k.hdr"))
     assert env.dtype == np.float32 and env.max() > 65504  # beyond float16
     got = proj.cube_flux(proj.from_latlong(env, 32, rotate_y=20.0))
     assert np.allclose(got, em.latlong_flux(env), rtol=FLUX_RTOL)
 
 
-def test_hdr_and_exr_agree():
-    a = em.read_envmap(asset("envmaps", "studio_small_03_1k.exr"))
-    b = em.read_envmap(asset("envmaps", "studio_small_03_1k.hdr"))
-    assert a.shape == b.shape == (512, 1024, 3)
-    assert np.allclose(a, b, rtol=1e-6)
+@pytest.mark.parametrize("name", ["rooitou_park_1k", "studio_small_03_1k", "potsdamer_platz_1k"])
+def test_shipped_hdr_equals_shared_exr(name):
+    """The suite ships the .hdr originals (scenes/assets): they decode to the very float32 pixels of
+    the .exr copies in ../shared/assets (SOURCES.md: bit-identical after decoding), so the suite's
+    results do not depend on which of the two a scene names."""
+    a = em.read_envmap(asset("envmaps", f"{name}.exr"))
+    b = em.read_envmap(asset("envmaps", f"{name}.hdr"))
+    assert a.shape == b.shape == (512, 1024, 3) and a.dtype == b.dtype == np.float32
+    assert np.array_equal(a, b)
 
 
 @pytest.mark.parametrize("R", [0, 3, 12, -4, 2.5, "x"])

@@ -32,7 +32,7 @@ UNIT_TOL = 1e-12
 BUNNY_WIDTH_RANGE = (0.5, 0.7)
 
 needs_assets = pytest.mark.skipif(not (ASSETS / "envmaps").is_dir() or not (ASSETS / "meshes").is_dir(),
-                                  reason=f"shared assets not present at {ASSETS} (../shared/assets is absent)")
+                                  reason=f"assets not present at {ASSETS}")
 
 
 # ------------------------------------------------------------------------------------------------

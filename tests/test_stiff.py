@@ -79,10 +79,7 @@ def test_beyond_float16_every_path_float32():
 def test_rooitou_park_float32(assets):
     from prt.lighting.envmap import read_envmap
 
-    p = assets / "envmaps" / "rooitou_park_1k.exr"
-    if not p.exists():
-        pytest.skip(f"{p} absent")
-    img = read_envmap(p)
+    img = read_envmap(assets / "envmaps" / "rooitou_park_1k.hdr")  # shipped: RGBE decodes to float32
     assert img.dtype == np.float32 and img.max() > 65504
     cube = projection.from_latlong(img, 8)
     assert np.allclose(projection.cube_flux(cube), latlong_flux(img), rtol=FLUX_RTOL)

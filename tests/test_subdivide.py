@@ -7,8 +7,8 @@ import pytest
 from prt.geometry.mesh import face_areas, grid_plane, vertex_normals
 from prt.refine import subdivide as sd
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-BUNNY = SHARED / "assets" / "meshes" / "bun_zipper_res3.ply"
+ASSETS = Path(__file__).resolve().parents[1] / "scenes" / "assets"  # shipped with the repository
+BUNNY = ASSETS / "meshes" / "bun_zipper_res3.ply"
 
 #: area preservation of a planar mesh: midpoints are exact up to float64 rounding of sums of ~1e4 terms
 AREA_RTOL = 1e-12
@@ -129,7 +129,7 @@ def test_safe_edges_exclude_halves_of_hanging_edges():
     assert len(sd.hanging_vertices(rg.positions, f)) == 0
 
 
-@pytest.mark.skipif(not BUNNY.exists(), reason=f"shared asset {BUNNY} absent")
+@pytest.mark.skipif(not BUNNY.exists(), reason=f"asset {BUNNY} absent")
 def test_nonmanifold_bunny_does_not_crash():
     trimesh = pytest.importorskip("trimesh")
     m = trimesh.load(BUNNY, process=False)
