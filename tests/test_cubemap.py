@@ -40,14 +40,18 @@ def test_texel_centre_maps_back(R):
     assert (cm.directions_to_index(d, R).ravel() == np.arange(6 * R * R)).all()
 
 
-def test_faces_are_right_handed_and_distinct():
+def test_face_frames_are_orthonormal_with_u_cross_v_minus_n():
+    """Each face's (N, U, V) is orthonormal with U x V = -N (a left-handed texel frame: row index j
+    runs along V, column i along U, as the cube map is stored), and the six normals are the six axes."""
     for N, U, V in cm.FACE_FRAMES:
-        assert abs(np.dot(np.cross(U, V), N)) == pytest.approx(1.0)
-    assert len({tuple(f[0]) for f in cm.FACE_FRAMES}) == 6
+        frame = np.stack([N, U, V])
+        assert np.array_equal(frame @ frame.T, np.eye(3))
+        assert np.array_equal(np.cross(U, V), -N)
+    assert {tuple(f[0]) for f in cm.FACE_FRAMES} == {(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)}
 
 
 def test_uv_roundtrip_and_mitsuba_axes():
-    # DESIGN.md: u = 0 is -z, 0.25 is +x, 0.5 is +z, 0.75 is -x; v = 0 is +y
+    # docs/conventions.md: u = 0 is -z, 0.25 is +x, 0.5 is +z, 0.75 is -x; v = 0 is +y
     cases = {(0.0, 0.5): (0, 0, -1), (0.25, 0.5): (1, 0, 0), (0.5, 0.5): (0, 0, 1), (0.75, 0.5): (-1, 0, 0)}
     for (u, v), d in cases.items():
         assert np.allclose(em.uv_to_directions(u, v), d, atol=1e-12)

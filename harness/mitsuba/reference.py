@@ -1,6 +1,6 @@
 """Mitsuba 3 ground truth of an in-memory :class:`prt.scene.Scene`.
 
-The reference is built from the very same arrays the PRT side uses (DESIGN.md): every object's
+The reference is built from the very same arrays the PRT side uses (docs/conventions.md): every object's
 ``positions``, ``faces`` and per-vertex ``normals`` go into an ``mi.Mesh`` through ``mi.traverse``
 (the normals as ``vertex_normals``, so Mitsuba's shading normal is the barycentric interpolation of
 PRT's per-vertex normals), a one-sided ``diffuse`` BSDF with the object's albedo, an ``envmap``

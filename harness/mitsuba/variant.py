@@ -15,7 +15,7 @@ import sys
 PREFERRED = ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
 
 
-#: oldest libLLVM major version drjit's LLVM backend works with here (DESIGN.md)
+#: oldest libLLVM major version drjit's LLVM backend works with here (docs/conventions.md)
 MIN_LLVM_MAJOR = 16
 
 

@@ -1,6 +1,6 @@
 """Lat-long environment maps in Mitsuba's ``envmap`` convention.
 
-Mapping (Mitsuba 3.9 src/emitters/envmap.cpp, checked on these machines, see DESIGN.md):
+Mapping (Mitsuba 3.9 src/emitters/envmap.cpp, checked on these machines, see docs/conventions.md):
 for a local direction d (world direction rotated by the inverse of the emitter's to_world),
 ``u = atan2(d.x, -d.z) / 2pi`` wrapped to [0, 1) and ``v = acos(d.y) / pi``; +y is up.
 Texel placement: horizontally ``x = u*W - 0.5`` (column centres at (i + 0.5)/W, wrapping),

@@ -1,4 +1,4 @@
-"""Mitsuba's ``perspective`` sensor, exactly (DESIGN.md).
+"""Mitsuba's ``perspective`` sensor, exactly (docs/conventions.md).
 
 ``to_world = look_at(origin, target, up)``: camera z = forward, x = normalize(up x forward) ("left"),
 y = forward x x. A film sample ``s = (pixel + jitter) / size`` in [0, 1]^2 looks along
