@@ -2,6 +2,9 @@
 texels (a sun smaller than a texel keeps its flux)."""
 from __future__ import annotations
 
+import functools
+import importlib
+
 import numpy as np
 
 from prt import backends
@@ -62,23 +65,20 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
     return (out / solid_angles(R)[..., None]).astype(np.float32)
 
 
-_KERNEL: dict = {}
-
-
 def _numba_project():
     """The compiled projection kernel (:func:`prt.backends.cube_kernels.project`) when the ``numba``
-    backend is enabled (:mod:`prt.backends`), else None (the numpy quadrature gives the same cube
-    to float32 rounding)."""
-    if not backends.enabled("numba"):
-        return None
-    if "k" not in _KERNEL:
-        try:
-            from prt.backends.cube_kernels import project
+    backend is enabled (:mod:`prt.backends`) and it loads (:func:`_load_project`), else None (the
+    numpy quadrature gives the same cube to float32 rounding)."""
+    return _load_project() if backends.enabled("numba") else None
 
-            _KERNEL["k"] = project
-        except Exception:  # noqa: BLE001 - numba missing or broken: the numpy path is exact too
-            _KERNEL["k"] = None
-    return _KERNEL["k"]
+
+@functools.cache
+def _load_project():
+    """Import :mod:`prt.backends.cube_kernels` once per process; ``None`` when that fails."""
+    try:
+        return importlib.import_module("prt.backends.cube_kernels").project  # imports numba
+    except Exception:  # noqa: BLE001 - numba missing or broken: the numpy path is exact too
+        return None
 
 
 def _block_sum(rad, r0, sub, R):

@@ -28,6 +28,9 @@ Norms are computed on sparse rows without densifying:
 """
 from __future__ import annotations
 
+import functools
+import importlib
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -66,12 +69,10 @@ def _csr(T):
     return m.tocsr()
 
 
-_KERNELS: dict = {}  # "k": (row_sqnorms, edge_dots), or None when they failed to load
-
-
 def _kernels():
-    """The numba kernels, compiled (and cached on disk) on first use, when the ``numba`` backend is
-    enabled (:mod:`prt.backends`); else ``None`` (then the scipy code runs, with the same bits).
+    """The numba kernels ``(row_sqnorms, edge_dots)`` when the ``numba`` backend is enabled
+    (:mod:`prt.backends`) and they load (:func:`_load_kernels`); else ``None`` (then the scipy code
+    runs, with the same bits).
 
     They reproduce the scipy code's arithmetic bit for bit, so that the refinement selects the
     same triangles with or without numba:
@@ -87,16 +88,18 @@ def _kernels():
       twice the time: its compare branches are unpredictable.) Requires finite data: an explicit
       zero in row a times an inf/nan in row b is dropped here but kept by scipy.
     """
-    if not backends.enabled("numba"):
-        return None
-    if "k" not in _KERNELS:
-        try:
-            from prt.backends import edge_kernels as k  # imports numba
+    return _load_kernels() if backends.enabled("numba") else None
 
-            _KERNELS["k"] = (k.sqnorms, k.edge_dots)
-        except Exception:  # noqa: BLE001 - numba broken: the scipy code is the fallback
-            _KERNELS["k"] = None
-    return _KERNELS["k"]
+
+@functools.cache
+def _load_kernels():
+    """Import :mod:`prt.backends.edge_kernels` (compiled and cached on disk on first use), once per
+    process; ``None`` when that fails (numba broken: the scipy code is the fallback)."""
+    try:
+        k = importlib.import_module("prt.backends.edge_kernels")  # imports numba
+        return (k.sqnorms, k.edge_dots)
+    except Exception:  # noqa: BLE001 - numba broken: the scipy code is the fallback
+        return None
 
 
 def warmup() -> float:

@@ -3,6 +3,8 @@ worker threads in bounded chunks (:func:`compute_transfer`), and the small dense
 (:func:`dense_transfer`) the tests compare it with."""
 from __future__ import annotations
 
+import functools
+import importlib
 import threading
 import time
 from collections import deque
@@ -97,25 +99,25 @@ def _chunk_transfer_numpy(p, n, dT, d32, caster, offset, rel_threshold):
     return _sparsify_parts(haar_cube_f32(T.reshape(len(p), 6, R, R)), rel_threshold) + (rays,)
 
 
-_KERNELS: dict = {}
-
-
 def _kernels():
     """The numba kernel module :mod:`prt.backends.transfer_kernels` (self-checked) when the ``numba``
-    backend is enabled (:mod:`prt.backends`), else None (then the numpy path gives the same numbers)."""
-    if not backends.enabled("numba"):
-        return None
-    if "k" not in _KERNELS:
-        try:
-            from prt.backends import transfer_kernels as k  # imports numba
+    backend is enabled (:mod:`prt.backends`) and it loads (:func:`_load_kernels`), else None (then
+    the numpy path gives the same numbers)."""
+    return _load_kernels() if backends.enabled("numba") else None
 
-            if backends.available("embree"):
-                k.bind_embree()
-            _warm_kernels(k)
-        except Exception:  # noqa: BLE001 - numba broken: the numpy path gives the same numbers
-            k = None
-        _KERNELS["k"] = k
-    return _KERNELS["k"]
+
+@functools.cache
+def _load_kernels():
+    """Import :mod:`prt.backends.transfer_kernels`, bind Embree when its library is there and run the
+    self-check (:func:`_warm_kernels`), once per process; ``None`` when any of it fails."""
+    try:
+        k = importlib.import_module("prt.backends.transfer_kernels")  # imports numba
+        if backends.available("embree"):
+            k.bind_embree()
+        _warm_kernels(k)
+    except Exception:  # noqa: BLE001 - numba broken: the numpy path gives the same numbers
+        return None
+    return k
 
 
 def _warm_kernels(k) -> None:
