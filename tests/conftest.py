@@ -1,4 +1,5 @@
-"""Shared fixtures: a working Mitsuba variant (or a skip with the reason), the shared assets folder."""
+"""Shared fixtures: a working Mitsuba variant (or a skip with the reason), the shared assets folder,
+the backend configurations available here (:func:`backend`)."""
 from __future__ import annotations
 
 import os
@@ -6,8 +7,30 @@ from pathlib import Path
 
 import pytest
 
+from prt import backends
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+
+#: backend configurations (test id -> names passed to prt.backends.use), in the order tried
+BACKEND_CONFIGS = {"reference": (), "numba": ("numba",), "numba+embree": ("numba", "embree")}
+
+
+def _available_configs() -> list:
+    return [cid for cid, names in BACKEND_CONFIGS.items() if all(backends.available(n) for n in names)]
+
+
+@pytest.fixture(params=_available_configs())
+def backend(request):
+    """Each backend configuration available on this machine, one test per configuration:
+    ``reference`` (no optional backend), ``numba``, ``numba+embree``; a configuration whose backends
+    are not installed is left out (no skip). Yields the tuple of enabled backend names, ``()`` for the
+    reference (``"numba" in backend`` says whether the numba kernels are on). The test runs inside
+    ``prt.backends.use(*names)``; the previous choice is restored on teardown."""
+    names = BACKEND_CONFIGS[request.param]
+    with backends.use(*names):
+        assert backends.active() == names
+        yield names
 
 
 @pytest.fixture(scope="session")

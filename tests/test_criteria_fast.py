@@ -3,8 +3,9 @@
 The kernels are written to reproduce scipy's arithmetic (same products, same summation order), so
 the refinement selects the same triangles with or without numba; the tests check the edge terms to
 ``EDGE_RTOL`` as the contract, and the refined mesh for identity as the consequence that matters.
+Tests that take the ``backend`` fixture (tests/conftest.py) run once per backend configuration
+available here, against the reference (``prt.backends.use()``).
 """
-import importlib.util
 import sys
 
 import numpy as np
@@ -26,10 +27,6 @@ EDGE_RTOL = 1e-6
 #: of order 1e-3 * ||row|| (see paper_edge_terms); rows here have norms ~ 10-100
 EDGE_ATOL = 1e-6
 
-HAVE_NUMBA = importlib.util.find_spec("numba") is not None
-needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed: only the scipy path exists")
-
-
 def _random_csr(rng, n, M, dtype=np.float32, max_fill=0.6):
     """Rows of 0..max_fill*M non-zeros, log-normal magnitudes, 1 % explicit zeros, some empty rows."""
     rows = [np.sort(rng.choice(M, rng.integers(0, int(M * rng.random() * max_fill) + 1), replace=False))
@@ -43,6 +40,7 @@ def _random_csr(rng, n, M, dtype=np.float32, max_fill=0.6):
 
 
 def _both(m, a, b):
+    """Edge terms and squared row norms under the active backend and under the reference."""
     fast = criteria.paper_edge_terms(m, a, b)
     sq_fast = criteria.row_sqnorms(m)
     with backends.use():
@@ -51,12 +49,11 @@ def _both(m, a, b):
     return fast, slow, sq_fast, sq_slow
 
 
-@needs_numba
 @pytest.mark.parametrize("M,dtype", [(384, np.float32), (6144, np.float32), (20000, np.float32),
                                      (1536, np.float64)])
-def test_fast_edge_terms_match_scipy(M, dtype):
-    """Row lengths from 0 to > 8,192 (numpy's pairwise blocks of 8 and 128, halving above), sorted
-    and unsorted edge lists, identical rows (cancellation)."""
+def test_fast_edge_terms_match_scipy(backend, M, dtype):
+    """Each backend against the scipy code: row lengths from 0 to > 8,192 (numpy's pairwise blocks
+    of 8 and 128, halving above), sorted and unsorted edge lists, identical rows (cancellation)."""
     rng = np.random.default_rng(M)
     m = _random_csr(rng, 300, M, dtype)
     a = rng.integers(0, 300, 3000)
@@ -64,7 +61,7 @@ def test_fast_edge_terms_match_scipy(M, dtype):
     a[:50] = b[:50]  # identical rows: the noisy cancellation case
     for aa, bb in ((a, b), (np.sort(a), b)):
         fast, slow, sq_fast, sq_slow = _both(m, aa, bb)
-        assert criteria._fast_ok(m)
+        assert criteria._fast_ok(m) == ("numba" in backend)  # the kernels run exactly where enabled
         np.testing.assert_allclose(fast, slow, rtol=EDGE_RTOL, atol=EDGE_ATOL)
         np.testing.assert_allclose(sq_fast, sq_slow, rtol=EDGE_RTOL)
     assert slow.max() > 0 and (slow > 0).mean() > 0.5  # not a vacuous comparison
@@ -85,9 +82,9 @@ def test_non_canonical_falls_back_to_scipy():
     np.testing.assert_allclose(criteria.paper_edge_terms(m, [0], [1]), [np.sqrt(2.0 ** 2 + 3.0 ** 2 + 1.0 ** 2)], rtol=EDGE_RTOL)
 
 
-@needs_numba
-def test_refinement_identical_with_and_without_numba():
-    """Same vertices, same faces, same transfer: the fast path changes no decision."""
+def test_refinement_identical_with_and_without_numba(backend):
+    """Same vertices, same faces, same transfer under each backend as under the reference: the fast
+    paths change no decision."""
     scene = default_scene(grid_vertices=11, width=24, height=24)
     cfg = RefineConfig(method="adaptive", criterion="paper", vertices=700, alpha=1.0)
     fast = refine_scene(scene, cfg, PRTConfig(R=8))
@@ -115,13 +112,15 @@ def test_row_store_equals_vstack():
 
 
 def test_without_numba_the_scipy_code_runs(monkeypatch):
-    """numba failing to import leaves the scipy code, with the same numbers."""
+    """numba failing to import leaves the scipy code, with the same numbers, even with the numba
+    backend asked for; and a kernel module that fails to import loads as None (no exception)."""
     rng = np.random.default_rng(5)
     m = _random_csr(rng, 50, 384)
     a, b = rng.integers(0, 50, 200), rng.integers(0, 50, 200)
     want = criteria.paper_edge_terms(m, a, b)
     monkeypatch.setitem(sys.modules, "numba", None)
     monkeypatch.setitem(sys.modules, "prt.backends.edge_kernels", None)
-    monkeypatch.setattr(criteria, "_KERNELS", {})
-    assert criteria._kernels() is None and criteria.warmup() == 0.0
-    np.testing.assert_allclose(criteria.paper_edge_terms(m, a, b), want, rtol=EDGE_RTOL, atol=EDGE_ATOL)
+    with backends.use("numba"):
+        assert criteria._kernels() is None and criteria.warmup() == 0.0 and not criteria._fast_ok(m)
+        np.testing.assert_allclose(criteria.paper_edge_terms(m, a, b), want, rtol=EDGE_RTOL, atol=EDGE_ATOL)
+    assert criteria._load_kernels.__wrapped__() is None  # the uncached loader: the import fails

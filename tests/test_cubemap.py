@@ -155,10 +155,10 @@ def test_exr_roundtrip_float32(tmp_path):
     assert back.dtype == np.float32 and np.array_equal(back, img)
 
 
-def test_numba_projection_equals_numpy_path(monkeypatch):
-    """The compiled projection (prt/_cube_kernels.py) is the same quadrature as the numpy one."""
-    if proj._numba_project() is None:
-        pytest.skip("numba is not available: only the numpy path exists")
+def test_numba_projection_equals_numpy_path(backend):
+    """Each backend's projection (with numba: the compiled one, prt/backends/cube_kernels.py) is the
+    same quadrature as the reference's numpy one."""
+    assert (proj._numba_project() is not None) == ("numba" in backend)
     env = em.procedural_sky(128, sun_elevation=17.0, sun_azimuth=200.0)
     for rot in (0.0, 33.0):
         fast = proj.from_latlong(env, 8, rot)
