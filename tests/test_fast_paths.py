@@ -1,4 +1,9 @@
-"""Fast paths give the same numbers as the simple ones (speed itself is measured by `prt-harness bench`)."""
+"""Fast paths give the same numbers as the simple ones (speed itself is measured by `prt-harness bench`).
+
+Tests that take the ``backend`` fixture (tests/conftest.py) run once per backend configuration
+available here and compare it with the reference (``prt.backends.use()``: numpy/scipy alone)."""
+import sys
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -15,6 +20,17 @@ from prt.transfer.precompute import compute_transfer, dense_transfer, ray_offset
 #: fast vs simple agreement asked of issue 6 (relative to the largest magnitude); float32 rounding of
 #: a different summation order is ~1e-7 per term, so 1e-5 leaves room for thousands of terms
 REL = 1e-5
+
+#: relight agreement between the backends' products and the reference (relative to the largest |B|):
+#: the one result that differs in its bits between backends (prt/backends/__init__.py). The
+#: reference ``csr @ L`` sums each row's K products in float32, the numba kernel in float64 and the
+#: numpy column path in float32 in another order; a float32 sum of K terms is off by at most
+#: (K - 1) * 2**-24 * sum_m |T_m L_m| (about sqrt(K) * 2**-24 of it in practice). Measured worst
+#: case, numba kernel and numpy column path vs csr @ L, random-sign L (seeds 2-5), every truncation
+#: of KS: 6.1e-7 on the 13 x 13 ground at R = 8 (K <= 186 non-zeros per row, these tests), 1.0e-6 on
+#: 21 x 21 at R = 32 (K <= 2,203); sum_m |T_m L_m| <= 2.5 max |B| there. The bound for K = 186 is
+#: 1.1e-5 of sum |T_m L_m|; 1e-5 of max |B| sits between the measurement and that bound.
+RELIGHT_TOLERANCE = 1e-5
 
 
 def _rel(a, b):
@@ -39,7 +55,7 @@ def test_haar_fast_equals_pywavelets():
 
 
 @pytest.mark.parametrize("threads,chunk", [(1, 7), (2, 16), (2, 1000)])
-def test_pipelined_transfer_equals_simple(small, threads, chunk):
+def test_pipelined_transfer_equals_simple(small, backend, threads, chunk):
     scene, g, caster, off, T, rays = small
     assert (T == 0).any() and (T > 0).any()  # the occluder shadows part of the ground
     ref = sparsify(haar_forward(T)).toarray()
@@ -51,13 +67,6 @@ def test_pipelined_transfer_equals_simple(small, threads, chunk):
 
 #: lighting truncations checked: one term, a few, 200 (issue 6's figure), all, and none (empty L)
 KS = (1, 5, 40, 200, "all", 0)
-
-
-def _numba_or_skip():
-    from prt.relight.product import numba_kernel
-
-    if numba_kernel() is None:
-        pytest.skip("numba not importable (or the numba backend off): only the scipy fallback is exercised")
 
 
 @pytest.fixture(scope="module")
@@ -76,10 +85,11 @@ def _cases(tr, seed=2):
 
 
 def _check(got, ref, what):
+    """A relight ``got`` against its reference ``ref``: to RELIGHT_TOLERANCE, or exactly 0."""
     if not np.abs(ref).max():
         assert np.array_equal(got, np.zeros_like(got)), what
     else:
-        assert _rel(got, ref) < REL, what
+        assert _rel(got, ref) < RELIGHT_TOLERANCE, what
 
 
 @pytest.mark.parametrize("block", [1024, 16])
@@ -97,35 +107,91 @@ def test_column_layout_relight_equals_dense(small_transfer, block):
 
 
 @pytest.mark.parametrize("block", [1024, 16])
-def test_numba_kernel_equals_dense_and_simple(small_transfer, block):
-    from prt.relight.product import relight_numba
+def test_numba_kernel_equals_dense_and_simple(small_transfer, backend, block):
+    """The numba kernel where the backend has it (one vertex block and 11); without it, relight_numba
+    refuses and ``layout=True`` takes the numpy column path."""
+    from prt.relight.product import numba_kernel, relight_numba
     from prt.transfer.layout import ColumnLayout
 
-    _numba_or_skip()
     tr = small_transfer
     lay = ColumnLayout(tr.matrix, block=block)
     alb = np.array([0.5, 0.7, 0.9])
     alb_v = np.random.default_rng(5).random((tr.n, 3))
+    assert (numba_kernel() is not None) == ("numba" in backend)  # a kernel that failed to load fails here
     for k, Lk, ref in _cases(tr):
-        for threads in (1, 2):
-            got = relight_numba(lay, Lk, None, threads)
-            assert got.dtype == np.float32 and got.shape == (tr.n, 3)
-            _check(got, ref, f"numba k={k} threads={threads}")
-        _check(relight_numba(lay, Lk, alb), ref * alb, f"numba albedo k={k}")
-        _check(relight_numba(lay, Lk, alb_v), ref * alb_v, f"numba per-vertex albedo k={k}")
-        _check(relight(tr, Lk, alb, layout=True), relight_simple(tr, Lk, alb).astype(np.float64), f"vs simple k={k}")
+        if "numba" in backend:
+            for threads in (1, 2):
+                got = relight_numba(lay, Lk, None, threads)
+                assert got.dtype == np.float32 and got.shape == (tr.n, 3)
+                _check(got, ref, f"numba k={k} threads={threads}")
+            _check(relight_numba(lay, Lk, alb), ref * alb, f"numba albedo k={k}")
+            _check(relight_numba(lay, Lk, alb_v), ref * alb_v, f"numba per-vertex albedo k={k}")
+        with backends.use():
+            simple = relight_simple(tr, Lk, alb).astype(np.float64)
+        _check(relight(tr, Lk, alb, layout=True), simple, f"vs simple k={k}")
+    if "numba" not in backend:
+        with pytest.raises(RuntimeError, match="numba"):
+            relight_numba(lay, np.zeros((tr.matrix.shape[1], 3)))
 
 
 def test_relight_falls_back_without_numba(small_transfer, monkeypatch):
+    """numba failing to import (as if not installed) leaves the numba backend unavailable even when
+    asked for: the relight takes the numpy/scipy products, and relight_numba refuses."""
     import prt.relight.product as rl
 
     tr = small_transfer
-    monkeypatch.setitem(rl._NUMBA, "kernel", None)  # as if numba failed to import
+    monkeypatch.setitem(sys.modules, "numba", None)  # as if numba failed to import
     alb = np.array([0.5, 0.7, 0.9])
-    for k, Lk, ref in _cases(tr, seed=4):
-        _check(relight(tr, Lk, alb, layout=True), ref * alb, f"fallback relight k={k}")
-    with pytest.raises(RuntimeError, match="numba"):
-        rl.relight_numba(tr.columns(), np.zeros((tr.matrix.shape[1], 3)))
+    with backends.use("numba"):
+        assert not backends.enabled("numba") and rl.numba_kernel() is None
+        for k, Lk, ref in _cases(tr, seed=4):
+            _check(relight(tr, Lk, alb, layout=True), ref * alb, f"fallback relight k={k}")
+            assert np.array_equal(relight(tr, Lk, alb), relight_simple(tr, Lk, alb)), k  # the reference's choice
+        with pytest.raises(RuntimeError, match="numba"):
+            rl.relight_numba(tr.columns(), np.zeros((tr.matrix.shape[1], 3)))
+
+
+def _fresh(tr):
+    """A new Transfer with a copy of ``tr``'s matrix (no cached layout, no history)."""
+    return Transfer(tr.matrix.copy(), tr.R, tr.rel_threshold)
+
+
+def test_relight_result_depends_on_no_history(small_transfer, backend):
+    """Relighting the same fresh Transfer twice, and a copy of it once, gives the same bits: the
+    backend's choice of product (numba kernel over the column layout with numba, ``csr @ L``
+    without), for every layout choice. (The first relight of a Transfer used to take the plain
+    product and later ones the column layout.)"""
+    from prt.relight.product import relight_numba
+
+    L = np.random.default_rng(6).normal(size=(small_transfer.matrix.shape[1], 3))  # all terms
+    alb = np.array([0.5, 0.7, 0.9])
+    for layout in (None, True, False):
+        tr = _fresh(small_transfer)
+        first, second = relight(tr, L, alb, layout=layout), relight(tr, L, alb, layout=layout)
+        copy = relight(_fresh(small_transfer), L, alb, layout=layout)
+        assert np.array_equal(first, second) and np.array_equal(first, copy), layout
+    tr = _fresh(small_transfer)
+    if "numba" in backend:
+        want = relight_numba(_fresh(small_transfer).columns(), L, alb)
+    else:
+        want = relight_simple(tr, L, alb)
+    assert np.array_equal(relight(tr, L, alb), want)
+    assert np.array_equal(relight(tr, L, alb, layout=False), relight_simple(tr, L, alb))
+
+
+@pytest.mark.parametrize("layout", [None, True, False])
+def test_relight_within_tolerance_of_reference(small_transfer, backend, layout):
+    """Every backend's relight, every layout choice, is within RELIGHT_TOLERANCE of the reference
+    backend's (``csr @ L``), with an RGB and a per-vertex albedo."""
+    tr = small_transfer
+    alb_v = np.random.default_rng(7).random((tr.n, 3))
+    for k, Lk, _ in _cases(tr, seed=3):
+        for alb in (np.array([0.5, 0.7, 0.9]), alb_v):
+            with backends.use():
+                ref = relight(tr, Lk, alb).astype(np.float64)
+            got = relight(_fresh(tr), Lk, alb, layout=layout)
+            assert got.dtype == np.float32 and got.shape == (tr.n, 3)
+            _check(got, ref, f"k={k} albedo {alb.shape}")
 
 
 def test_layout_storage_roundtrip(small_transfer):
@@ -144,7 +210,7 @@ def test_layout_storage_roundtrip(small_transfer):
     assert lay.touched_bytes(cols[:0]) == 0
 
 
-def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small):
+def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small, backend):
     scene, g, caster, off, T, rays = small
     tr = compute_transfer(g.positions, g.normals, 8, caster, off)
     tr.columns()
@@ -152,18 +218,17 @@ def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small):
     back = Transfer.load(tmp_path / "t.npz")
     sub = tr.subset(np.arange(0, tr.n, 2))
     L = np.random.default_rng(3).normal(size=(tr.matrix.shape[1], 3))
-    assert _rel(relight(back, L, layout=True), relight_simple(tr, L)) < REL
-    assert _rel(relight(sub, L, layout=True), relight_simple(tr, L)[::2]) < REL
+    assert _rel(relight(back, L, layout=True), relight_simple(tr, L)) < RELIGHT_TOLERANCE
+    assert _rel(relight(sub, L, layout=True), relight_simple(tr, L)[::2]) < RELIGHT_TOLERANCE
 
 
 @pytest.mark.parametrize("threads,chunk", [(1, 5), (2, 16)])
-def test_numba_transfer_equals_numpy_path(small, monkeypatch, threads, chunk):
-    """The numba precompute kernels cast the same rays and give the numpy chunk path's sparsity
-    pattern and values bit for bit (same float32 operations in the same order)."""
+def test_numba_transfer_equals_numpy_path(small, backend, threads, chunk):
+    """Each backend's precompute kernels cast the same rays and give the reference (numpy chunk
+    path) sparsity pattern and values bit for bit (same float32 operations in the same order)."""
     import prt.transfer.precompute as T
 
-    if T._kernels() is None:
-        pytest.skip("numba not importable (or the numba backend off): only the numpy path is exercised")
+    assert (T._kernels() is not None) == ("numba" in backend)  # a kernel that failed to load fails here
     scene, g, caster, off, dense, rays = small
     fast = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
     with backends.use():
@@ -180,46 +245,49 @@ def test_numba_transfer_equals_numpy_path(small, monkeypatch, threads, chunk):
 
 # --- the fused precompute: rays traced by Embree's rtcOccluded8 from inside the numba kernel -------
 
-def _fused_or_skip():
+def _fused_kernels():
+    """The numba transfer kernel module with the fused (Embree-tracing) kernel; skips where the
+    ``numba+embree`` configuration is not available here."""
     import prt.transfer.precompute as T
-    from prt.backends.embree import library_path
 
-    k = T._kernels()
-    if k is None:
-        pytest.skip("numba not importable (or the numba backend off): no fused kernel")
-    if library_path() is None:
-        pytest.skip("no loadable Embree 4 library (or the embree backend off): rays go through embreex")
+    if not backends.available("embree"):
+        pytest.skip("no numba or no loadable Embree 4 library: rays go through embreex")
+    with backends.use("numba", "embree"):
+        k = T._kernels()
+    assert k is not None, "the numba transfer kernels failed to load"
     # the library is there, so the self-check must have passed: a silent fallback would hide a bug
     assert k.FUSED, "the fused kernel's self-check against embreex failed"
     return k
 
 
 @pytest.mark.parametrize("R,grid,threads,chunk", [(8, 13, 1, 5), (8, 13, 2, 16), (32, 21, 2, 64)])
-def test_fused_transfer_equals_embreex_and_numpy_paths(monkeypatch, R, grid, threads, chunk):
-    """Packets traced from the kernel give the embreex-traced kernels' and the numpy path's matrix,
-    ray count and squared row norms bit for bit (same rays, same answers, same float32 operations)."""
+def test_fused_transfer_equals_embreex_and_numpy_paths(backend, R, grid, threads, chunk):
+    """Each backend (numba+embree: packets traced from the kernel; numba: the kernels over embreex's
+    answers) gives the reference's (numpy path) matrix, ray count and squared row norms bit for bit
+    (same rays, same answers, same float32 operations)."""
     import prt.refine.criteria as C
     import prt.transfer.precompute as T
 
-    _fused_or_skip()
+    k = T._kernels()
+    assert (k is not None) == ("numba" in backend)
+    if "embree" in backend:
+        assert k.FUSED, "the fused kernel's self-check against embreex failed"
     scene = default_scene(grid)
     g = scene.objects[0]
     caster, off = scene_caster(scene), ray_offset(scene.scale())
-    runs = {}
-    for name, numba, direct in (("fused", True, True), ("embreex", True, False), ("numpy", False, False)):
-        monkeypatch.setattr(backends, "_OVERRIDE", [frozenset(n for n, on in (("numba", numba), ("embree", direct)) if on)])
+    before = caster.rays_cast
+    got = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
+    assert caster.rays_cast - before == got.rays  # every path counts the rays it traced
+    with backends.use():
         before = caster.rays_cast
-        runs[name] = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
-        assert caster.rays_cast - before == runs[name].rays  # every path counts the rays it traced
-    fused = runs["fused"]
-    assert fused.rays > 0 and (fused.matrix.data != 0).all()
-    for name in ("embreex", "numpy"):
-        other = runs[name]
-        assert other.rays == fused.rays, name
-        for a in ("indptr", "indices", "data"):
-            assert np.array_equal(getattr(fused.matrix, a), getattr(other.matrix, a)), (name, a)
-        assert np.array_equal(fused.sqnorms, other.sqnorms), name
-    assert np.array_equal(fused.sqnorms, C.row_sqnorms(fused.matrix))
+        ref = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
+        assert caster.rays_cast - before == ref.rays
+    assert got.rays > 0 and (got.matrix.data != 0).all()
+    assert got.rays == ref.rays
+    for a in ("indptr", "indices", "data"):
+        assert np.array_equal(getattr(got.matrix, a), getattr(ref.matrix, a)), a
+    assert np.array_equal(got.sqnorms, ref.sqnorms)
+    assert np.array_equal(got.sqnorms, C.row_sqnorms(got.matrix))
 
 
 def _random_rays(rng, lo, hi, n):
@@ -236,7 +304,7 @@ def test_direct_packets_answer_as_embreex_on_a_real_mesh(assets):
 
     from prt.geometry.raytrace import RayCaster
 
-    k = _fused_or_skip()
+    k = _fused_kernels()
     path = assets / "meshes" / "bun_zipper_res3.ply"
     if not path.exists():
         pytest.skip(f"{path} is absent")
@@ -253,7 +321,7 @@ def test_direct_packets_answer_as_embreex_on_a_real_mesh(assets):
     assert np.array_equal(codes, ref), f"{np.count_nonzero(codes != ref)} of {len(o)} rays answered differently"
 
 
-def test_store_precompute_equals_plain(small):
+def test_store_precompute_equals_plain(small, backend):
     """compute_transfer(store=...) appends the same rows (and returns them as a view) as the plain call."""
     from prt.transfer.store import RowStore
 

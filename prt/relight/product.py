@@ -5,6 +5,8 @@ basis ``sum_m T_m L~_m = sum_texels T(w) L(w) dw``, the quadrature of ``int V ma
 """
 from __future__ import annotations
 
+import functools
+import importlib
 import threading
 
 import numpy as np
@@ -30,24 +32,24 @@ def _pool(threads: int):
     return _POOL[threads]
 
 
-_NUMBA: dict = {}
-
-
 def numba_kernel():
     """The compiled relight kernels ``(select, block_kernel)`` when the ``numba`` backend is enabled
-    (:mod:`prt.backends`), else None (then the numpy/scipy product is used)."""
-    if not backends.enabled("numba"):
-        return None
-    if "kernel" not in _NUMBA:
-        try:
-            from prt.backends import relight_kernels as k  # imports numba
+    (:mod:`prt.backends`) and they load (:func:`_load_kernel`), else None (then the numpy/scipy
+    product is used)."""
+    return _load_kernel() if backends.enabled("numba") else None
 
-            kernel = (k.select, k.block_kernel)
-            _warm_up(kernel)  # compile (or load the on-disk cache) now, so a failure falls back here
-        except Exception:  # noqa: BLE001 - numba broken: the scipy path is exact too
-            kernel = None
-        _NUMBA["kernel"] = kernel
-    return _NUMBA["kernel"]
+
+@functools.cache
+def _load_kernel():
+    """Import :mod:`prt.backends.relight_kernels` and compile (or load the on-disk cache of) both
+    kernels now (:func:`_warm_up`), once per process; ``None`` when any of it fails."""
+    try:
+        k = importlib.import_module("prt.backends.relight_kernels")  # imports numba
+        kernel = (k.select, k.block_kernel)
+        _warm_up(kernel)
+    except Exception:  # noqa: BLE001 - numba broken: the scipy path is exact too
+        return None
+    return kernel
 
 
 def _warm_up(kernels) -> None:
@@ -244,21 +246,27 @@ def relight(transfer, L, albedo=None, layout: bool | None = None, threads: int |
 
     transfer : Transfer or csr (n, M) ; L : (M, 3) lighting coefficients (already truncated);
     albedo : (3,) or (n, 3) or None (1).
-    layout : use the Transfer's column layout (:meth:`prt.transfer.Transfer.columns`), which reads
-        only the kept lighting columns (Ng 2003), with the numba kernel when numba is importable.
-        None (default): from the second relight of the same Transfer on (building it costs a few
-        plain products, so a single relight does not pay it).
+    layout : how a Transfer is relit (a bare csr matrix always takes the plain product):
+
+        * ``None`` (default): the backend's choice (:mod:`prt.backends`): with the ``numba``
+          backend, the Transfer's column layout (:meth:`prt.transfer.Transfer.columns`, which reads
+          only the kept lighting columns, Ng 2003) through the numba kernel; without it, the plain
+          CSR product :func:`relight_simple`;
+        * ``True``: the column layout, through the numba kernel with the ``numba`` backend, else
+          through the numpy/scipy column product (:func:`relight_columns`);
+        * ``False``: the plain CSR product :func:`relight_simple`.
+
+    The result depends only on (matrix, L, albedo, the enabled backends, layout), never on earlier
+    calls: the layout is built on first use and cached on the Transfer, which changes no number.
+    The paths agree to float32 rounding of their partial sums (tests/test_fast_paths.py,
+    ``RELIGHT_TOLERANCE``), not bit for bit.
     """
     m = getattr(transfer, "matrix", None)
-    if m is not None:
-        if layout is None:
-            transfer._n_relights = getattr(transfer, "_n_relights", 0) + 1
-            layout = transfer._layout is not None or transfer._n_relights >= 2
+    if m is not None and layout is not False:
+        if numba_kernel() is not None:
+            return relight_numba(transfer.columns(), L, albedo, threads)
         if layout:
-            lay = transfer.columns()
-            if numba_kernel() is not None:
-                return relight_numba(lay, L, albedo, threads)
-            B = relight_columns(lay, L, threads, use_numba=False).astype(np.float64)
+            B = relight_columns(transfer.columns(), L, threads, use_numba=False).astype(np.float64)
             if albedo is not None:
                 B = B * np.asarray(albedo, dtype=np.float64)
             return B.astype(np.float32)
