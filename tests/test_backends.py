@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from prt import backends
@@ -177,3 +178,27 @@ def test_prt_backends_numba_loads_every_kernel():
     got = _run_with("numba")
     assert got == {"active": ["numba"], "numba": True, "loaders": [True] * 4, "finite": True,
                    "kernel_modules": sorted(k for _, _, k in LOADERS)}
+
+
+def test_lighting_memo_depends_on_no_history():
+    """The memoised lighting of an environment is the one the current backend computes, whichever
+    backend filled the memo first (the numba and numpy projections differ in float32 rounding)."""
+    from prt.lighting.coefficients import _LIGHTING_CACHE, lighting
+    from prt.scene.model import Environment
+    from prt.lighting.envmap import procedural_sky
+
+    env = Environment(procedural_sky(64, sun_elevation=21.0, sun_azimuth=33.0), 17.0, "memo-test")
+    _LIGHTING_CACHE.clear()
+    with backends.use():
+        fresh_ref = lighting(env, 8).cube
+    _LIGHTING_CACHE.clear()
+    with backends.use("numba"):
+        lighting(env, 8)  # fills the memo first (the reference path where numba is absent)
+    with backends.use():
+        assert np.array_equal(lighting(env, 8).cube, fresh_ref)
+
+
+def test_embree_alone_is_not_active():
+    """The direct Embree calls are made from inside the numba kernel: without numba they are off."""
+    with backends.use("embree"):
+        assert not backends.enabled("embree") and "embree" not in backends.active()

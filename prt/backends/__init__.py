@@ -77,7 +77,10 @@ def enabled(name: str) -> bool:
     loader falls back to the reference and says nothing: the numbers are the same)."""
     if name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
-    return name in requested() and available(name)
+    req = requested()
+    if name == "embree" and "numba" not in req:  # the direct calls are made from the numba kernel
+        return False
+    return name in req and available(name)
 
 
 def active() -> tuple:

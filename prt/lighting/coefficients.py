@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from prt import backends
 from prt.basis.cubemap import check_resolution, solid_angles
 from prt.basis.wavelet import haar_forward
 from prt.errors import InputError
@@ -31,7 +32,7 @@ _LIGHTING_CACHE: dict = {}
 
 def lighting(environment, R: int, k="all", weighting="area", supersample=8) -> Lighting:
     """Cube map and (truncated) wavelet lighting of an Environment (memoised on content)."""
-    key = (environment.key(), R, supersample)
+    key = (environment.key(), R, supersample, backends.enabled("numba"))  # the projections differ in float32 rounding
     t0 = time.perf_counter()
     if key not in _LIGHTING_CACHE:
         cube = from_latlong(environment.latlong, R, environment.rotate_y, supersample)
