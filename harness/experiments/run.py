@@ -54,8 +54,7 @@ class SceneRun:
 
         self.cfg = cfg
         self.log = log
-        self.scene = scene
-        self.scene.camera = scene.camera.resized(cfg.width, cfg.width)
+        self.scene = dataclasses.replace(scene, camera=scene.camera.resized(cfg.width, cfg.width))  # a copy
         self.prt = PRTConfig(R=cfg.R, k=cfg.k, seed=cfg.seed)
         self.index = scene.receiver_index()
         self._variants: dict = {}
