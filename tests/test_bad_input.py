@@ -149,6 +149,8 @@ CASES = {
     "reproduce alpha nan": (["reproduce-paper", "--scene", "default", "--alpha", "nan"], "--alpha: must be"),
     "reproduce criteria": (["reproduce-paper", "--scene", "default", "--criteria", "paper,foo"],
                            "--criteria: unknown criterion 'foo'"),
+    "reproduce criteria krivanek": (["reproduce-paper", "--scene", "default", "--criteria", "krivanek"],
+                                    "--criteria: unknown criterion 'krivanek' (choose from paper, lighting)"),
     "reproduce experiments": (["reproduce-paper", "--scene", "default", "--experiments", "fig2,fig9"],
                               "--experiments: unknown experiment 'fig9'"),
     "reproduce sweep text": (["reproduce-paper", "--scene", "default", "--sweep-sides", "21,abc"],

@@ -46,7 +46,6 @@ def run(args) -> int:
     from harness.experiments.config import ReproduceConfig
     from harness.experiments.run import run_scene
     from harness.report.report import run_metadata, write_report
-    from prt.errors import InputError
 
     cfg = dataclass_from_args(ReproduceConfig, args)
     check_config(cfg)  # before resolved(): 0 would read as "unset"
@@ -54,9 +53,6 @@ def run(args) -> int:
     from prt.basis.cubemap import check_resolution
 
     check_resolution(cfg.R, "--R")
-    unknown = set(cfg.list("criteria")) - {"paper", "lighting", "krivanek"}
-    if unknown:
-        raise InputError(f"--criteria: unknown criterion {sorted(unknown)[0]!r} (choose from paper, lighting)")
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
     if args.scene:
         specs = [(s, None) for s in args.scene]
@@ -94,6 +90,7 @@ def check_config(cfg) -> None:
     from harness.cli.scenes import check_size
     from prt.basis.cubemap import check_resolution
     from prt.errors import InputError
+    from prt.refine.criteria import CRITERIA
 
     check_size(cfg.width, "--width")
     if cfg.R is not None:
@@ -105,6 +102,9 @@ def check_config(cfg) -> None:
         raise InputError(f"--k: expected a count >= 0 or 'all', got {k!r}")
     if not (math.isfinite(cfg.alpha) and cfg.alpha >= 0):
         raise InputError(f"--alpha: must be a finite number >= 0, got {cfg.alpha}")
+    unknown = [c for c in cfg.list("criteria") if c not in CRITERIA]
+    if unknown:
+        raise InputError(f"--criteria: unknown criterion {unknown[0]!r} (choose from {', '.join(CRITERIA)})")
     unknown = [e for e in cfg.list("experiments") if e not in EXPERIMENTS]
     if unknown or not cfg.list("experiments"):
         raise InputError(f"--experiments: unknown experiment {unknown[0] if unknown else '(none)'!r} "
