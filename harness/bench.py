@@ -110,7 +110,8 @@ def raw_occluded_seconds(caster, positions, normals, R: int, offset: float, thre
     return total, rays
 
 
-def bench_transfer(grid: int, R: int) -> dict:
+def bench_transfer(grid: int, R: int) -> tuple:
+    """Precompute of a ``grid x grid`` receiver against the raw-ray baselines: ``(figures, Transfer, scene)``."""
     from prt.transfer.precompute import compute_transfer, warmup
 
     scene, obj, caster, offset = receiver_setup(grid)
@@ -256,13 +257,9 @@ REFINE_RUNS = 3
 
 
 def bench_refine(quick: bool) -> dict:
-    try:
-        from prt.refine.adaptive import refine_scene
-        from prt.refine.config import RefineConfig
-    except ImportError:
-        _line("adaptive refinement: not available yet")
-        return {}
     from prt.config import PRTConfig
+    from prt.refine.adaptive import refine_scene
+    from prt.refine.config import RefineConfig
     from prt.refine.criteria import warmup
     from prt.scene.model import default_scene
 
@@ -296,26 +293,11 @@ def bench_reference(quick: bool) -> dict:
 
     size, spp = (64, 16) if quick else (128, 32)
     scene = default_scene(41, size, size)
-    try:
-        from harness.mitsuba.reference import render_reference
+    from harness.mitsuba.reference import render_reference
 
-        render_reference(scene, 2, cache_dir=None, aov=False)  # JIT warm-up
-        res = render_reference(scene, spp, cache_dir=None, aov=False)
-        variant, seconds = res.variant, res.seconds
-    except ImportError:
-        import mitsuba as mi
-
-        variant = "llvm_ad_rgb" if "llvm_ad_rgb" in mi.variants() else "scalar_rgb"
-        mi.set_variant(variant)
-        d = {"type": "scene", "integrator": {"type": "direct"},
-             "sensor": {"type": "perspective", "fov": 45, "film": {"type": "hdrfilm", "width": size, "height": size,
-                                                                    "rfilter": {"type": "box"}}},
-             "env": {"type": "constant"}, "s": {"type": "sphere"}}
-        msc = mi.load_dict(d)
-        mi.render(msc, spp=2)
-        t0 = time.perf_counter()
-        mi.render(msc, spp=spp)
-        seconds = time.perf_counter() - t0
+    render_reference(scene, 2, cache_dir=None, aov=False)  # JIT warm-up
+    res = render_reference(scene, spp, cache_dir=None, aov=False)
+    variant, seconds = res.variant, res.seconds
     ns = seconds / (spp * size * size) * 1e9
     _line(f"mitsuba reference ({variant}, direct, {size}x{size}, {spp} spp): {seconds:.2f} s = "
           f"{ns:.1f} ns per sample per pixel")
@@ -353,7 +335,7 @@ def bench_memory(grid: int, R: int) -> dict:
     return dict(memory_ratio=ratio)
 
 
-def bench_scaling(sizes, tr_big=None) -> dict:
+def bench_scaling(sizes) -> dict:
     from prt.relight.product import relight
     from prt.transfer.precompute import compute_transfer, warmup
 

@@ -16,7 +16,7 @@ the source of every prt module a transfer or a refinement runs through (so a cod
 reuses a stale entry). The camera is not part of the key: a transfer does not depend on it.
 
 A corrupt or unreadable entry (e.g. written by an older format) is treated as a miss and
-recomputed; stray ``.tmp-*`` files from a killed run are ignored (and removed by :func:`sweep_tmp`).
+recomputed; stray ``.tmp-*`` files from a killed run are ignored.
 """
 from __future__ import annotations
 
@@ -24,7 +24,6 @@ import dataclasses
 import functools
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +36,6 @@ FORMAT_VERSION = 1
 #: folder counts)
 _CODE_MODULES = ("backends", "basis", "geometry", "lighting", "refine", "relight", "transfer", "config.py",
                  "pipeline.py")
-
-
-#: a ``.tmp-*`` file older than this (seconds) is a leftover of a killed run, not a write in progress
-STALE_TMP_S = 3600.0
 
 
 @functools.lru_cache(maxsize=1)
@@ -98,8 +93,6 @@ class TransferCache:
 
     def __init__(self, root):
         self.root = Path(root)
-        self.hits = 0
-        self.misses = 0
 
     # ------------------------------------------------------------------ transfers
     def _tpath(self, key) -> Path:
@@ -112,27 +105,14 @@ class TransferCache:
 
         p = self._tpath(key)
         if not p.is_file():
-            self.misses += 1
             return None
         try:
-            t = Transfer.load(p)
+            return Transfer.load(p)
         except InputError:
-            self.misses += 1
             return None
-        self.hits += 1
-        return t
 
     def put_transfer(self, key, transfer) -> None:
         transfer.save(self._tpath(key))
-
-    def transfer(self, key, compute):
-        """``(Transfer, cached)``: the entry under ``key``, else ``compute()`` stored under it."""
-        t = self.get_transfer(key)
-        if t is not None:
-            return t, True
-        t = compute()
-        self.put_transfer(key, t)
-        return t, False
 
     # ------------------------------------------------------------------ refined meshes
     def _rpath(self, key) -> Path:
@@ -146,7 +126,6 @@ class TransferCache:
 
         p = self._rpath(key)
         if not p.is_file():
-            self.misses += 1
             return None
         try:
             with np.load(p) as z:
@@ -155,12 +134,9 @@ class TransferCache:
                 out = (np.array(z["positions"], np.float64), np.array(z["faces"], np.int64),
                        np.array(z["normals"], np.float64), T, json.loads(str(z["stats"])))
         except Exception:  # corrupt or foreign entry: recompute
-            self.misses += 1
             return None
         if len(out[0]) != T.n or out[2].shape != out[0].shape:
-            self.misses += 1
             return None
-        self.hits += 1
         return out
 
     def put_refined(self, key, positions, faces, normals, transfer, stats) -> None:
@@ -190,21 +166,3 @@ def _jsonable(x):
         return x.item()
     return x
 
-
-def sweep_tmp(root, older_than_s: float = STALE_TMP_S) -> int:
-    """Remove ``.tmp-*`` leftovers of killed runs under ``root`` older than ``older_than_s``; returns how many."""
-    import time
-
-    root = Path(root)
-    if not root.is_dir():
-        return 0
-    n = 0
-    now = time.time()
-    for p in root.rglob(".tmp-*"):
-        try:
-            if now - p.stat().st_mtime > older_than_s:
-                os.remove(p)
-                n += 1
-        except OSError:
-            pass
-    return n

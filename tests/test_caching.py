@@ -42,7 +42,7 @@ def test_second_run_reuses_everything_bit_identical(tmp_path):
     cfg = _cfg(tmp_path)
     out = []
     for _ in range(2):
-        run = SceneRun(default_scene(), cfg, log=lambda *a: None)
+        run = SceneRun(default_scene(), cfg)
         vs = [run.variant("uniform", "-", 121), run.variant("adaptive", "paper", 500),
               run.variant("adaptive", "lighting", 500)]
         out.append((run.work.copy(), vs))
@@ -88,17 +88,17 @@ def test_keys_follow_what_results_depend_on():
 
 def test_corrupt_entry_is_a_miss_and_is_rewritten(tmp_path):
     cfg = _cfg(tmp_path)
-    run = SceneRun(default_scene(), cfg, log=lambda *a: None)
+    run = SceneRun(default_scene(), cfg)
     run.variant("adaptive", "paper", 500)
     cache = TransferCache(tmp_path / "cache" / "transfer")
     entries = cache.entries()
     assert len(entries) == 2  # the sphere's transfer and the refined ground
     for e in entries:
         e.write_bytes(e.read_bytes()[:100])  # truncated, as a foreign tool might leave it
-    run2 = SceneRun(default_scene(), cfg, log=lambda *a: None)
+    run2 = SceneRun(default_scene(), cfg)
     v = run2.variant("adaptive", "paper", 500)
     assert run2.work["variants"] == 1 and run2.work["rays"] > 0 and v.receiver.n_vertices == 500
-    run3 = SceneRun(default_scene(), cfg, log=lambda *a: None)
+    run3 = SceneRun(default_scene(), cfg)
     run3.variant("adaptive", "paper", 500)
     assert run3.work["rays"] == 0
 

@@ -14,7 +14,7 @@ def test_scene_run_leaves_the_callers_scene_and_camera_unchanged(tmp_path):
     camera = scene.camera
     before = copy.deepcopy(camera)
     cfg = ReproduceConfig(quick=True, R=4, width=96, cache_dir=os.fspath(tmp_path)).resolved()
-    run = SceneRun(scene, cfg, log=lambda *a: None)
+    run = SceneRun(scene, cfg)
     assert (run.scene.camera.width, run.scene.camera.height) == (96, 96)
     assert scene.camera is camera and camera == before  # the caller's camera: same object, same fields
     assert (scene.camera.width, scene.camera.height) == (200, 200)

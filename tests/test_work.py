@@ -52,7 +52,7 @@ def test_an_occluder_makes_rays_and_the_count_is_exact():
 
 def test_non_refined_objects_precomputed_once_per_scene(tmp_path):
     cfg = ReproduceConfig(quick=True, R=4, cache_dir=os.fspath(tmp_path)).resolved()
-    run = SceneRun(default_scene(), cfg, log=lambda *a: None)
+    run = SceneRun(default_scene(), cfg)
     run.variant("uniform", "-", 121)
     run.variant("adaptive", "paper", 500)
     run.variant("adaptive", "lighting", 500)
@@ -89,12 +89,12 @@ def test_references_reused_across_experiments_and_runs(tmp_path, mitsuba_variant
 
     cfg = ReproduceConfig(quick=True, R=4, width=16, spp=4, cache_dir=os.fspath(tmp_path)).resolved()
     n0 = reference.render_count()
-    run = SceneRun(default_scene(), cfg, log=lambda *a: None)
+    run = SceneRun(default_scene(), cfg)
     run.reference()
     run.reference()  # a second experiment asks again
     first = reference.render_count() - n0
     assert first >= 1 and run.work["references"] == 1
-    run2 = SceneRun(default_scene(), cfg, log=lambda *a: None)
+    run2 = SceneRun(default_scene(), cfg)
     run2.reference()
     assert reference.render_count() - n0 == first and run2.work["references"] == 0
 
@@ -104,7 +104,7 @@ def test_only_requested_experiments_run(tmp_path, mitsuba_variant):
 
     cfg = ReproduceConfig(quick=True, R=4, width=16, spp=4, cache_dir=os.fspath(tmp_path), experiments="fig2",
                           criteria="paper")
-    run = run_scene(default_scene(), cfg, log=lambda *a: None)
+    run = run_scene(default_scene(), cfg)
     assert {r["experiment"] for r in run.rows} == {"fig2"}
     assert len(run.rows) == 2  # uniform and adaptive-paper
     assert run.work["variants"] == 2

@@ -71,7 +71,7 @@ def run(args) -> int:
     bar = tqdm(scenes, desc="reproduce-paper", unit="scene")
     for scene in bar:
         bar.set_description(f"scene {scene.name}")
-        runs.append(run_scene(scene, cfg, log=bar.write, progress=bar))
+        runs.append(run_scene(scene, cfg, progress=bar))
     seconds = time.perf_counter() - t0
     variant = runs[0].reference()[0].variant if runs else "none"
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))

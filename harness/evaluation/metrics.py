@@ -61,12 +61,6 @@ def coverage_mask(render_result, full: bool = True, erode: int = DEFAULT_ERODE) 
     return m
 
 
-def squared_error_map(test, ref) -> np.ndarray:
-    """``(H, W) float64`` per-pixel squared error averaged over the 3 channels."""
-    a, b, _ = _pair(test, ref, None, "squared_error_map")
-    return ((a - b) ** 2).mean(axis=-1)
-
-
 def rmse(test, ref, mask=None) -> float:
     """Root mean squared error over the masked pixels and the 3 channels."""
     a, b, m = _pair(test, ref, mask, "rmse")

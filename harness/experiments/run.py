@@ -49,11 +49,10 @@ class Variant:
 class SceneRun:
     """Everything computed for one scene, reused across experiments (transfers, lighting, references)."""
 
-    def __init__(self, scene, cfg: ReproduceConfig, log=print):
+    def __init__(self, scene, cfg: ReproduceConfig):
         from prt.config import PRTConfig
 
         self.cfg = cfg
-        self.log = log
         self.scene = dataclasses.replace(scene, camera=scene.camera.resized(cfg.width, cfg.width))  # a copy
         self.prt = PRTConfig(R=cfg.R, k=cfg.k, seed=cfg.seed)
         self.index = scene.receiver_index()
@@ -77,7 +76,6 @@ class SceneRun:
 
             cache = self._transfer_cache()
             caster = None
-            t0 = time.perf_counter()
             self._others = {}
             for i in range(len(self.scene.objects)):
                 if i == self.index:
@@ -93,7 +91,6 @@ class SceneRun:
                 else:
                     self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
                 self._others[i] = t
-            self.others_s = time.perf_counter() - t0
         return self._others
 
     def _transfer_cache(self):
@@ -200,7 +197,7 @@ class SceneRun:
         """RMSE and relative RMSE of the mesh's interpolated PRT against per-pixel PRT, receiver pixels."""
         from harness.evaluation.agreement import mesh_at_hits, pixel_hits
 
-        hits0, sel0, truth = self.pixel_truth(environment)
+        _, sel0, truth = self.pixel_truth(environment)
         hits = pixel_hits(v.scene, 1, self.cfg.seed)
         mine = mesh_at_hits(v.scene, colors, hits)
         both = sel0 & (hits["geom"] == self.index)
@@ -251,10 +248,10 @@ class SceneRun:
         return row
 
 
-def run_scene(scene, cfg: ReproduceConfig, log=print, progress=None) -> SceneRun:
+def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
     """All requested experiments on one scene."""
     cfg = cfg.resolved()
-    run = SceneRun(scene, cfg, log)
+    run = SceneRun(scene, cfg)
     exps = set(cfg.list("experiments"))
     criteria = cfg.list("criteria")
     grid = run.scene.objects[run.index].grid is not None
@@ -278,7 +275,7 @@ def run_scene(scene, cfg: ReproduceConfig, log=print, progress=None) -> SceneRun
             for metric in ("rmse", "mesh_rmse"):
                 # search from the adaptive base mesh (RefineConfig.base_vertices^2) up to 10,201
                 lo = _base_vertex_count(run)
-                n, trail = _search_equal_quality(run, c, u[metric], metric, lo, n101, log)
+                n, trail = _search_equal_quality(run, c, target=u[metric], metric=metric, lo=lo, hi=n101)
                 run.fig3["search"][(c, metric)] = (n, trail)
                 if n is not None and metric in ("rmse", "mesh_rmse"):
                     tag = "" if metric == "rmse" else "-mesh"

@@ -20,7 +20,7 @@ def _base_vertex_count(run) -> int:
     return rec.n_vertices
 
 
-def _search_equal_quality(run: SceneRun, criterion, target, metric, lo, hi, log, max_evals=5):
+def _search_equal_quality(run: SceneRun, criterion, *, target, metric, lo, hi, max_evals=5):
     """Smallest adaptive vertex count in [lo, hi] whose ``metric`` is no worse than ``target``
     (bisection on the vertex count, assuming error falls as vertices grow). Returns
     ``(vertices or None, [(vertices, value), ...])``."""
