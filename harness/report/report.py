@@ -1,4 +1,5 @@
-"""Writing a reproduction's outputs: metrics.csv, claims.csv, images, plots and index.html."""
+"""Writing a reproduction's outputs: metrics.csv, claims.csv, images, plots and index.html (the jinja2
+template templates/index.html.j2 beside this module)."""
 from __future__ import annotations
 
 import csv
@@ -156,9 +157,10 @@ def write_report(out_dir, runs, skipped, meta) -> str:
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
                        "robust": [r for r in run.rows if r["experiment"] == "robustness"],
                        "crossover": crossover(run), "skipped": run.skipped, "work": run.work})
-    env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
+    env = jinja2.Environment(loader=jinja2.PackageLoader("harness.report", "templates"),
+                             autoescape=jinja2.select_autoescape(("html", "html.j2")), undefined=jinja2.StrictUndefined)
     env.filters["g"] = lambda v, p=4: (f"{v:.{p}g}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
-    page = env.from_string(TEMPLATE).render(scenes=scenes, claims=all_claims, skipped=skipped, meta=meta,
+    page = env.get_template("index.html.j2").render(scenes=scenes, claims=all_claims, skipped=skipped, meta=meta,
                                             columns=["experiment", "method", "criterion", "vertices", "triangles",
                                                      "data_bytes", "rmse", "rel_rmse", "ssim", "flip",
                                                      "receiver_rmse", "mesh_rmse", "mesh_rel_rmse",
@@ -195,75 +197,3 @@ def run_metadata(cfg, seconds, variant) -> dict:
             "python": platform.python_version(), "versions": vers, "variant": variant,
             "seconds": seconds, "config": {k: v for k, v in vars(cfg).items()}}
 
-
-TEMPLATE = r"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8">
-<title>PRT adaptive subdivision: reproduction report</title>
-<style>
-body{font-family:system-ui,sans-serif;margin:1.5em;max-width:1400px;color:#222}
-table{border-collapse:collapse;font-size:12px;margin:.5em 0}
-td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}
-th{background:#f0f0f0} td.l,th.l{text-align:left}
-.yes{background:#d9f2d9}.no{background:#f7d4d4}
-.grid{display:flex;flex-wrap:wrap;gap:10px}
-figure{margin:0;font-size:11px} figure img{display:block;max-width:300px}
-table.imgs img{width:256px;height:auto;image-rendering:pixelated;display:block}
-table.imgs td{vertical-align:top}
-.plots img{max-width:460px}
-code{background:#f4f4f4;padding:0 3px}
-</style></head><body>
-<h1>Adaptive mesh subdivision for PRT: reproduction against Mitsuba 3</h1>
-<p>Nishimoto, Iwasaki, Takagi, Yoshimoto, "Adaptive mesh subdivision method for Precomputed Radiance Transfer",
-on Ng et al. 2003's Haar-wavelet PRT; every number below was measured in this run
-({{ meta.date }}, commit <code>{{ meta.commit }}</code>, {{ meta.seconds|g(4) }} s).</p>
-
-<h2>Claims</h2>
-<table><tr><th class="l">scene</th><th class="l">claim</th><th class="l">criterion</th><th class="l">paper</th><th class="l">measured</th><th>holds</th></tr>
-{% for c in claims %}<tr><td class="l">{{ c.scene }}</td><td class="l">{{ c.claim }}</td><td class="l">{{ c.criterion }}</td>
-<td class="l">{{ c.paper_value }}</td><td class="l">{{ c.measured_value }}</td><td class="{{ c.holds }}">{{ c.holds }}</td></tr>
-{% endfor %}</table>
-{% if skipped %}<h3>Skipped</h3><ul>{% for s in skipped %}<li>{{ s }}</li>{% endfor %}</ul>{% endif %}
-
-{% for s in scenes %}
-<h2 id="{{ s.name }}">Scene: {{ s.name }}</h2>
-<p>Reference: Mitsuba <code>{{ s.variant }}</code>, {{ s.spp }} spp, {{ s.ref_seconds|g(3) }} s; its own noise
-(relative RMSE, from a second seed): {{ s.noise|g(3) }}.
-{% if s.crossover %}Mitsuba reaches the best PRT error of the sweep ({{ s.crossover.prt_rel_rmse|g(3) }} relative RMSE,
-{{ s.crossover.prt_label }}: precompute {{ s.crossover.prt_precompute_s|g(3) }} s, relight {{ s.crossover.prt_relight_ms|g(3) }} ms)
-after {{ s.crossover.mitsuba_seconds|g(3) }} s of rendering ({{ s.crossover.how }}).{% endif %}
-Work done: {{ s.work.rays }} visibility rays, {{ s.work.variants }} meshes, {{ s.work.references }} Mitsuba renders (cache misses).</p>
-{% if s.skipped %}<p>Skipped: {% for x in s.skipped %}{{ x }}; {% endfor %}</p>{% endif %}
-<table class="imgs"><tr><th class="l">setting</th><th>PRT image</th><th>|PRT - Mitsuba| / mean</th><th>mesh over the image</th></tr>
-<tr><td class="l">Mitsuba reference<br>{{ s.spp }} spp</td><td><img src="{{ s.name }}/reference.png" alt="reference"></td><td></td><td></td></tr>
-{% for im in s.images %}
-<tr><td class="l"><b>{{ im.key }}</b><br>{{ im.row.vertices }} vertices<br>{{ (im.row.data_bytes / 1e6)|g(3) }} MB<br>
-RMSE {{ im.row.rmse|g(3) }}<br>SSIM {{ im.row.ssim|g(4) }}<br>mesh RMSE {{ im.row.mesh_rmse|g(3) }}</td>
-<td><img src="{{ im.png }}" alt="{{ im.key }}"></td><td><img src="{{ im.err }}" alt="{{ im.key }} error"></td>
-<td><img src="{{ im.wire }}" alt="{{ im.key }} wireframe"></td></tr>
-{% endfor %}</table>
-<h3>Fig. 2 and Fig. 3</h3>
-<table><tr>{% for c in columns %}<th>{{ c }}</th>{% endfor %}</tr>
-{% for r in s.rows %}<tr>{% for c in columns %}<td>{{ r[c]|g(4) }}</td>{% endfor %}</tr>{% endfor %}</table>
-{% if s.search %}<h3>Equal-quality search (adaptive vertex counts tried against uniform 101 x 101)</h3>
-<table><tr><th class="l">criterion</th><th class="l">metric</th><th>found</th><th class="l">tried (vertices: value)</th></tr>
-{% for c, m, n, trail in s.search %}<tr><td class="l">{{ c }}</td><td class="l">{{ m }}</td><td>{{ n if n else "not reached" }}</td>
-<td class="l">{% for v, x in trail %}{{ v }}: {{ x|g(4) }}; {% endfor %}</td></tr>{% endfor %}</table>{% endif %}
-{% if s.robust %}<h3>Relighting robustness (meshes refined under the scene's environment)</h3>
-<table><tr><th class="l">environment</th><th>method</th><th>criterion</th><th class="l">setting</th><th>vertices</th><th>RMSE</th><th>SSIM</th><th>mesh RMSE</th><th>reference spp</th></tr>
-{% for r in s.robust %}<tr><td class="l">{{ r.environment }}</td><td>{{ r.method }}</td><td>{{ r.criterion }}</td><td class="l">{{ r.setting }}</td>
-<td>{{ r.vertices }}</td><td>{{ r.rmse|g(4) }}</td><td>{{ r.ssim|g(4) }}</td><td>{{ r.mesh_rmse|g(4) }}</td><td>{{ r.reference_spp }}</td></tr>{% endfor %}</table>
-<p>The mesh RMSE (against PRT evaluated at every pixel, free of the reference's noise) is the fair comparison here:
-the references of these environments use a quarter of the spp.</p>{% endif %}
-<div class="grid plots">{% for t, p in s.plots %}<figure><img src="{{ p }}" alt="{{ t }}"><figcaption>{{ t }}</figcaption></figure>{% endfor %}</div>
-{% endfor %}
-
-<h2>Run metadata</h2>
-<table>{% for k, v in meta.versions.items() %}<tr><td class="l">{{ k }}</td><td class="l">{{ v }}</td></tr>{% endfor %}
-<tr><td class="l">Mitsuba variant</td><td class="l">{{ meta.variant }}</td></tr>
-<tr><td class="l">machine</td><td class="l">{{ meta.machine }}</td></tr>
-<tr><td class="l">python</td><td class="l">{{ meta.python }}</td></tr>
-{% for k, v in meta.config.items() %}<tr><td class="l">{{ k }}</td><td class="l">{{ v }}</td></tr>{% endfor %}
-</table>
-<p>Files: <a href="metrics.csv">metrics.csv</a>, <a href="claims.csv">claims.csv</a>.</p>
-</body></html>
-"""
