@@ -35,6 +35,7 @@ def run(args) -> int:
     import time
 
     from harness.cli.scenes import load_scene
+    from harness.report.figures import wireframe_png
     from prt.basis.cubemap import check_resolution
     from prt.config import PRTConfig, check_config
     from prt.io import tonemap, write_png
@@ -81,10 +82,14 @@ def run(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     exposure = auto_exposure(res.render)
     write_exr(os.path.join(args.out, "prt.exr"), res.render.image)
-    write_png(os.path.join(args.out, "prt.png"), tonemap(res.render.image, exposure))
+    img01 = tonemap(res.render.image, exposure)
+    write_png(os.path.join(args.out, "prt.png"), img01)
     obj = scene.objects[index]
     write_mesh_ply(os.path.join(args.out, "mesh.ply"), obj, tonemap(res.colors[index][None], exposure)[0])
-    write_wireframe(os.path.join(args.out, "wireframe.png"), scene, index, tonemap(res.render.image, exposure))
+    # thin lines (0.4 pt at 100 dpi) on a picture at least 1024 pixels on its long side; hidden edges left out
+    wireframe_png(os.path.join(args.out, "wireframe.png"), scene.camera, img01, obj.positions, obj.faces,
+                  color=(0.0, 0.9, 1.0), linewidth=0.4, upscale=max(1.0, 1024 / max(img01.shape[:2])), dpi=100,
+                  hidden_by=scene.meshes())
     t = res.timings
     print(f"scene {scene.name}: {res.vertices:,} vertices, {sum(len(o.faces) for o in scene.objects):,} triangles, "
           f"R={cfg.R}, k={cfg.k}")
@@ -126,60 +131,3 @@ def write_mesh_ply(path, obj, colors01) -> None:
     with atomic_path(path, suffix=".ply") as tmp:
         m.export(tmp, file_type="ply")
 
-
-def project(camera, points):
-    """World points ``(n, 3)`` to pixel coordinates ``(n, 2) float64`` (x right, y down, pixel (0, 0) top
-    left, centres at i + 0.5) and camera depth ``(n,)`` (<= 0 behind the camera): the inverse of
-    :func:`prt.camera.film_to_directions`."""
-    import numpy as np
-
-    from prt.render.camera import camera_frame
-
-    F = camera_frame(camera)
-    q = (np.asarray(points, np.float64) - np.asarray(camera.origin, np.float64)) @ F.T
-    z = q[:, 2]
-    zs = np.where(np.abs(z) > 1e-12, z, 1e-12)
-    tx = np.tan(np.deg2rad(camera.fov) / 2)
-    aspect = camera.width / camera.height
-    sx = (1 - (q[:, 0] / zs) / tx) / 2
-    sy = (1 - (q[:, 1] / zs) * aspect / tx) / 2
-    return np.stack([sx * camera.width, sy * camera.height], 1), z
-
-
-def write_wireframe(path, scene, index, image01) -> None:
-    """The edges of object ``index`` projected through the camera over ``image01 (H, W, 3)``; edges whose
-    midpoint is hidden from the camera (by any object) are left out."""
-    import numpy as np
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import LineCollection
-    from matplotlib.figure import Figure
-
-    from prt.geometry.raytrace import RayCaster
-    from prt.io import atomic_path
-    from prt.refine.subdivide import unique_edges
-
-    cam = scene.camera
-    obj = scene.objects[index]
-    e = unique_edges(obj.faces)
-    xy, z = project(cam, obj.positions)
-    keep = (z[e[:, 0]] > 0) & (z[e[:, 1]] > 0)
-    mid = 0.5 * (obj.positions[e[:, 0]] + obj.positions[e[:, 1]])
-    o = np.asarray(cam.origin, np.float64)
-    d = mid - o
-    dist = np.linalg.norm(d, axis=1)
-    hit = RayCaster(scene.meshes()).intersect(np.broadcast_to(o, d.shape), d / dist[:, None])
-    visible = ~((hit["geom"] >= 0) & (hit["t"] < dist * (1 - 1e-3)))
-    e = e[keep & visible]
-    W, H = int(cam.width), int(cam.height)
-    scale = max(1.0, 1024 / max(W, H))
-    fig = Figure(figsize=(W * scale / 100, H * scale / 100), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_axes([0, 0, 1, 1])
-    ax.imshow(np.clip(image01, 0, 1), extent=(0, W, H, 0), interpolation="nearest")
-    ax.add_collection(LineCollection(np.stack([xy[e[:, 0]], xy[e[:, 1]]], 1), colors=(0.0, 0.9, 1.0, 0.8),
-                                     linewidths=0.4))
-    ax.set_xlim(0, W)
-    ax.set_ylim(H, 0)
-    ax.axis("off")
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png")

@@ -30,35 +30,56 @@ def project_points(camera, points) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([sx * camera.width, sy * camera.height], axis=1), front
 
 
-def wireframe_png(path, camera, image01, positions, faces, title=None, color="#00e5ff", linewidth=None) -> None:
-    """The edges of ``faces (m, 3)`` over ``positions (n, 3)`` drawn on a tone-mapped ``image01 (H, W, 3)``."""
+def wireframe_png(path, camera, image01, positions, faces, *, title=None, color="#00e5ff", alpha=0.8,
+                  linewidth=None, upscale=1, dpi=100, hidden_by=None) -> None:
+    """The edges of ``faces (m, 3)`` over ``positions (n, 3)``, projected through ``camera``, drawn on a
+    tone-mapped ``image01 (H, W, 3)``.
+
+    Edges with an end behind the camera are left out; with ``hidden_by`` (meshes ``[(positions, faces),
+    ...]``, e.g. ``scene.meshes()``) so are edges whose midpoint is hidden from the camera by any of them.
+    The picture is ``upscale`` times the image's size; ``dpi`` sets how large a point is in it (``linewidth``
+    and the title's font are in points): ``dpi = 100 * upscale`` scales lines with the picture, ``dpi = 100``
+    keeps them as thin as on the image. ``linewidth=None``: thinner lines for denser meshes.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
 
     from prt.io import atomic_path
+    from prt.refine.subdivide import unique_edges
 
-    plt = _plt()
-    f = np.asarray(faces)
-    e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+    positions = np.asarray(positions)
+    e = unique_edges(faces)
     xy, front = project_points(camera, positions)
-    e = e[front[e[:, 0]] & front[e[:, 1]]]
+    keep = front[e[:, 0]] & front[e[:, 1]]
+    if hidden_by is not None:
+        from prt.geometry.raytrace import RayCaster
+
+        mid = 0.5 * (positions[e[:, 0]] + positions[e[:, 1]])
+        o = np.asarray(camera.origin, np.float64)
+        d = mid - o
+        dist = np.linalg.norm(d, axis=1)
+        hit = RayCaster(hidden_by).intersect(np.broadcast_to(o, d.shape), d / dist[:, None])
+        keep &= ~((hit["geom"] >= 0) & (hit["t"] < dist * (1 - 1e-3)))
+    e = e[keep]
     if linewidth is None:  # thinner lines for denser meshes, so a 10,201-vertex grid is not a solid fill
         linewidth = float(np.clip(25.0 / np.sqrt(max(len(e), 1)), 0.06, 0.5))
     H, W = image01.shape[:2]
-    fig = plt.figure(figsize=(W / 100, H / 100), dpi=100 * max(1, 300 // max(W, H)))
+    fig = Figure(figsize=(W * upscale / dpi, H * upscale / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
     ax = fig.add_axes([0, 0, 1, 1])
     ax.imshow(np.clip(image01, 0, 1), extent=(0, W, H, 0), interpolation="nearest")
-    ax.add_collection(LineCollection(xy[e], colors=color, linewidths=linewidth, alpha=0.8))
+    ax.add_collection(LineCollection(xy[e], colors=color, linewidths=linewidth, alpha=alpha))
     ax.set_xlim(0, W)
     ax.set_ylim(H, 0)
     ax.set_axis_off()
     if title:
         ax.text(3, 10, title, color="white", fontsize=5, bbox=dict(facecolor="black", alpha=0.5, pad=1, lw=0))
     with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+        fig.savefig(tmp, dpi=dpi, format="png")
 
 
-def sweep_plot(path, series, xlabel, ylabel, title=None, logx=False, logy=False, hline=None, invert=False) -> None:
+def sweep_plot(path, series, *, xlabel, ylabel, title=None, logx=False, logy=False, hline=None) -> None:
     """Lines of ``series = {label: (x, y)}`` (markers at points); optional horizontal line
     ``hline = (y, label)``."""
     from prt.io import atomic_path

@@ -87,7 +87,8 @@ def scene_plots(run, out_dir) -> list:
         if fig3 and metric in ("rmse", "ssim", "mesh_rmse"):
             hl = (fig3["uniform"][metric], "uniform 101x101")
         fn = f"{name}/plot_{metric}_vs_{x}.png"
-        sweep_plot(os.path.join(out_dir, fn), series, xl, metric.upper(), f"{name}: {title}", lx, ly, hl)
+        sweep_plot(os.path.join(out_dir, fn), series, xlabel=xl, ylabel=metric.upper(), title=f"{name}: {title}",
+                   logx=lx, logy=ly, hline=hl)
         plots.append((title, fn))
     curve = getattr(run, "mitsuba_curve", None)
     if curve:
@@ -96,8 +97,8 @@ def scene_plots(run, out_dir) -> list:
             series[f"PRT {lab}: precompute"] = ([r["precompute_s"] for r in g], [r["rel_rmse"] for r in g])
             series[f"PRT {lab}: relight"] = ([r["relight_ms"] / 1e3 for r in g], [r["rel_rmse"] for r in g])
         fn = f"{name}/plot_error_vs_time.png"
-        sweep_plot(os.path.join(out_dir, fn), series, "time (s)", "relative RMSE",
-                   f"{name}: error against run time", True, True)
+        sweep_plot(os.path.join(out_dir, fn), series, xlabel="time (s)", ylabel="relative RMSE",
+                   title=f"{name}: error against run time", logx=True, logy=True)
         plots.append(("Error against run time (Mitsuba spp sweep vs PRT)", fn))
     return plots
 
@@ -128,8 +129,9 @@ def scene_images(run, out_dir, exr: bool = True) -> list:
         metrics.write_heatmap(os.path.join(out_dir, base + "_error.png"), rr.image, ref.image, m,
                               title=f"{key}: |PRT - Mitsuba| / mean")
         rec = v.receiver
+        up = max(1, 300 // max(img01.shape[:2]))  # at least 300 pixels wide, lines scaled with the picture
         wireframe_png(os.path.join(out_dir, base + "_wire.png"), run.scene.camera, img01, rec.positions, rec.faces,
-                      title=f"{rec.n_vertices} vertices")
+                      title=f"{rec.n_vertices} vertices", upscale=up, dpi=100 * up)
         row = next((x for x in run.rows if x["method"] == v.method and x["criterion"] == v.criterion
                     and x["setting"] == v.setting and x["experiment"] in ("fig2", "fig3")), {})
         items.append({"key": key, "png": base + ".png", "err": base + "_error.png", "wire": base + "_wire.png",
