@@ -1,7 +1,6 @@
 """``prt-harness compare``: PRT (uniform mesh) against the Mitsuba reference, with metrics and heat maps."""
 from __future__ import annotations
 
-import csv
 import os
 
 NAME = "compare"
@@ -37,7 +36,8 @@ def run(args) -> int:
     from prt.basis.cubemap import check_resolution
     from prt.config import PRTConfig
     from prt.errors import InputError
-    from prt.io import atomic_path, tonemap, write_png
+    from harness.report.report import write_csv as write_rows
+    from prt.io import tonemap, write_png
     from prt.lighting.envmap import write_exr
     from prt.pipeline import render_prt
 
@@ -80,11 +80,7 @@ def run(args) -> int:
            "precompute_s": f"{res.timings['precompute_s']:.3f}", "relight_ms": f"{res.timings['relight_ms']:.3f}",
            "reference_spp": spp, "R": R, "k": k, "width": W, "height": H}
     path = os.path.join(args.out, "metrics.csv")
-    with atomic_path(path, suffix=".csv") as tmp:
-        with open(tmp, "w", newline="") as f:
-            wr = csv.DictWriter(f, COLUMNS)
-            wr.writeheader()
-            wr.writerow(row)
+    write_rows(path, [row], COLUMNS)
     print(f"reference: {ref.variant}, {spp} spp, {ref.seconds:.2f} s{' (cached)' if ref.cached else ''}")
     print(" ".join(f"{c}={row[c]}" for c in COLUMNS))
     print(f"wrote {path}, images and heat map in {args.out}")

@@ -26,17 +26,11 @@ def add_arguments(p):
 
 
 def default_scene_specs():
-    """``[(spec, skip_reason or None)]``: the built-in scene, then the suite scenes in scenes/."""
-    specs = [("default", None)]
-    try:
-        from prt.scene.assets import list_suite_scenes, scene_assets_missing
-    except ImportError:
-        return specs
-    for p in list_suite_scenes():
-        if os.path.basename(str(p)) == "paper.toml":
-            continue  # the built-in scene as a file
-        specs.append((str(p), scene_assets_missing(p)))
-    return specs
+    """``[(spec, skip_reason or None)]``: the built-in scene, then the suite scenes in scenes/ but
+    paper.toml (the built-in scene as a file)."""
+    from harness.cli.scenes import resolve_many
+
+    return [(p, why) for p, why in resolve_many(["default", "suite"]) if os.path.basename(p) != "paper.toml"]
 
 
 def run(args) -> int:
