@@ -26,17 +26,11 @@ def add_arguments(p):
 
 
 def default_scene_specs():
-    """``[(spec, skip_reason or None)]``: the built-in scene, then the suite scenes in scenes/."""
-    specs = [("default", None)]
-    try:
-        from prt.scene.assets import list_suite_scenes, scene_assets_missing
-    except ImportError:
-        return specs
-    for p in list_suite_scenes():
-        if os.path.basename(str(p)) == "paper.toml":
-            continue  # the built-in scene as a file
-        specs.append((str(p), scene_assets_missing(p)))
-    return specs
+    """``[(spec, skip_reason or None)]``: the built-in scene, then the suite scenes in scenes/ but
+    paper.toml (the built-in scene as a file)."""
+    from harness.cli.scenes import resolve_many
+
+    return [(p, why) for p, why in resolve_many(["default", "suite"]) if os.path.basename(p) != "paper.toml"]
 
 
 def run(args) -> int:
@@ -46,7 +40,6 @@ def run(args) -> int:
     from harness.experiments.config import ReproduceConfig
     from harness.experiments.run import run_scene
     from harness.report.report import run_metadata, write_report
-    from prt.errors import InputError
 
     cfg = dataclass_from_args(ReproduceConfig, args)
     check_config(cfg)  # before resolved(): 0 would read as "unset"
@@ -54,9 +47,6 @@ def run(args) -> int:
     from prt.basis.cubemap import check_resolution
 
     check_resolution(cfg.R, "--R")
-    unknown = set(cfg.list("criteria")) - {"paper", "lighting", "krivanek"}
-    if unknown:
-        raise InputError(f"--criteria: unknown criterion {sorted(unknown)[0]!r} (choose from paper, lighting)")
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
     if args.scene:
         specs = [(s, None) for s in args.scene]
@@ -75,7 +65,7 @@ def run(args) -> int:
     bar = tqdm(scenes, desc="reproduce-paper", unit="scene")
     for scene in bar:
         bar.set_description(f"scene {scene.name}")
-        runs.append(run_scene(scene, cfg, log=bar.write, progress=bar))
+        runs.append(run_scene(scene, cfg, progress=bar))
     seconds = time.perf_counter() - t0
     variant = runs[0].reference()[0].variant if runs else "none"
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))
@@ -94,6 +84,7 @@ def check_config(cfg) -> None:
     from harness.cli.scenes import check_size
     from prt.basis.cubemap import check_resolution
     from prt.errors import InputError
+    from prt.refine.criteria import CRITERIA
 
     check_size(cfg.width, "--width")
     if cfg.R is not None:
@@ -105,6 +96,9 @@ def check_config(cfg) -> None:
         raise InputError(f"--k: expected a count >= 0 or 'all', got {k!r}")
     if not (math.isfinite(cfg.alpha) and cfg.alpha >= 0):
         raise InputError(f"--alpha: must be a finite number >= 0, got {cfg.alpha}")
+    unknown = [c for c in cfg.list("criteria") if c not in CRITERIA]
+    if unknown:
+        raise InputError(f"--criteria: unknown criterion {unknown[0]!r} (choose from {', '.join(CRITERIA)})")
     unknown = [e for e in cfg.list("experiments") if e not in EXPERIMENTS]
     if unknown or not cfg.list("experiments"):
         raise InputError(f"--experiments: unknown experiment {unknown[0] if unknown else '(none)'!r} "
