@@ -112,6 +112,7 @@ def raw_occluded_seconds(caster, positions, normals, R: int, offset: float, thre
 
 def bench_transfer(grid: int, R: int) -> dict:
     from prt.transfer.precompute import compute_transfer, warmup
+    from prt.transfer.context import PrecomputeContext
 
     scene, obj, caster, offset = receiver_setup(grid)
     threads = caster.threads
@@ -119,7 +120,7 @@ def bench_transfer(grid: int, R: int) -> dict:
     load = warmup()  # numba kernels: loaded once per process, like an import (0 without numba)
     cpu0 = time.process_time()
     t0 = time.perf_counter()
-    tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+    tr = compute_transfer(obj.positions, obj.normals, PrecomputeContext(R=R, ray_offset=offset), caster=caster)
     wall = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
     raw_s, raw_rays = raw_occluded_seconds(caster, obj.positions, obj.normals, R, offset, threads)
@@ -328,13 +329,14 @@ def memory_probe(grid: int, R: int) -> dict:
     import tracemalloc
 
     from prt.transfer.precompute import compute_transfer, warmup
+    from prt.transfer.context import PrecomputeContext
 
     scene, obj, caster, offset = receiver_setup(grid)
     caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))
     warmup()  # numba's import and the kernels' load are per process, not per precompute
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     tracemalloc.start()
-    tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+    tr = compute_transfer(obj.positions, obj.normals, PrecomputeContext(R=R, ray_offset=offset), caster=caster)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -356,6 +358,7 @@ def bench_memory(grid: int, R: int) -> dict:
 def bench_scaling(sizes, tr_big=None) -> dict:
     from prt.relight.product import relight
     from prt.transfer.precompute import compute_transfer, warmup
+    from prt.transfer.context import PrecomputeContext
 
     warmup()
     xs, ts = [], []
@@ -364,7 +367,7 @@ def bench_scaling(sizes, tr_big=None) -> dict:
         scene, obj, caster, offset = receiver_setup(grid)
         caster.occluded(obj.positions[:1], np.array([[0.0, 1.0, 0.0]]))
         t0 = time.perf_counter()
-        tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+        tr = compute_transfer(obj.positions, obj.normals, PrecomputeContext(R=R, ray_offset=offset), caster=caster)
         dt = time.perf_counter() - t0
         work = obj.n_vertices * 6 * R * R
         xs.append(work)
@@ -392,9 +395,10 @@ def run_bench(quick: bool = False) -> dict:
     res, tr, scene = bench_transfer(grid, R)
     if quick:  # the relight figures are defined at 10,201 vertices: reuse a 101 x 101 transfer
         from prt.transfer.precompute import compute_transfer
+        from prt.transfer.context import PrecomputeContext
 
         scene, obj, caster, offset = receiver_setup(101)
-        tr = compute_transfer(obj.positions, obj.normals, R, caster, offset)
+        tr = compute_transfer(obj.positions, obj.normals, PrecomputeContext(R=R, ray_offset=offset), caster=caster)
     res.update(bench_relight(tr, scene, quick))
     del tr
     res.update(bench_refine(quick))

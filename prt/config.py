@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from prt.basis import cubemap
-from prt.transfer.matrix import DEFAULT_REL_THRESHOLD
+from prt.errors import InputError, check_choice
+from prt.lighting.coefficients import Weighting, check_k
+from prt.transfer.matrix import DEFAULT_REL_THRESHOLD, check_rel_threshold
 
 
 @dataclass
@@ -18,7 +18,7 @@ class PRTConfig:
     """cube-map face resolution (power of two); the cube has 6 R^2 directions"""
     k: int | str = 200
     """lighting wavelet terms kept (non-linear approximation), or "all" """
-    weighting: str = "area"
+    weighting: Weighting = "area"
     """lighting term selection: "area" (Ng 2003's best below 1,000 terms) or "magnitude" """
     rel_threshold: float = DEFAULT_REL_THRESHOLD
     """transfer sparsification: drop coefficients below this fraction of the vertex's largest"""
@@ -35,19 +35,10 @@ def check_config(cfg: PRTConfig, prefix: str = "--") -> PRTConfig:
 
     Run before anything is computed or written, so bad input leaves no output behind.
     """
-    from prt.errors import InputError
-
     cubemap.check_resolution(cfg.R, f"{prefix}R")
-    k = cfg.k
-    if isinstance(k, str):
-        if k != "all":
-            raise InputError(f"{prefix}k: expected a count >= 0 or 'all', got {k!r}")
-    elif isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-        raise InputError(f"{prefix}k: expected a count >= 0 or 'all', got {k!r}")
-    if cfg.weighting not in ("area", "magnitude"):
-        raise InputError(f"{prefix}weighting: expected 'area' or 'magnitude', got {cfg.weighting!r}")
-    if not (np.isfinite(cfg.rel_threshold) and 0 <= cfg.rel_threshold <= 1):
-        raise InputError(f"{prefix}rel-threshold: must be a fraction in [0, 1], got {cfg.rel_threshold}")
+    check_k(cfg.k, f"{prefix}k")
+    check_choice(f"{prefix}weighting", cfg.weighting, Weighting)
+    check_rel_threshold(cfg.rel_threshold, f"{prefix}rel-threshold")
     for name in ("spp_side", "env_supersample"):
         v = getattr(cfg, name)
         if int(v) < 1:

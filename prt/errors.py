@@ -8,3 +8,14 @@ class InputError(ValueError):
 def one_line(s) -> str:
     """``s`` with every run of whitespace (newlines included) collapsed to one space."""
     return " ".join(str(s).split())
+
+
+def check_choice(name: str, value, choices):
+    """``value`` when it is one of the values of the ``typing.Literal`` type ``choices`` (the one list of
+    them, read with ``typing.get_args``), else :class:`InputError` naming ``name``."""
+    import typing
+
+    allowed = typing.get_args(choices)
+    if not any(isinstance(value, type(a)) and value == a for a in allowed):
+        raise InputError(f"{name}: unknown {value!r}, choose one of {', '.join(map(str, allowed))}")
+    return value

@@ -7,29 +7,30 @@ import time
 from dataclasses import dataclass, field
 
 from prt.config import PRTConfig
-from prt.lighting.coefficients import Lighting, lighting
+from prt.lighting.coefficients import Lighting
 from prt.relight.product import relight
 from prt.render.raster import render
-from prt.transfer.context import can_occlude, scene_caster
+from prt.transfer.context import PrecomputeContext, occluders
 from prt.transfer.matrix import Transfer
-from prt.transfer.precompute import compute_transfer, ray_offset
+from prt.transfer.precompute import compute_transfer
 
 
-def object_transfer(scene, index, cfg: PRTConfig, caster=None, progress=False, positions=None, normals=None) -> Transfer:
-    """Transfer of one object's vertices (or of given positions/normals on it)."""
+def object_transfer(scene, index, cfg: PRTConfig, *, caster=None, progress=False, positions=None,
+                    normals=None) -> Transfer:
+    """Transfer of one object's vertices (or of given positions/normals on it); ``caster`` as
+    :func:`prt.transfer.context.occluders` gives it (built when None)."""
     obj = scene.objects[index]
-    if caster is None and can_occlude(scene):
-        caster = scene_caster(scene)
+    if caster is None:
+        caster = occluders(scene)
     return compute_transfer(obj.positions if positions is None else positions,
                             obj.normals if normals is None else normals,
-                            cfg.R, caster, ray_offset(scene.scale()), cfg.rel_threshold,
-                            progress=progress)
+                            PrecomputeContext.for_scene(scene, cfg), caster=caster, progress=progress)
 
 
 def scene_transfers(scene, cfg: PRTConfig, progress=False) -> list:
     """Transfer of every object, ``[Transfer, ...]`` in object order."""
-    caster = scene_caster(scene) if can_occlude(scene) else None
-    return [object_transfer(scene, i, cfg, caster, progress=f"transfer {o.name}" if progress else False)
+    caster = occluders(scene)
+    return [object_transfer(scene, i, cfg, caster=caster, progress=f"transfer {o.name}" if progress else False)
             for i, o in enumerate(scene.objects)]
 
 
@@ -55,17 +56,17 @@ class PRTResult:
         return sum(t.n for t in self.transfers)
 
 
-def render_prt(scene, cfg: PRTConfig = PRTConfig(), transfers=None, progress=False) -> PRTResult:
+def render_prt(scene, cfg: PRTConfig = PRTConfig(), transfers=None, *, progress=False) -> PRTResult:
     """Precompute (unless ``transfers`` are given), relight and render a scene."""
     t0 = time.perf_counter()
     if transfers is None:
         transfers = scene_transfers(scene, cfg, progress)
     t1 = time.perf_counter()
-    light = lighting(scene.environment, cfg.R, cfg.k, cfg.weighting, cfg.env_supersample)
+    light = PrecomputeContext.for_scene(scene, cfg).lighting(scene.environment)
     t2 = time.perf_counter()
     colors = vertex_colors(scene, transfers, light.kept)
     t3 = time.perf_counter()
-    res = render(scene, colors, cfg.spp_side, cfg.seed)
+    res = render(scene, colors, spp_side=cfg.spp_side, seed=cfg.seed)
     t4 = time.perf_counter()
     return PRTResult(res, transfers, colors, light,
                      {"precompute_s": t1 - t0, "lighting_s": t2 - t1, "relight_ms": 1e3 * (t3 - t2),

@@ -8,14 +8,16 @@ images) at the loader; here each kind of input goes through each command that ta
 ========================  ==================================================  ==============================
 command                   input                                               message names
 ========================  ==================================================  ==============================
-(any)                     unparsable option value (--width abc), unknown      ``argument --width: invalid
-                          option (bench --foo)                                int value`` (argparse, 1 line)
+(any)                     unparsable option value (--width abc), a value      ``argument --width: invalid
+                          not among a Literal field's choices (--weighting    int value``, ``argument
+                          / --method / --criterion foo), unknown option       --method: invalid choice``
+                          (bench --foo)                                       (argparse, 1 line)
 render                    --width 0 / -5 / 100000, --height 0                 ``--width``, ``--height``
 render                    --R 12, --R 0                                       ``--R: must be a power of two``
-render                    --k -3, --weighting foo, --rel-threshold -1,        the option
+render                    --k -3, --rel-threshold -1,                         the option
                           --spp-side 0, --env-supersample 0
-render                    --method foo, --criterion foo, --threshold -1 /     ``method``, ``criterion``,
-                          nan, --vertices 0, budget below the base mesh,      ``threshold``, ``vertices``,
+render                    --threshold -1 /                                    ``threshold``, ``vertices``,
+                          nan, --vertices 0, budget below the base mesh,
                           --alpha -1 / nan, --growth 0, --max-vertices 0,     ``alpha``, ``growth``,
                           uniform count not a square                          ``--max-vertices``
 render                    missing scene file, corrupt EXR / HDR, NaN or       the file and the field
@@ -109,13 +111,13 @@ CASES = {
     "render R 0": (["render", "default", "--R", "0", "--width", "8"], "--R: must be a power of two"),
     "render k negative": (["render", "default", "--k", "-3", *R], "--k: expected a count >= 0 or 'all'"),
     "render k text": (["render", "default", "--k", "lots", *R], "argument --k: invalid"),
-    "render weighting": (["render", "default", "--weighting", "foo", *R], "--weighting: expected 'area'"),
+    "render weighting": (["render", "default", "--weighting", "foo", *R], "argument --weighting: invalid choice: 'foo'"),
     "render rel threshold": (["render", "default", "--rel-threshold", "-1", *R], "--rel-threshold: must be"),
     "render spp side 0": (["render", "default", "--spp-side", "0", *R], "--spp-side: must be >= 1"),
     "render env supersample 0": (["render", "default", "--env-supersample", "0", *R], "--env-supersample: must"),
-    "render method": (["render", "default", "--method", "foo", *R], "method: unknown 'foo'"),
+    "render method": (["render", "default", "--method", "foo", *R], "argument --method: invalid choice: 'foo'"),
     "render criterion": (["render", "default", "--criterion", "foo", "--vertices", "500", *R],
-                         "criterion: unknown 'foo'"),
+                         "argument --criterion: invalid choice: 'foo'"),
     "render threshold negative": (["render", "default", "--threshold", "-1", *R], "threshold: must be a finite"),
     "render threshold nan": (["render", "default", "--threshold", "nan", *R], "threshold: must be a finite"),
     "render vertices 0": (["render", "default", "--vertices", "0", *R], "vertices: must be a positive count"),
@@ -137,7 +139,7 @@ CASES = {
     "render mesh empty": (["render", "{tmp}/mesh_empty.toml", *R], "has no triangle faces"),
     "reference spp 0": (["reference", "default", "--spp", "0", "--width", "8"], "--spp: must be >= 1"),
     "reference width 0": (["reference", "default", "--width", "0"], "--width: must be an integer"),
-    "compare k negative": (["compare", "default", "--k", "-1", "--width", "8", "--R", "4"], "--k: must be >= 0"),
+    "compare k negative": (["compare", "default", "--k", "-1", "--width", "8", "--R", "4"], "--k: expected a count >= 0 or 'all'"),
     "compare width 0": (["compare", "default", "--width", "0"], "--width: must be an integer"),
     "compare looks at nothing": (["compare", "{tmp}/look_at_nothing.toml", "--width", "8", "--R", "4"],
                                  "camera: sees no geometry"),

@@ -108,9 +108,10 @@ def test_failed_write_leaves_no_entry(tmp_path, monkeypatch):
     import prt.io
 
     cache = TransferCache(tmp_path)
+    from prt.transfer.context import PrecomputeContext
     from prt.transfer.precompute import compute_transfer
 
-    t = compute_transfer(np.zeros((3, 3)), np.tile([0.0, 1.0, 0.0], (3, 1)), 4)
+    t = compute_transfer(np.zeros((3, 3)), np.tile([0.0, 1.0, 0.0], (3, 1)), PrecomputeContext(R=4))
 
     def boom(f, **arrays):
         f.write(b"PK\x03\x04 half")

@@ -8,13 +8,17 @@ from prt.basis.wavelet import haar_cube_f32, haar_forward
 from prt.lighting.coefficients import truncate
 from prt.relight.product import relight, relight_columns, relight_simple
 from prt.scene.model import default_scene
-from prt.transfer.context import scene_caster
+from prt.transfer.context import PrecomputeContext, scene_caster
 from prt.transfer.matrix import Transfer, sparsify
 from prt.transfer.precompute import compute_transfer, dense_transfer, ray_offset
 
 #: fast vs simple agreement asked of issue 6 (relative to the largest magnitude); float32 rounding of
 #: a different summation order is ~1e-7 per term, so 1e-5 leaves room for thousands of terms
 REL = 1e-5
+
+
+def _ctx(R, off):
+    return PrecomputeContext(R=R, ray_offset=off)
 
 
 def _rel(a, b):
@@ -43,7 +47,7 @@ def test_pipelined_transfer_equals_simple(small, threads, chunk):
     scene, g, caster, off, T, rays = small
     assert (T == 0).any() and (T > 0).any()  # the occluder shadows part of the ground
     ref = sparsify(haar_forward(T)).toarray()
-    tr = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+    tr = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=chunk, threads=threads)
     assert tr.rays == rays
     assert tr.matrix.shape == ref.shape and tr.matrix.dtype == np.float32
     assert _rel(tr.matrix.toarray(), ref) < REL
@@ -63,7 +67,7 @@ def _numba_or_skip():
 @pytest.fixture(scope="module")
 def small_transfer(small):
     scene, g, caster, off, T, rays = small
-    return compute_transfer(g.positions, g.normals, 8, caster, off)
+    return compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster)
 
 
 def _cases(tr, seed=2):
@@ -146,7 +150,7 @@ def test_layout_storage_roundtrip(small_transfer):
 
 def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small):
     scene, g, caster, off, T, rays = small
-    tr = compute_transfer(g.positions, g.normals, 8, caster, off)
+    tr = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster)
     tr.columns()
     tr.save(tmp_path / "t.npz")
     back = Transfer.load(tmp_path / "t.npz")
@@ -165,15 +169,15 @@ def test_numba_transfer_equals_numpy_path(small, monkeypatch, threads, chunk):
     if T._kernels() is None:
         pytest.skip("numba not importable (or the numba backend off): only the numpy path is exercised")
     scene, g, caster, off, dense, rays = small
-    fast = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+    fast = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=chunk, threads=threads)
     with backends.use():
-        slow = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+        slow = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=chunk, threads=threads)
     assert fast.rays == slow.rays == rays
     for a in ("indptr", "indices", "data"):
         assert np.array_equal(getattr(fast.matrix, a), getattr(slow.matrix, a)), a
     ref = sparsify(haar_forward(dense)).toarray()
     assert _rel(fast.matrix.toarray(), ref) < REL
-    free = compute_transfer(g.positions, g.normals, 8, None, off, chunk=chunk, threads=threads)  # V = 1
+    free = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=None, chunk=chunk, threads=threads)  # V = 1
     assert free.rays == 0
     assert _rel(free.matrix.toarray(), sparsify(haar_forward(dense_transfer(g.positions, g.normals, 8)[0])).toarray()) < REL
 
@@ -209,7 +213,7 @@ def test_fused_transfer_equals_embreex_and_numpy_paths(monkeypatch, R, grid, thr
     for name, numba, direct in (("fused", True, True), ("embreex", True, False), ("numpy", False, False)):
         monkeypatch.setattr(backends, "_OVERRIDE", [frozenset(n for n, on in (("numba", numba), ("embree", direct)) if on)])
         before = caster.rays_cast
-        runs[name] = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
+        runs[name] = compute_transfer(g.positions, g.normals, _ctx(R, off), caster=caster, chunk=chunk, threads=threads)
         assert caster.rays_cast - before == runs[name].rays  # every path counts the rays it traced
     fused = runs["fused"]
     assert fused.rays > 0 and (fused.matrix.data != 0).all()
@@ -258,10 +262,10 @@ def test_store_precompute_equals_plain(small):
     from prt.transfer.store import RowStore
 
     scene, g, caster, off, dense, rays = small
-    plain = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=9)
-    head = compute_transfer(g.positions[:20], g.normals[:20], 8, caster, off)
+    plain = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=9)
+    head = compute_transfer(g.positions[:20], g.normals[:20], _ctx(8, off), caster=caster)
     store = RowStore(head.matrix, rows_hint=len(g.positions) + 20)
-    tail = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=9, store=store)
+    tail = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=9, store=store)
     assert (tail.matrix != plain.matrix).nnz == 0 and tail.rays == plain.rays
     assert np.shares_memory(tail.matrix.data, store.data)  # no second copy of the rows
     both = store.final()
@@ -270,4 +274,4 @@ def test_store_precompute_equals_plain(small):
     few = store.rows(store.n - 3)  # a small part of the buffer: still a view, still right
     assert np.shares_memory(few.data, store.data) and (few != plain.matrix[-3:]).nnz == 0
     with pytest.raises(ValueError, match="columns"):
-        compute_transfer(g.positions[:3], g.normals[:3], 4, caster, off, store=store)
+        compute_transfer(g.positions[:3], g.normals[:3], _ctx(4, off), caster=caster, store=store)

@@ -12,7 +12,8 @@ from prt.refine.adaptive import refine_scene
 from prt.refine.config import RefineConfig
 from prt.refine.uniform import uniform_object
 from prt.scene.model import default_scene
-from prt.transfer.precompute import compute_transfer, ray_offset
+from prt.transfer.context import PrecomputeContext
+from prt.transfer.precompute import compute_transfer
 
 #: small cube maps keep the ray casting cheap (6 x 8 x 8 = 384 directions)
 PRT = PRTConfig(R=8)
@@ -89,8 +90,8 @@ def test_budget_exact_and_only_new_vertices_cast(criterion):
     assert res.stats["passes"] >= 2
     # appended rows equal a from-scratch transfer of the final vertices
     pick = np.linspace(0, 399, 25).astype(int)
-    ref = compute_transfer(obj.positions[pick], obj.normals[pick], PRT.R, caster,
-                           ray_offset(scene.scale()), PRT.rel_threshold)
+    ref = compute_transfer(obj.positions[pick], obj.normals[pick], PrecomputeContext.for_scene(scene, PRT),
+                           caster=caster)
     np.testing.assert_allclose(res.transfer.matrix[pick].toarray(), ref.matrix.toarray(), atol=ROW_ATOL)
 
 
@@ -147,11 +148,39 @@ def test_uniform():
         refine_scene(scene, RefineConfig(method="uniform", vertices=1000), PRT, index=1)
 
 
-def test_stats_split_timing():
-    r = refine_scene(_scene(), RefineConfig(vertices=200, base_vertices=7), PRT)
-    s = r.stats
+#: seconds added to every transfer call in test_stats_split_timing
+TRANSFER_DELAY_S = 0.2
+#: bookkeeping may grow by this fraction of the added transfer time (timer noise of a busy machine)
+BOOKKEEPING_SLACK = 0.5
+
+
+def test_stats_split_timing(monkeypatch):
+    # time spent in the transfer precompute counts as transfer, not as bookkeeping: delay every call of
+    # compute_transfer that the refinement makes and the delay shows up in transfer_s only
+    import time
+
+    import prt.refine.adaptive as adaptive
+
+    cfg = RefineConfig(vertices=200, base_vertices=7)
+    plain = refine_scene(_scene(), cfg, PRT)
+    real, calls = adaptive.compute_transfer, []
+
+    def delayed(*args, **kwargs):
+        calls.append(len(args[0]))
+        time.sleep(TRANSFER_DELAY_S)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(adaptive, "compute_transfer", delayed)
+    r = refine_scene(_scene(), cfg, PRT)
+    s, s0 = r.stats, plain.stats
+    np.testing.assert_array_equal(r.scene.objects[0].faces, plain.scene.objects[0].faces)
+    assert len(calls) == s["passes"] + 1 and sum(calls) == 200  # the base mesh, then each pass's new vertices
+    delay = len(calls) * TRANSFER_DELAY_S
+    assert s["transfer_s"] >= delay
+    assert s["bookkeeping_s"] < s0["bookkeeping_s"] + BOOKKEEPING_SLACK * delay
     assert s["total_s"] == pytest.approx(s["transfer_s"] + s["bookkeeping_s"])
-    assert 0 < s["transfer_s"] and s["rays"] > 0 and s["min_angle_deg"] >= np.degrees(np.arctan(1 / 3)) - 1e-9
+    assert r.transfer.seconds == s["transfer_s"]
+    assert s["rays"] > 0 and s["min_angle_deg"] >= np.degrees(np.arctan(1 / 3)) - 1e-9
 
 
 def test_render_command_refined(tmp_path):

@@ -156,11 +156,52 @@ def test_object_touching_the_plane_and_vertex_on_occluder():
     assert cols[0][centre].max() < 0.5 * cols[0].max()  # shadowed, not self-lit through the contact
 
 
+#: eps with alpha against the alpha-0 edge sum over 1 + alpha * angle: float64 rounding of the division and
+#: of the angle (arctan2 in the library, arccos here)
+ALPHA_RTOL = 1e-9
+
+
+def _normal_angle(faces, normals):
+    """angle(n_A, normalize(n_A + n_B + n_C)) per face, by arccos (the library uses arctan2)."""
+    n = normals[faces]
+    s = n.sum(axis=1)
+    c = np.einsum("ij,ij->i", n[:, 0], s) / np.linalg.norm(s, axis=1)
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
 @pytest.mark.parametrize("alpha", [0.0, 1e6])
 def test_alpha_extremes(alpha):
     s = _small_scene(_env(procedural_sky(64)))
     res = refine_scene(s, RefineConfig(vertices=60, base_vertices=5, alpha=alpha), PRTConfig(R=4))
     assert res.scene.objects[0].n_vertices == 60 and np.isfinite(res.stats["eps_max"])
+
+
+def test_alpha_divides_eps_by_the_normal_angle():
+    from prt.refine import criteria
+
+    s = _small_scene(_env(procedural_sky(64)))
+    cfg = PRTConfig(R=4)
+    # one triangle whose vertex normals make the angle exactly pi/4: n_A = +y, n_B = +x, n_C = (x + y)/sqrt2,
+    # so n_A + n_B + n_C is along (x + y): eps(alpha) = eps(0) / (1 + alpha pi/4) through the whole refinement
+    r = 1 / np.sqrt(2)
+    tri = SceneObject("tri", np.array([[0.0, 0, 0], [0.5, 0, 0], [0, 0, 0.5]]), np.array([[0, 1, 2]]),
+                      np.array([[0.0, 1, 0], [1, 0, 0], [r, r, 0]]), np.array([0.8, 0.8, 0.8]), refine=True)
+    st = dataclasses.replace(s, objects=[tri, s.objects[1]])
+    e0 = refine_scene(st, RefineConfig(vertices=3, alpha=0.0), cfg, index=0).stats["eps_max"]
+    assert e0 > 0
+    for alpha in (2.0, 1e6):
+        e = refine_scene(st, RefineConfig(vertices=3, alpha=alpha), cfg, index=0).stats["eps_max"]
+        assert e == pytest.approx(e0 / (1 + alpha * np.pi / 4), rel=ALPHA_RTOL)
+    # the sphere (curved, angles of a few degrees), unrefined (budget = its vertices): the largest eps with
+    # alpha is the largest of its faces' alpha-0 edge sums over 1 + alpha * angle
+    sph = s.objects[1]
+    for alpha in (0.5, 1e6):
+        res = refine_scene(s, RefineConfig(vertices=sph.n_vertices, alpha=alpha), cfg, index=1)
+        f, nrm = res.scene.objects[1].faces, res.scene.objects[1].normals
+        np.testing.assert_array_equal(f, sph.faces)
+        edge_sum = criteria.paper(res.transfer, f, nrm, alpha=0.0)
+        want = np.max(edge_sum / (1 + alpha * _normal_angle(f, nrm)))
+        assert res.stats["passes"] == 0 and res.stats["eps_max"] == pytest.approx(want, rel=ALPHA_RTOL)
 
 
 def test_cube_resolutions_and_k1():
@@ -172,9 +213,10 @@ def test_cube_resolutions_and_k1():
     # R = 128 on a handful of vertices: cube flux still equals the lat-long flux
     cube = projection.from_latlong(s.environment.latlong, 128, supersample=2)
     assert np.allclose(projection.cube_flux(cube), latlong_flux(s.environment.latlong), rtol=FLUX_RTOL)
+    from prt.transfer.context import PrecomputeContext
     from prt.transfer.precompute import compute_transfer
 
-    t = compute_transfer(np.zeros((2, 3)), np.tile([0.0, 1.0, 0.0], (2, 1)), 128)
+    t = compute_transfer(np.zeros((2, 3)), np.tile([0.0, 1.0, 0.0], (2, 1)), PrecomputeContext(R=128))
     assert t.matrix.shape == (2, 6 * 128 ** 2) and np.isfinite(t.matrix.data).all()
 
 

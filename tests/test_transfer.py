@@ -10,6 +10,7 @@ from prt.lighting.coefficients import lighting_coefficients, truncate
 from prt.pipeline import render_prt
 from prt.relight.product import relight, relight_dense
 from prt.scene.model import Environment, default_scene, make_grid_object, make_icosphere_object
+from prt.transfer.context import PrecomputeContext
 from prt.transfer.matrix import Transfer, sparsify
 from prt.transfer.precompute import compute_transfer, dense_transfer
 
@@ -25,7 +26,7 @@ def test_constant_environment_plane():
     R = 16
     p = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, -0.2]])
     n = np.array([[0.0, 1.0, 0.0]] * 2)
-    t = compute_transfer(p, n, R, caster=None, rel_threshold=0.0)
+    t = compute_transfer(p, n, PrecomputeContext(R=R, rel_threshold=0.0))
     cube = np.full((6, R, R, 3), 1.7)
     B = relight(t, lighting_coefficients(cube), albedo=[0.5, 0.8, 1.0])
     assert np.allclose(B, np.array([0.5, 0.8, 1.0]) * 1.7, rtol=CONSTANT_ENV_RTOL)
@@ -52,7 +53,7 @@ def test_single_bright_texel_and_shadow():
     s = 0.05
     quad = np.array([c0 - s * e1 - s * e2, c0 + s * e1 - s * e2, c0 + s * e1 + s * e2, c0 - s * e1 + s * e2])
     caster = RayCaster([(quad, np.array([[0, 1, 2], [0, 2, 3]]))])
-    t = compute_transfer(p, nrm, R, caster, offset=1e-4, rel_threshold=0.0)
+    t = compute_transfer(p, nrm, PrecomputeContext(R=R, ray_offset=1e-4, rel_threshold=0.0), caster=caster)
     B = relight(t, L, albedo=[0.8, 0.8, 0.8])
     expected = 0.8 / np.pi * flux * d[texel, 1]
     assert B[0, 0] == pytest.approx(0.0, abs=1e-6)
@@ -63,8 +64,9 @@ def test_no_shadow_acne_on_lone_sphere():
     obj = make_icosphere_object("s", 0.5, 2, (0, 0, 0))
     R = 16
     caster = RayCaster([(obj.positions, obj.faces)])
-    t = compute_transfer(obj.positions, obj.normals, R, caster, offset=1e-4 * 1.7, rel_threshold=0.0)
-    free = compute_transfer(obj.positions, obj.normals, R, None, rel_threshold=0.0)
+    t = compute_transfer(obj.positions, obj.normals, PrecomputeContext(R=R, ray_offset=1e-4 * 1.7, rel_threshold=0.0),
+                         caster=caster)
+    free = compute_transfer(obj.positions, obj.normals, PrecomputeContext(R=R, rel_threshold=0.0))
     L = lighting_coefficients(np.ones((6, R, R, 3)))
     B, B0 = relight(t, L), relight(free, L)
     assert np.allclose(B, B0, rtol=SPHERE_ACNE_RTOL)
@@ -76,7 +78,8 @@ def test_sparse_product_equals_dense_sum():
     g = scene.objects[0]
     caster = RayCaster(scene.meshes())
     Tp, rays = dense_transfer(g.positions, g.normals, R, caster, 1e-4)
-    t = compute_transfer(g.positions, g.normals, R, caster, 1e-4, rel_threshold=0.0)
+    t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=R, ray_offset=1e-4, rel_threshold=0.0),
+                         caster=caster)
     assert t.rays == rays > 0
     cube = proj.from_latlong(scene.environment.latlong, R)
     dense = relight_dense(Tp, cube, g.albedo)
@@ -88,7 +91,8 @@ def test_error_decreases_with_k():
     scene = default_scene(9)
     R = 16
     g = scene.objects[0]
-    t = compute_transfer(g.positions, g.normals, R, RayCaster(scene.meshes()), 1e-4, rel_threshold=0.0)
+    t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=R, ray_offset=1e-4, rel_threshold=0.0),
+                         caster=RayCaster(scene.meshes()))
     coeffs = lighting_coefficients(proj.from_latlong(scene.environment.latlong, R))
     full = relight(t, coeffs).astype(np.float64)
     errs = [np.linalg.norm(relight(t, truncate(coeffs, k)) - full) for k in (1, 10, 50, 200, 1000)]
@@ -130,3 +134,16 @@ def test_unoccludable_scene_casts_no_rays():
     scene = Scene("plane", [g], Camera(), Environment(np.ones((8, 16, 3), np.float32)))
     ts = scene_transfers(scene, PRTConfig(R=4))
     assert ts[0].rays == 0
+
+
+def test_vstack_of_no_parts_needs_R():
+    # defect: it read parts[0].R before checking for no parts (IndexError)
+    with pytest.raises(ValueError, match="R must be given"):
+        Transfer.vstack([])
+    with pytest.raises(ValueError, match="R must be given"):
+        Transfer.vstack([None])
+    e = Transfer.vstack([], R=4)
+    assert e.matrix.shape == (0, 6 * 4 * 4) and e.matrix.dtype == np.float32 and e.R == 4 and e.nbytes == 4
+    a = Transfer(sparsify(np.eye(2, 96)), 4, rays=3)
+    both = Transfer.vstack([a, None, a])
+    assert both.n == 4 and both.R == 4 and both.rays == 6

@@ -38,12 +38,11 @@ def run(args) -> int:
     from prt.config import PRTConfig
     from prt.errors import InputError
     from prt.io import atomic_path, tonemap, write_png
+    from prt.lighting.coefficients import check_k
     from prt.lighting.envmap import write_exr
     from prt.pipeline import render_prt
 
-    k = args.k if args.k == "all" else _int(args.k, "--k")
-    if k != "all" and k < 0:
-        raise InputError(f"--k: must be >= 0 or 'all', got {k}")
+    k = check_k(args.k if args.k == "all" else _int(args.k, "--k"), "--k")
     R = 16 if args.quick and args.R == 32 else args.R
     check_resolution(R, "--R")
     spp = args.spp or (64 if args.quick else 256)

@@ -5,6 +5,7 @@ import ast
 import dataclasses
 import inspect
 import textwrap
+import typing
 
 
 def field_docs(cls) -> dict:
@@ -29,9 +30,21 @@ def _parse_k(s):
     return s if s == "all" else int(s)
 
 
+def literal_choices(cls) -> dict:
+    """``{field: (value, ...)}`` for the fields of dataclass ``cls`` typed ``typing.Literal[...]`` (the
+    values read from the type itself, ``typing.get_args``)."""
+    try:
+        hints = typing.get_type_hints(cls)
+    except Exception:  # noqa: BLE001 - an annotation that does not resolve: no choices, plain options
+        return {}
+    return {name: typing.get_args(t) for name, t in hints.items() if typing.get_origin(t) is typing.Literal}
+
+
 def add_dataclass_args(parser, cls, prefix="", skip=()):
-    """Add ``--<field>`` options for every field of dataclass ``cls`` (defaults shown in help)."""
+    """Add ``--<field>`` options for every field of dataclass ``cls`` (defaults shown in help; a
+    ``Literal`` field offers its values as ``choices``)."""
     docs = field_docs(cls)
+    choices = literal_choices(cls)
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
@@ -39,7 +52,9 @@ def add_dataclass_args(parser, cls, prefix="", skip=()):
         name = "--" + prefix + f.name.replace("_", "-")
         typ = f.type if not isinstance(f.type, str) else f.type
         help_ = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")  # argparse %-formats help
-        if typ in (bool, "bool"):
+        if f.name in choices:
+            parser.add_argument(name, dest=prefix + f.name, choices=choices[f.name], default=None, help=help_)
+        elif typ in (bool, "bool"):
             parser.add_argument(name, dest=prefix + f.name, action="store_true", default=None, help=help_)
         elif "int | str" in str(typ):
             parser.add_argument(name, dest=prefix + f.name, type=_parse_k, default=None, metavar="K", help=help_)

@@ -42,7 +42,7 @@ def run(args) -> int:
     from prt.pipeline import object_transfer, render_prt
     from prt.refine.adaptive import refine_scene
     from prt.refine.config import RefineConfig
-    from prt.transfer.context import can_occlude, scene_caster
+    from prt.transfer.context import PrecomputeContext, occluders
 
     cfg = check_config(dataclass_from_args(PRTConfig, args))
     check_resolution(cfg.R, "--R")
@@ -59,16 +59,14 @@ def run(args) -> int:
         light = None
         t_l = time.perf_counter()
         if rcfg.criterion == "lighting":  # memoised: render_prt below reuses it
-            from prt.lighting.coefficients import lighting
-
-            light = lighting(scene.environment, cfg.R, "all", cfg.weighting, cfg.env_supersample)
+            light = PrecomputeContext.for_scene(scene, cfg).lighting(scene.environment, k="all")
         t_l = time.perf_counter() - t_l
         t0 = time.perf_counter()
         rr = refine_scene(scene, rcfg, cfg, lighting=light, progress=True)
         scene = rr.scene
-        caster = scene_caster(scene) if can_occlude(scene) else None
+        caster = occluders(scene)
         transfers = [rr.transfer if i == rr.index else
-                     object_transfer(scene, i, cfg, caster, progress=f"transfer {o.name}")
+                     object_transfer(scene, i, cfg, caster=caster, progress=f"transfer {o.name}")
                      for i, o in enumerate(scene.objects)]
         t_pre = time.perf_counter() - t0
         res = render_prt(scene, cfg, transfers=transfers, progress=True)

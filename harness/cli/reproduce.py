@@ -94,15 +94,14 @@ def check_config(cfg) -> None:
     from harness.cli.scenes import check_size
     from prt.basis.cubemap import check_resolution
     from prt.errors import InputError
+    from prt.lighting.coefficients import check_k
 
     check_size(cfg.width, "--width")
     if cfg.R is not None:
         check_resolution(cfg.R, "--R")
     if cfg.spp is not None and int(cfg.spp) < 1:
         raise InputError(f"--spp: must be >= 1, got {cfg.spp}")
-    k = cfg.k
-    if (isinstance(k, str) and k != "all") or (not isinstance(k, str) and int(k) < 0):
-        raise InputError(f"--k: expected a count >= 0 or 'all', got {k!r}")
+    check_k(cfg.k, "--k")
     if not (math.isfinite(cfg.alpha) and cfg.alpha >= 0):
         raise InputError(f"--alpha: must be a finite number >= 0, got {cfg.alpha}")
     unknown = [e for e in cfg.list("experiments") if e not in EXPERIMENTS]

@@ -81,12 +81,14 @@ def per_pixel_transfer_samples(scene, R: int, L, hits, caster=None) -> np.ndarra
     """Radiance with the transfer computed at every hit point of ``hits`` (:func:`pixel_hits`):
     ``(n, 3) float64``; a miss shows the environment, as in the PRT renderer.
     ``L (6R^2, 3)``: lighting coefficients (already truncated)."""
+    from prt.config import PRTConfig
     from prt.relight.product import relight
-    from prt.transfer.context import can_occlude, scene_caster
-    from prt.transfer.precompute import compute_transfer, ray_offset
+    from prt.transfer.context import PrecomputeContext, occluders
+    from prt.transfer.precompute import compute_transfer
 
-    if caster is None and can_occlude(scene):
-        caster = scene_caster(scene)
+    if caster is None:
+        caster = occluders(scene)
+    ctx = PrecomputeContext.for_scene(scene, PRTConfig(R=R))  # the default sparsification
     from prt.lighting.envmap import lookup
 
     out = np.zeros((len(hits["geom"]), 3))
@@ -97,7 +99,7 @@ def per_pixel_transfer_samples(scene, R: int, L, hits, caster=None) -> np.ndarra
         sel = np.flatnonzero(hits["geom"] == g)
         if not len(sel):
             continue
-        T = compute_transfer(hits["position"][sel], hits["normal"][sel], R, caster, ray_offset(scene.scale()))
+        T = compute_transfer(hits["position"][sel], hits["normal"][sel], ctx, caster=caster)
         out[sel] = relight(T, L, obj.albedo)
     return out
 

@@ -51,12 +51,14 @@ class SceneRun:
 
     def __init__(self, scene, cfg: ReproduceConfig, log=print):
         from prt.config import PRTConfig
+        from prt.transfer.context import PrecomputeContext
 
         self.cfg = cfg
         self.log = log
         self.scene = scene
         self.scene.camera = scene.camera.resized(cfg.width, cfg.width)
         self.prt = PRTConfig(R=cfg.R, k=cfg.k, seed=cfg.seed)
+        self.ctx = PrecomputeContext.for_scene(self.scene, self.prt)
         self.index = scene.receiver_index()
         self._variants: dict = {}
         self._others = None
@@ -74,7 +76,7 @@ class SceneRun:
         if self._others is None:
             from harness.cache import transfer_key
             from prt.pipeline import object_transfer
-            from prt.transfer.context import can_occlude, scene_caster
+            from prt.transfer.context import occluders
 
             cache = self._transfer_cache()
             caster = None
@@ -85,9 +87,9 @@ class SceneRun:
                     continue
                 t = cache.get_transfer(transfer_key(self.scene, i, self.prt))
                 if t is None:
-                    if caster is None and can_occlude(self.scene):
-                        caster = scene_caster(self.scene)
-                    t = object_transfer(self.scene, i, self.prt, caster)
+                    if caster is None:
+                        caster = occluders(self.scene)
+                    t = object_transfer(self.scene, i, self.prt, caster=caster)
                     cache.put_transfer(transfer_key(self.scene, i, self.prt), t)
                     self.work["rays"] += t.rays
                     self.work["transfers"] = self.work.get("transfers", 0) + 1
@@ -128,7 +130,6 @@ class SceneRun:
     def variant(self, method, criterion="-", vertices=None, lighting_env=None) -> Variant:
         """The receiver meshed uniformly (``vertices`` = N^2 for a grid) or adaptively with ``criterion``
         to exactly ``vertices`` (memoised)."""
-        from prt.lighting.coefficients import lighting
         from prt.refine.adaptive import refine_scene
         from prt.refine.config import RefineConfig
 
@@ -157,7 +158,7 @@ class SceneRun:
                     self.index, dataclasses.replace(new_scene.objects[self.index], grid=None))
             self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
         else:
-            light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
+            light = self.ctx.lighting(env)
             res = refine_scene(self.scene, rc, self.prt, index=self.index, lighting=light)
             T, new_scene, stats = res.transfer, res.scene, dict(res.stats)
             stats.setdefault("total_s", res.transfer.seconds)
@@ -176,24 +177,22 @@ class SceneRun:
         ``(hits, sel (H*W,) bool receiver pixels, (n_sel, 3) radiance)``. The per-pixel transfer is
         lighting-independent: computed once, relit under each environment."""
         from harness.evaluation.agreement import pixel_hits
-        from prt.lighting.coefficients import lighting
         from prt.relight.product import relight
-        from prt.transfer.context import can_occlude, scene_caster
-        from prt.transfer.precompute import compute_transfer, ray_offset
+        from prt.transfer.context import occluders
+        from prt.transfer.precompute import compute_transfer
 
         if getattr(self, "_pixel_T", None) is None:
             hits = pixel_hits(self.scene, 1, self.cfg.seed)
             sel = hits["geom"] == self.index
-            caster = scene_caster(self.scene) if can_occlude(self.scene) else None
-            T = compute_transfer(hits["position"][sel], hits["normal"][sel], self.prt.R, caster,
-                                 ray_offset(self.scene.scale()), self.prt.rel_threshold)
+            T = compute_transfer(hits["position"][sel], hits["normal"][sel], self.ctx,
+                                 caster=occluders(self.scene))
             self.work["rays"] += T.rays
             self._pixel_T = (hits, sel, T)
         hits, sel, T = self._pixel_T
         env = environment or self.scene.environment
         key = env.key()
         if key not in self._truth:
-            light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
+            light = self.ctx.lighting(env)
             self._truth[key] = relight(T, light.kept, self.scene.objects[self.index].albedo).astype(np.float64)
         return hits, sel, self._truth[key]
 
@@ -216,13 +215,12 @@ class SceneRun:
     def evaluate(self, v: Variant, experiment: str, environment=None, name=None, keep_image=False) -> dict:
         """Relight and render ``v`` under ``environment``; metrics against the reference; one CSV row."""
         from harness.evaluation import metrics
-        from prt.lighting.coefficients import lighting
         from prt.pipeline import vertex_colors
         from prt.render.raster import render
 
         env = environment or self.scene.environment
         ref, noise = self.reference(env)
-        light = lighting(env, self.prt.R, self.prt.k, self.prt.weighting, self.prt.env_supersample)
+        light = self.ctx.lighting(env)
         scene = dataclasses.replace(v.scene, environment=env)
         best = math.inf
         for _ in range(3):
@@ -230,7 +228,7 @@ class SceneRun:
             colors = vertex_colors(scene, v.transfers, light.kept)
             best = min(best, time.perf_counter() - t0)
         t0 = time.perf_counter()
-        rr = render(scene, colors, self.prt.spp_side, self.cfg.seed)
+        rr = render(scene, colors, spp_side=self.prt.spp_side, seed=self.cfg.seed)
         render_s = time.perf_counter() - t0
         mask = (rr.coverage >= 1.0) & ref.mask
         m = metrics.all_metrics(rr.image, ref.image, mask, metrics.exposure_from(ref.image, mask))

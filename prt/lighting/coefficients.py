@@ -6,13 +6,28 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from prt.basis.cubemap import check_resolution, solid_angles
 from prt.basis.wavelet import haar_forward
-from prt.errors import InputError
+from prt.errors import InputError, check_choice
 from prt.lighting.projection import from_latlong
+
+#: lighting term selection (:func:`truncate`): the one list of the choices
+Weighting = Literal["area", "magnitude"]
+
+
+def check_k(k, name: str = "k"):
+    """``k`` (unchanged) when it is a count of lighting terms ``>= 0`` or ``"all"``; else
+    :class:`InputError` naming ``name`` (e.g. ``"--k"``). The one check of ``k``."""
+    if isinstance(k, str):
+        if k == "all":
+            return k
+    elif not isinstance(k, bool) and isinstance(k, (int, np.integer)) and k >= 0:
+        return k
+    raise InputError(f"{name}: expected a count >= 0 or 'all', got {k!r}")
 
 
 @dataclass
@@ -29,7 +44,7 @@ class Lighting:
 _LIGHTING_CACHE: dict = {}
 
 
-def lighting(environment, R: int, k="all", weighting="area", supersample=8) -> Lighting:
+def lighting(environment, R: int, k="all", *, weighting: Weighting = "area", supersample: int = 8) -> Lighting:
     """Cube map and (truncated) wavelet lighting of an Environment (memoised on content)."""
     key = (environment.key(), R, supersample)
     t0 = time.perf_counter()
@@ -64,7 +79,7 @@ def support_area(R: int) -> np.ndarray:
     return _support_area(check_resolution(R))
 
 
-def truncate(coeffs, k="all", weighting: str = "area") -> np.ndarray:
+def truncate(coeffs, k="all", weighting: Weighting = "area") -> np.ndarray:
     """Non-linear approximation of lighting: keep the k most important coefficients, zero the rest.
 
     Parameters
@@ -80,21 +95,15 @@ def truncate(coeffs, k="all", weighting: str = "area") -> np.ndarray:
     """
     coeffs = np.asarray(coeffs)
     M = coeffs.shape[0]
-    if isinstance(k, str):
-        if k != "all":
-            raise InputError(f"k: expected an integer or 'all', got {k!r}")
+    check_k(k)
+    check_choice("weighting", weighting, Weighting)
+    if k == "all" or k >= M:
         return coeffs.copy()
     k = int(k)
-    if k < 0:
-        raise InputError(f"k: must be >= 0, got {k}")
-    if k >= M:
-        return coeffs.copy()
     score = np.abs(coeffs).reshape(M, -1).sum(axis=1).astype(np.float64)
     if weighting == "area":
         R = int(round(np.sqrt(M / 6)))
         score = score * support_area(R)
-    elif weighting != "magnitude":
-        raise InputError(f"weighting: expected 'magnitude' or 'area', got {weighting!r}")
     keep = np.argsort(-score, kind="stable")[:k]
     out = np.zeros_like(coeffs)
     out[keep] = coeffs[keep]

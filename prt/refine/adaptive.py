@@ -22,6 +22,12 @@ Modes:
   fills the remainder with single edges (highest adjacent eps first) that can be split alone; each
   split edge is exactly one new vertex, so the count is exact.
 
+The pieces, each tested alone (tests/test_refine_pieces.py): :class:`EdgeTermCache` (edge terms by
+edge key, only new edges evaluated) and :func:`mesh_eps`; :func:`candidates`, :func:`leaf_order`,
+:func:`pass_cap` and :func:`fit_prefix` (the leaves a pass refines); :func:`fill_single_edges` (the
+exact-budget fill); :func:`adaptive_stats` / :func:`uniform_stats` (the reported statistics).
+:func:`refine_scene` drives them.
+
 The RayCaster stays the one of the input scene: subdividing a planar receiver does not move its
 surface, and on a curved mesh the midpoints lie on the old flat triangles, which is the very
 geometry the caster holds. So no rebuild is needed during refinement (the renderer builds its own
@@ -39,25 +45,203 @@ from prt.config import PRTConfig
 from prt.errors import InputError
 from prt.refine import criteria as _crit
 from prt.refine.config import RefineConfig, RefineResult, _check
-from prt.refine.subdivide import RedGreenMesh, face_edge_keys, min_angle
+from prt.refine.subdivide import RedGreenMesh, face_edge_keys, key_ends, min_angle
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
-from prt.transfer.context import can_occlude, scene_caster
+from prt.transfer.context import PrecomputeContext, occluders
 from prt.transfer.matrix import Transfer
-from prt.transfer.precompute import compute_transfer, ray_offset
+from prt.transfer.precompute import compute_transfer
 from prt.transfer.store import RowStore
 
 
+# ----------------------------------------------------------------------------- eps of the current mesh
+class EdgeTermCache:
+    """Edge terms (e.g. ``||T_a - T_b||``) of a mesh's edges by sorted int64 edge key
+    (:func:`prt.refine.subdivide.edge_keys`).
+
+    A vertex's transfer never changes during a refinement, so an edge's term, once evaluated, holds;
+    :meth:`terms` evaluates only the edges it does not hold and counts them (:attr:`evaluated`). It
+    keeps the edges of its last call only: an edge that leaves the mesh is evaluated anew if it ever
+    returns, with the same value.
+    """
+
+    def __init__(self):
+        self.keys = np.zeros(0, np.int64)
+        self.values = np.zeros(0)
+        self.evaluated = 0
+        """edges evaluated so far, all calls together"""
+
+    def terms(self, keys, evaluate) -> np.ndarray:
+        """Terms of the edges ``keys (E,) int64`` (sorted, unique): ``(E,) float64``, read-only.
+
+        ``evaluate(a, b) -> (k,) float64`` gives the terms of the edges with ends ``a, b (k,) int64``
+        (``a <= b``); it is called once, with the edges not held, or not at all."""
+        keys = np.asarray(keys, np.int64)
+        ck, cv = self.keys, self.values
+        i = np.searchsorted(ck, keys).clip(0, max(len(ck) - 1, 0))
+        have = (ck[i] == keys) if len(ck) else np.zeros(len(keys), bool)
+        terms = np.empty(len(keys))
+        terms[have] = cv[i[have]]
+        miss = ~have
+        self.evaluated += int(miss.sum())
+        if miss.any():
+            a, b = key_ends(keys[miss])
+            terms[miss] = evaluate(a, b)
+        terms.setflags(write=False)
+        self.keys, self.values = keys, terms
+        return terms
+
+
+def mesh_eps(faces, normals, alpha: float, cache: EdgeTermCache, evaluate):
+    """Eq. 4's eps of every face, its edge terms from ``cache`` (``evaluate`` as in
+    :meth:`EdgeTermCache.terms`).
+
+    faces : (m, 3) int64; normals : (n, 3) float64. Returns ``eps (m,) float64``, ``uk (E,) int64``
+    the sorted unique edge keys and ``inv (3m,) int64`` the index in ``uk`` of each face edge
+    (face-major, edges (v0, v1), (v1, v2), (v2, v0))."""
+    keys = face_edge_keys(faces)
+    uk, inv = np.unique(keys.ravel(), return_inverse=True)
+    inv = inv.ravel()
+    terms = cache.terms(uk, evaluate)
+    eps = _crit.combine(terms[inv].reshape(-1, 3).sum(axis=1), faces, normals, alpha)
+    return eps, uk, inv
+
+
+# ----------------------------------------------------------------------------- what a pass refines
+def candidates(eps, threshold: float | None) -> np.ndarray:
+    """``(m,) bool``: the faces a pass may refine, those with ``eps > threshold`` (all without one)."""
+    eps = np.asarray(eps, np.float64)
+    return eps > threshold if threshold is not None else np.ones(len(eps), bool)
+
+
+def leaf_order(eps, cand, parent) -> np.ndarray:
+    """The red leaves of the candidate faces, each once, in descending eps of its best candidate face
+    (ties: face order): ``(L,) int64``. ``eps (m,)``, ``cand (m,) bool``, ``parent (m,) int64`` the
+    leaf of each face (:meth:`RedGreenMesh.conforming`)."""
+    eps = np.asarray(eps, np.float64)
+    cf = np.flatnonzero(cand)
+    order = cf[np.argsort(-eps[cf], kind="stable")]
+    lo = np.asarray(parent, np.int64)[order]
+    _, first = np.unique(lo, return_index=True)
+    return lo[np.sort(first)]
+
+
+def pass_cap(n_vertices: int, remaining: int, cfg: RefineConfig) -> int:
+    """New vertices a pass may add: the ``remaining`` budget, in budget mode (no threshold) at most
+    ``growth`` x the current ``n_vertices`` (at least 1)."""
+    if cfg.threshold is not None:
+        return remaining
+    return min(remaining, max(1, math.ceil(cfg.growth * n_vertices)))
+
+
+def fit_prefix(rg: RedGreenMesh, leaves, cap: int):
+    """The plan ``(refine, new)`` (:meth:`RedGreenMesh.plan`) of the longest prefix of ``leaves``
+    (:func:`leaf_order`) that adds at most ``cap`` vertices, or None when not even its first leaf fits.
+
+    The prefix is first the one whose leaves' own unsplit edges fit ``cap``; it then shrinks while
+    the edges the closure forces overshoot (at most 32 plans; after them the last plan is taken)."""
+    leaves = np.asarray(leaves, np.int64)
+    E = face_edge_keys(rg.leaves[leaves])
+    miss = rg.mids.get(E) < 0
+    owner = np.repeat(np.arange(len(leaves)), 3).reshape(-1, 3)[miss]
+    _, fi = np.unique(E[miss], return_index=True)
+    cum = np.cumsum(np.bincount(owner[fi], minlength=len(leaves)))
+    K = int(np.searchsorted(cum, cap, side="right"))
+    plan = None
+    for _ in range(32):
+        if K <= 0:
+            break
+        plan = rg.plan(leaves[:K])
+        if len(plan[1]) <= cap:
+            break
+        K = min(K - 1, int(K * cap / len(plan[1])))
+    return plan if K > 0 else None
+
+
+def fill_single_edges(rg: RedGreenMesh, eps, cand, uk, inv, cap: int):
+    """The plan ``(refine, new)`` that splits up to ``cap`` single edges that can be split alone
+    (:meth:`RedGreenMesh.safe_edges`), the highest adjacent candidate eps first: each adds exactly one
+    vertex, so a budget is met exactly. None when no safe edge borders a candidate face.
+
+    ``eps, cand (m,)`` of the conforming faces; ``uk, inv`` their edges as :func:`mesh_eps` gives them."""
+    safe = rg.safe_edges()
+    pri = np.full(len(uk), -np.inf)
+    sel = np.repeat(cand, 3)
+    np.maximum.at(pri, inv[sel], np.repeat(eps, 3)[sel])
+    j = np.searchsorted(uk, safe).clip(0, len(uk) - 1)
+    ok = uk[j] == safe
+    sp_ = np.where(ok, pri[j], -np.inf)
+    good = np.flatnonzero(np.isfinite(sp_))
+    if len(good) == 0:
+        return None
+    take = good[np.argsort(-sp_[good], kind="stable")[:cap]]
+    return rg.plan(np.zeros(0, np.int64), np.sort(safe[take]))
+
+
+# ----------------------------------------------------------------------------- statistics
+def uniform_stats(positions, faces, *, rays: int, transfer_s: float, total_s: float) -> dict:
+    """The statistics of a uniform mesh ``positions (n, 3)``, ``faces (m, 3)`` from the measured rays and
+    seconds (bookkeeping: what of the total is not transfer)."""
+    return dict(method="uniform", passes=0, vertices=len(positions), triangles=len(faces), rays=rays,
+                transfer_s=transfer_s, bookkeeping_s=total_s - transfer_s, total_s=total_s,
+                min_angle_deg=min_angle(positions, faces))
+
+
+def adaptive_stats(positions, faces, eps, *, criterion: str, added: list, base_vertices: int, rays: int,
+                   caster_rays: int, transfer_s: float, total_s: float, edges_evaluated: int, stop: str) -> dict:
+    """The statistics of an adaptive refinement to ``positions (n, 3)``, ``faces (m, 3)`` with final
+    ``eps (m,)``, from its measured quantities: ``added`` vertices per pass, rays, seconds (transfer,
+    total; bookkeeping is the rest), edges evaluated and why it stopped."""
+    book = total_s - transfer_s
+    return dict(method="adaptive", criterion=criterion, passes=len(added), added_per_pass=list(added),
+                base_vertices=base_vertices, vertices=len(positions), triangles=len(faces), rays=rays,
+                caster_rays=caster_rays, transfer_s=transfer_s, bookkeeping_s=book, total_s=total_s,
+                bookkeeping_frac=book / total_s if total_s > 0 else 0.0, edges_evaluated=edges_evaluated,
+                min_angle_deg=min_angle(positions, faces), eps_max=float(np.max(eps, initial=0.0)), stop=stop)
+
+
+# ----------------------------------------------------------------------------- the transfer as it grows
 def _sqnorms(T: Transfer) -> np.ndarray:
     """Squared row norms: the precompute's own (computed as each row was written) or computed now."""
     return T.sqnorms if T.sqnorms is not None and len(T.sqnorms) == T.n else _crit.row_sqnorms(T.matrix)
 
 
-def _transfer(positions, normals, prt_cfg, caster, offset, store=None):
-    return compute_transfer(positions, normals, prt_cfg.R, caster, offset, prt_cfg.rel_threshold, store=store)
+def _timed_transfer(positions, normals, ctx: PrecomputeContext, *, caster, store=None):
+    """:func:`compute_transfer` and the wall seconds of the call."""
+    t = time.perf_counter()
+    T = compute_transfer(positions, normals, ctx, caster=caster, store=store)
+    return T, time.perf_counter() - t
 
 
-def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig(), index=None, caster=None,
+class _RefinedRows:
+    """The refined mesh's transfer as it grows (rows in a :class:`RowStore`, the vertex order) and what
+    the criterion's edge terms read: squared row norms (paper) or luminance radiance ``T @ L_Y``
+    (lighting, ``L_Y (M,)`` given)."""
+
+    def __init__(self, T0: Transfer, criterion: str, L_Y, rows_hint):
+        self.criterion, self.L_Y = criterion, L_Y
+        self.store = RowStore(T0.matrix, rows_hint=rows_hint)
+        self.mat = self.store.view()
+        self.sq = _sqnorms(T0) if L_Y is None else None
+        self.rad = np.asarray(T0.matrix @ L_Y, np.float64).ravel() if L_Y is not None else None
+
+    def appended(self, Tn: Transfer) -> None:
+        """Take in the rows ``Tn`` that :func:`compute_transfer` appended to :attr:`store`."""
+        self.mat = self.store.view()
+        if self.sq is not None:
+            self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
+        if self.rad is not None:
+            self.rad = np.concatenate([self.rad, np.asarray(Tn.matrix @ self.L_Y, np.float64).ravel()])
+
+    def edge_terms(self, a, b) -> np.ndarray:
+        """The criterion's term of the edges ``(a, b)`` on the rows so far: ``(k,) float64``."""
+        if self.criterion == "paper":
+            return _crit.paper_edge_terms(self.mat, a, b, sqnorms=self.sq)
+        return _crit.lighting_edge_terms(self.mat, a, b, radiance=self.rad)
+
+
+# ----------------------------------------------------------------------------- the driver
+def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig(), *, index=None, caster=None,
                  lighting=None, progress=False) -> RefineResult:
     """Subdivide object ``index`` (default: the scene's receiver) and compute its transfer.
 
@@ -66,34 +250,31 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         (computed from the scene's environment when None).
     """
     _check(cfg)
+    ctx = PrecomputeContext.for_scene(scene, prt_cfg)
     if cfg.method == "adaptive" and cfg.criterion == "lighting" and lighting is None:
-        from prt.lighting.coefficients import lighting as _lighting
-
-        lighting = _lighting(scene.environment, prt_cfg.R, "all", prt_cfg.weighting, prt_cfg.env_supersample)
+        lighting = ctx.lighting(scene.environment, k="all")
     t_start = time.perf_counter()
     index = scene.receiver_index() if index is None else int(index)
     if not 0 <= index < len(scene.objects):
         raise InputError(f"index: no object {index} in a scene of {len(scene.objects)}")
-    obj = scene.objects[index]
     bvh_s = 0.0  # building the ray caster is precompute work (uniform meshes need it too): counted as transfer
-    if caster is None and can_occlude(scene):
+    if caster is None:
         t_bvh = time.perf_counter()
-        caster = scene_caster(scene)
+        caster = occluders(scene)
         bvh_s = time.perf_counter() - t_bvh
-    rays0 = caster.rays_cast if caster is not None else 0
-    offset = ray_offset(scene.scale())
-
     if cfg.method == "uniform":
-        new = _uniform_for(obj, cfg)
-        T = _transfer(new.positions, new.normals, prt_cfg, caster, offset)
-        total = time.perf_counter() - t_start
-        stats = dict(method="uniform", passes=0, vertices=new.n_vertices, triangles=len(new.faces), rays=T.rays,
-                     transfer_s=T.seconds + bvh_s,
-                     bookkeeping_s=total - T.seconds - bvh_s, total_s=total,
-                     min_angle_deg=min_angle(new.positions, new.faces))
+        new = _uniform_for(scene.objects[index], cfg)
+        T, dt = _timed_transfer(new.positions, new.normals, ctx, caster=caster)
+        stats = uniform_stats(new.positions, new.faces, rays=T.rays, transfer_s=dt + bvh_s,
+                              total_s=time.perf_counter() - t_start)
         return RefineResult(scene.replace_object(index, new), index, T, stats)
+    return _refine_adaptive(scene, index, cfg, ctx, caster=caster, lighting=lighting, progress=progress,
+                            t_start=t_start, bvh_s=bvh_s)
 
-    # ----- adaptive
+
+def _refine_adaptive(scene, index, cfg, ctx, *, caster, lighting, progress, t_start, bvh_s) -> RefineResult:
+    obj = scene.objects[index]
+    rays0 = caster.rays_cast if caster is not None else 0
     base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
     nb = base.n_vertices
     if cfg.vertices is None and cfg.threshold is None:
@@ -102,122 +283,55 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         raise InputError(f"vertices: {cfg.vertices} is below the base mesh's {nb} vertices; raise --vertices "
                          f"or lower --base-vertices (grid objects)")
     cap_total = int(cfg.vertices) if cfg.vertices is not None else int(cfg.max_vertices)
-    L_Y = None
-    if cfg.criterion == "lighting":
-        L_Y = _crit.luminance_lighting(lighting)
+    L_Y = _crit.luminance_lighting(lighting) if cfg.criterion == "lighting" else None
 
     rg = RedGreenMesh(base.positions, base.normals, base.faces)
-    T0 = _transfer(rg.positions, rg.normals, prt_cfg, caster, offset)
+    T0, transfer_s = _timed_transfer(rg.positions, rg.normals, ctx, caster=caster)
+    transfer_s += bvh_s
     rays_total = T0.rays
-    store = RowStore(T0.matrix, rows_hint=int(cfg.vertices) if cfg.vertices is not None else None)
-    mat = store.view()
-    transfer_s = T0.seconds + bvh_s
-    sq = _sqnorms(T0) if L_Y is None else None
-    rad = np.asarray(T0.matrix @ L_Y, np.float64).ravel() if L_Y is not None else None
-    cache_k, cache_v = np.zeros(0, np.int64), np.zeros(0)
-    passes, added, stop, n_eval = 0, [], "max_passes", 0
-
-    def eps_of(faces):
-        nonlocal cache_k, cache_v, n_eval
-        keys = face_edge_keys(faces)
-        uk, inv = np.unique(keys.ravel(), return_inverse=True)
-        i = np.searchsorted(cache_k, uk).clip(0, max(len(cache_k) - 1, 0))
-        have = (cache_k[i] == uk) if len(cache_k) else np.zeros(len(uk), bool)
-        terms = np.empty(len(uk))
-        terms[have] = cache_v[i[have]]
-        miss = ~have
-        n_eval += int(miss.sum())
-        if miss.any():
-            a, b = uk[miss] >> 32, uk[miss] & ((1 << 32) - 1)
-            if cfg.criterion == "paper":
-                terms[miss] = _crit.paper_edge_terms(mat, a, b, sqnorms=sq)
-            else:
-                terms[miss] = _crit.lighting_edge_terms(mat, a, b, radiance=rad)
-        # the cache keeps the current mesh's edges (uk is sorted): an edge that leaves the mesh is
-        # computed anew if it ever returns, with the same value
-        cache_k, cache_v = uk, terms
-        eps = _crit.combine(terms[inv.ravel()].reshape(-1, 3).sum(axis=1), faces, rg.normals, cfg.alpha)
-        return eps, uk, inv.ravel()
-
+    rows = _RefinedRows(T0, cfg.criterion, L_Y, int(cfg.vertices) if cfg.vertices is not None else None)
+    cache = EdgeTermCache()
+    added, stop = [], "max_passes"
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=cap_total if cfg.vertices is not None else None, initial=nb, unit="vertex",
                    desc=progress if isinstance(progress, str) else "refine", leave=False)
-    while passes < cfg.max_passes:
+    while len(added) < cfg.max_passes:
         faces, parent = rg.conforming()
-        eps, uk, inv = eps_of(faces)
-        nv = rg.n_vertices
-        remaining = cap_total - nv
+        eps, uk, inv = mesh_eps(faces, rg.normals, cfg.alpha, cache, rows.edge_terms)
+        remaining = cap_total - rg.n_vertices
         if remaining <= 0:
             stop = "budget" if cfg.vertices is not None else "max_vertices"
             break
-        cand = eps > cfg.threshold if cfg.threshold is not None else np.ones(len(faces), bool)
+        cand = candidates(eps, cfg.threshold)
         if not cand.any():
             stop = "threshold"
             break
-        cf = np.flatnonzero(cand)
-        order = cf[np.argsort(-eps[cf], kind="stable")]
-        lo = parent[order]
-        _, first = np.unique(lo, return_index=True)
-        leaves_ord = lo[np.sort(first)]
-        cap = remaining if cfg.threshold is not None else min(remaining, max(1, math.ceil(cfg.growth * nv)))
-        # prefix of leaves whose own new edges fit the cap, then shrink while forced splits overshoot
-        E = face_edge_keys(rg.leaves[leaves_ord])
-        miss = rg.mids.get(E) < 0
-        owner = np.repeat(np.arange(len(leaves_ord)), 3).reshape(-1, 3)[miss]
-        _, fi = np.unique(E[miss], return_index=True)
-        cum = np.cumsum(np.bincount(owner[fi], minlength=len(leaves_ord)))
-        K = int(np.searchsorted(cum, cap, side="right"))
-        refine = new = None
-        for _ in range(32):
-            if K <= 0:
-                break
-            refine, new = rg.plan(leaves_ord[:K])
-            if len(new) <= cap:
-                break
-            K = min(K - 1, int(K * cap / len(new)))
-        if K <= 0:
-            # fill the remainder with single edges that can be split alone, highest adjacent eps first
-            safe = rg.safe_edges()
-            pri = np.full(len(uk), -np.inf)
-            sel = np.repeat(cand, 3)
-            np.maximum.at(pri, inv[sel], np.repeat(eps, 3)[sel])
-            j = np.searchsorted(uk, safe).clip(0, len(uk) - 1)
-            ok = uk[j] == safe
-            sp_ = np.where(ok, pri[j], -np.inf)
-            good = np.flatnonzero(np.isfinite(sp_))
-            if len(good) == 0:
-                stop = "stalled"
-                break
-            take = good[np.argsort(-sp_[good], kind="stable")[:cap]]
-            refine, new = rg.plan(np.zeros(0, np.int64), np.sort(safe[take]))
-        ids = rg.apply(refine, new)
-        Tn = _transfer(rg.positions[ids], rg.normals[ids], prt_cfg, caster, offset, store)  # rows into the store
+        cap = pass_cap(rg.n_vertices, remaining, cfg)
+        plan = fit_prefix(rg, leaf_order(eps, cand, parent), cap)
+        if plan is None:
+            plan = fill_single_edges(rg, eps, cand, uk, inv, cap)
+        if plan is None:
+            stop = "stalled"
+            break
+        ids = rg.apply(*plan)
+        Tn, dt = _timed_transfer(rg.positions[ids], rg.normals[ids], ctx, caster=caster, store=rows.store)
+        rows.appended(Tn)
         rays_total += Tn.rays
-        transfer_s += Tn.seconds
-        mat = store.view()
-        if sq is not None:
-            sq = np.concatenate([sq, _sqnorms(Tn)])
-        if rad is not None:
-            rad = np.concatenate([rad, np.asarray(Tn.matrix @ L_Y, np.float64).ravel()])
-        passes += 1
+        transfer_s += dt
         added.append(len(ids))
         if bar is not None:
             bar.update(len(ids))
     if bar is not None:
         bar.close()
     faces, _ = rg.conforming()
-    eps, _, _ = eps_of(faces)
+    eps, _, _ = mesh_eps(faces, rg.normals, cfg.alpha, cache, rows.edge_terms)
     new_obj = dataclasses.replace(obj, positions=rg.positions, faces=faces, normals=rg.normals, grid=None)
-    T = Transfer(store.final(), prt_cfg.R, prt_cfg.rel_threshold, rays_total, transfer_s, sq)
+    T = Transfer(rows.store.final(), ctx.R, ctx.rel_threshold, rays_total, transfer_s, rows.sq)
     total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
-    stats = dict(method="adaptive", criterion=cfg.criterion, passes=passes, added_per_pass=added,
-                 base_vertices=nb, vertices=rg.n_vertices, triangles=len(faces), rays=T.rays,
-                 caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
-                 transfer_s=transfer_s,
-                 bookkeeping_s=total - transfer_s, total_s=total,
-                 bookkeeping_frac=(total - transfer_s) / total if total > 0 else 0.0,
-                 edges_evaluated=n_eval, min_angle_deg=min_angle(rg.positions, faces), eps_max=float(eps.max(initial=0.0)), stop=stop)
+    stats = adaptive_stats(rg.positions, faces, eps, criterion=cfg.criterion, added=added, base_vertices=nb,
+                           rays=T.rays, caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
+                           transfer_s=transfer_s, total_s=total, edges_evaluated=cache.evaluated, stop=stop)
     return RefineResult(scene.replace_object(index, new_obj), index, T, stats)

@@ -2,22 +2,28 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
-from prt.errors import InputError
+from prt.errors import InputError, check_choice
 from prt.refine import criteria as _crit
+from prt.refine.criteria import Criterion
 from prt.scene.model import Scene
 from prt.transfer.matrix import Transfer
+
+
+#: the subdivision methods: the one list of their names
+Method = Literal["uniform", "adaptive"]
 
 
 @dataclass
 class RefineConfig:
     """Settings of the subdivision of the receiver object."""
 
-    method: str = "adaptive"
+    method: Method = "adaptive"
     """"uniform" (N x N grid / midpoint levels) or "adaptive" (Eq. 4 red-green refinement)"""
-    criterion: str = "paper"
+    criterion: Criterion = "paper"
     """adaptive eps: "paper" (Eq. 4, ||T_A - T_B||) or "lighting" (|(T_A - T_B) . L| radiance difference)"""
     vertices: int | None = None
     """budget: exact vertex count of the refined object (uniform: a square N^2 for a grid)"""
@@ -52,9 +58,8 @@ class RefineResult:
 
 
 def _check(cfg: RefineConfig):
-    if cfg.method not in ("uniform", "adaptive"):
-        raise InputError(f"method: unknown {cfg.method!r}, choose uniform or adaptive")
-    _crit.get(cfg.criterion)
+    check_choice("method", cfg.method, Method)
+    check_choice("criterion", cfg.criterion, Criterion)
     if cfg.vertices is not None and int(cfg.vertices) < 1:
         raise InputError(f"vertices: must be a positive count, got {cfg.vertices}")
     if cfg.threshold is not None and not (cfg.threshold >= 0 and np.isfinite(cfg.threshold)):

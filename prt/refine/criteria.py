@@ -28,12 +28,17 @@ Norms are computed on sparse rows without densifying:
 """
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import scipy.sparse as sp
 
 from prt import backends
-from prt.errors import InputError
+from prt.errors import InputError, check_choice
 from prt.transfer.store import CSRView
+
+#: the criteria (:data:`CRITERIA`): the one list of their names
+Criterion = Literal["paper", "lighting"]
 
 #: Rec. 709 luminance weights for RGB lighting coefficients
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -268,8 +273,6 @@ def lighting(T, faces, normals, alpha=0.0, lighting=None) -> np.ndarray:
 CRITERIA = {"paper": paper, "lighting": lighting}
 
 
-def get(name: str):
+def get(name: Criterion):
     """The criterion function of a name (InputError listing the choices otherwise)."""
-    if name not in CRITERIA:
-        raise InputError(f"criterion: unknown {name!r}, choose one of {', '.join(CRITERIA)}")
-    return CRITERIA[name]
+    return CRITERIA[check_choice("criterion", name, Criterion)]

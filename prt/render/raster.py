@@ -25,7 +25,7 @@ class RenderResult:
     """(H, W) int32 object hit by the pixel-centre ray, -1 for none"""
 
 
-def render(scene, vertex_colors, spp_side: int = 2, seed: int = 0, caster: RayCaster | None = None) -> RenderResult:
+def render(scene, vertex_colors, *, spp_side: int = 2, seed: int = 0, caster: RayCaster | None = None) -> RenderResult:
     """Render ``scene`` with per-object vertex colours.
 
     vertex_colors : list of (n_i, 3) float arrays, one per scene object (its vertices' radiance).

@@ -3,13 +3,15 @@ Haar basis, sparsified.
 
 :class:`~prt.transfer.matrix.Transfer` is the data (CSR, its bytes are the paper's data size);
 :func:`~prt.transfer.precompute.compute_transfer` computes it; :mod:`~prt.transfer.context` holds what a
-precompute needs besides the vertices; :class:`~prt.transfer.layout.ColumnLayout` and
-:class:`~prt.transfer.store.RowStore` are its layouts for relighting and for growing refinements."""
-from prt.transfer.context import can_occlude, scene_caster
+precompute needs besides the vertices (:class:`~prt.transfer.context.PrecomputeContext`, and the
+occluders' caster, :func:`~prt.transfer.context.occluders`); :class:`~prt.transfer.layout.ColumnLayout`
+and :class:`~prt.transfer.store.RowStore` are its layouts for relighting and for growing refinements."""
+from prt.transfer.context import PrecomputeContext, can_occlude, occluders, ray_offset, scene_caster
 from prt.transfer.layout import ColumnLayout
 from prt.transfer.matrix import DEFAULT_REL_THRESHOLD, Transfer, sparsify
-from prt.transfer.precompute import compute_transfer, dense_transfer, ray_offset, warmup
+from prt.transfer.precompute import compute_transfer, dense_transfer, warmup
 from prt.transfer.store import CSRView, RowStore
 
-__all__ = ["can_occlude", "scene_caster", "ColumnLayout", "DEFAULT_REL_THRESHOLD", "Transfer",
-           "sparsify", "compute_transfer", "dense_transfer", "ray_offset", "warmup", "CSRView", "RowStore"]
+__all__ = ["PrecomputeContext", "can_occlude", "occluders", "scene_caster", "ColumnLayout", "DEFAULT_REL_THRESHOLD",
+           "Transfer", "sparsify", "compute_transfer", "dense_transfer", "ray_offset", "warmup", "CSRView",
+           "RowStore"]

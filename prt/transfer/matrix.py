@@ -24,6 +24,18 @@ from prt.transfer.layout import ColumnLayout
 DEFAULT_REL_THRESHOLD = 3e-5
 
 
+def check_rel_threshold(rel_threshold, name: str = "rel_threshold") -> float:
+    """``rel_threshold`` (unchanged) when it is a fraction in [0, 1]; else :class:`InputError` naming
+    ``name`` (e.g. ``"--rel-threshold"``)."""
+    try:
+        ok = bool(np.isfinite(rel_threshold) and 0 <= rel_threshold <= 1)
+    except TypeError:
+        ok = False
+    if not ok:
+        raise InputError(f"{name}: must be a fraction in [0, 1], got {rel_threshold!r}")
+    return rel_threshold
+
+
 @dataclass
 class Transfer:
     """Sparse wavelet-domain transfer of n vertices.
@@ -76,10 +88,14 @@ class Transfer:
 
     @staticmethod
     def vstack(parts, R=None, rel_threshold=DEFAULT_REL_THRESHOLD) -> "Transfer":
+        """The rows of ``parts`` (None entries skipped) one after the other; with no parts, an empty
+        ``(0, 6 R^2)`` transfer, for which ``R`` must be given."""
         parts = [p for p in parts if p is not None]
-        R = R or parts[0].R
         if not parts:
+            if R is None:
+                raise ValueError("Transfer.vstack: no parts, so R must be given")
             return Transfer(sp.csr_matrix((0, 6 * R * R), dtype=np.float32), R, rel_threshold)
+        R = R or parts[0].R
         m = sp.vstack([p.matrix for p in parts], format="csr").astype(np.float32)
         return Transfer(m, R, parts[0].rel_threshold, sum(p.rays for p in parts), sum(p.seconds for p in parts))
 
@@ -108,8 +124,7 @@ def sparsify(coeffs, rel_threshold: float = DEFAULT_REL_THRESHOLD) -> sp.csr_mat
     coeffs : (n, M) float dense wavelet coefficients. Returns csr (n, M) float32.
     """
     c = np.asarray(coeffs, dtype=np.float32)
-    if rel_threshold < 0:
-        raise InputError(f"rel_threshold: must be >= 0, got {rel_threshold}")
+    check_rel_threshold(rel_threshold)
     amax = np.abs(c).max(axis=1, keepdims=True)
     keep = np.abs(c) >= rel_threshold * amax
     keep &= c != 0

@@ -6,31 +6,25 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from prt import backends
-from prt.basis.cubemap import check_resolution, texel_directions
+from prt.basis.cubemap import texel_directions
 from prt.basis.wavelet import haar_cube_f32
-from prt.errors import InputError
-from prt.transfer.matrix import DEFAULT_REL_THRESHOLD, Transfer
+from prt.transfer.context import RAY_OFFSET_FRACTION, PrecomputeContext, ray_offset
+from prt.transfer.matrix import Transfer
 from prt.transfer.store import RowStore
 
-#: Ray origins are offset along the normal by this fraction of the scene's bounding-box diagonal.
-RAY_OFFSET_FRACTION = 1e-4
-
+__all__ = ["RAY_OFFSET_FRACTION", "VERTEX_CHUNK", "compute_transfer", "dense_transfer", "ray_offset", "warmup"]
 
 #: vertices per precompute chunk. Bounds memory: each worker holds chunk * 6R^2 * 28 bytes of
 #: scratch (float32 ray origins/directions, texel ids) and each of the 2 x threads chunks in
 #: flight chunk * 6R^2 * 8 bytes of CSR pieces (2.4 MB per chunk at R = 32); on 2 cores 32 .. 128
 #: measured alike (``prt-harness bench``), 64 keeps the scratch at 11 MB per worker
 VERTEX_CHUNK = 64
-
-
-def ray_offset(scene_scale: float) -> float:
-    """Offset of ray origins along the normal for a scene whose bounding-box diagonal is ``scene_scale``."""
-    return RAY_OFFSET_FRACTION * float(scene_scale)
 
 
 def dense_transfer(positions, normals, R: int, caster=None, offset: float = 1e-4) -> tuple[np.ndarray, int]:
@@ -73,11 +67,26 @@ def _sparsify_parts(c, rel_threshold):
     return vals, (flat % M).astype(np.int32), np.count_nonzero(keep, axis=1), sq
 
 
-def _chunk_transfer_numpy(p, n, dT, d32, caster, offset, rel_threshold):
-    """Rays, Haar and sparsification of one vertex chunk with numpy (the path without numba).
+@dataclass(frozen=True)
+class _Texels:
+    """The texel directions of a cube map: ``d32 (M, 3) float32`` and its transpose ``dT (3, M)``."""
 
-    p, n : (c, 3) float64; dT : (3, M) float32 texel directions; d32 : (M, 3) float32.
+    d32: np.ndarray
+    dT: np.ndarray
+
+    @staticmethod
+    def of(R: int) -> "_Texels":
+        d32 = np.ascontiguousarray(texel_directions(R).reshape(-1, 3), dtype=np.float32)
+        return _Texels(d32, np.ascontiguousarray(d32.T))
+
+
+def _chunk_transfer_numpy(p, n, ctx: PrecomputeContext, *, caster, texels: _Texels):
+    """Rays, Haar and sparsification of one vertex chunk with numpy (the path without numba): CSR pieces
+    (data, indices int32, counts, squared row norms float64) and the rays cast.
+
+    p, n : (c, 3) float64; ``ctx`` gives R, the ray offset and the sparsification.
     """
+    dT, d32 = texels.dT, texels.d32
     n32 = n.astype(np.float32)
     cos = n32[:, 0:1] * dT[0]
     cos += n32[:, 1:2] * dT[1]
@@ -88,13 +97,13 @@ def _chunk_transfer_numpy(p, n, dT, d32, caster, offset, rel_threshold):
         flat = np.flatnonzero(T)
         if len(flat):
             M = dT.shape[1]
-            origins = np.repeat((p + offset * n).astype(np.float32), np.count_nonzero(T, axis=1), axis=0)
+            origins = np.repeat((p + ctx.ray_offset * n).astype(np.float32), np.count_nonzero(T, axis=1), axis=0)
             hit = caster.occluded(origins, np.take(d32, flat % M, axis=0), threads=1)
             T.reshape(-1)[flat[hit]] = 0.0
             rays = len(flat)
     T *= np.float32(1.0 / np.pi)
-    R = int(round(np.sqrt(dT.shape[1] / 6)))
-    return _sparsify_parts(haar_cube_f32(T.reshape(len(p), 6, R, R)), rel_threshold) + (rays,)
+    R = ctx.R
+    return _sparsify_parts(haar_cube_f32(T.reshape(len(p), 6, R, R)), ctx.rel_threshold) + (rays,)
 
 
 _KERNELS: dict = {}
@@ -209,21 +218,24 @@ def _direct_scene(caster):
     return ds() if callable(ds) else None
 
 
-def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, scratch, out, direct=None):
+def _chunk_transfer_numba(k, p, n, ctx: PrecomputeContext, *, caster, texels: _Texels, scratch: _Scratch, out,
+                          direct=None):
     """Rays, Haar and sparsification of one chunk by the numba kernels.
 
     With ``direct`` (a :class:`prt._embree.DirectScene`), one fused kernel traces the rays itself in
     8-ray packets; otherwise the rays are written out and traced by one embreex call. Writes the
     chunk's CSR pieces into ``out = (data (cap,) float32, indices (cap,) int32, counts (c,) int64,
     sq (c,) float64 squared row norms)`` and returns (nnz, rays)."""
+    dT, d32, R = texels.dT, texels.d32, ctx.R
     n32 = n.astype(np.float32)
     inv_pi = np.float32(1.0 / np.pi)
+    thr = np.float32(ctx.rel_threshold)
     data, indices, counts, sq = out
-    org = (p + offset * n).astype(np.float32)
+    org = (p + ctx.ray_offset * n).astype(np.float32)
     if direct is not None:
-        nnz, rays = k.trace_finish(direct.ptr, direct.args.ctypes.data, n32, org, dT, d32, inv_pi,
-                                   np.float32(rel_threshold), R, data, indices, counts, sq, scratch.a, scratch.cb,
-                                   scratch.row, scratch.ray, scratch.valid, scratch.lane_q, scratch.face_rays)
+        nnz, rays = k.trace_finish(direct.ptr, direct.args.ctypes.data, n32, org, dT, d32, inv_pi, thr, R, data,
+                                   indices, counts, sq, scratch.a, scratch.cb, scratch.row, scratch.ray,
+                                   scratch.valid, scratch.lane_q, scratch.face_rays)
         caster._count(rays)
         return nnz, rays
     from prt.geometry.raytrace import RayCaster
@@ -241,13 +253,113 @@ def _chunk_transfer_numba(k, p, n, dT, d32, caster, offset, rel_threshold, R, sc
             else:  # another caster, or nothing to hit: its boolean answer as embree codes
                 codes = np.where(caster.occluded(o, d, threads=1), 0, -1).astype(np.int32)
             codes = np.ascontiguousarray(codes, dtype=np.int32)
-    nnz = k.finish(n32, dT, codes, scratch.tex, scratch.nface, rays > 0, inv_pi, np.float32(rel_threshold), R, data,
-                   indices, counts, sq, scratch.a, scratch.cb, scratch.row)
+    nnz = k.finish(n32, dT, codes, scratch.tex, scratch.nface, rays > 0, inv_pi, thr, R, data, indices, counts, sq,
+                   scratch.a, scratch.cb, scratch.row)
     return nnz, rays
 
 
-def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float = 1e-4,
-                     rel_threshold: float = DEFAULT_REL_THRESHOLD, chunk: int = VERTEX_CHUNK,
+def _chunk_worker(p, n, ctx: PrecomputeContext, *, caster, chunk: int, slots: int):
+    """``work(i) -> (data, indices, counts, sqnorms, rays)`` of the ``i``-th chunk of ``chunk`` vertices,
+    by the numba kernels when enabled (the CSR pieces then view one of ``slots`` reused buffers, so at
+    most ``slots`` results may be alive at once), else by numpy."""
+    texels = _Texels.of(ctx.R)
+    M = ctx.M
+    kern = _kernels()
+    if kern is None:
+        def work(i):
+            s = i * chunk
+            return _chunk_transfer_numpy(p[s:s + chunk], n[s:s + chunk], ctx, caster=caster, texels=texels)
+
+        return work
+    direct = None
+    if caster is not None and backends.enabled("embree") and getattr(kern, "FUSED", False):
+        direct = _direct_scene(caster)
+    bufs = [(np.empty(chunk * M, np.float32), np.empty(chunk * M, np.int32), np.empty(chunk, np.int64),
+             np.empty(chunk)) for _ in range(slots)]
+    local = threading.local()
+
+    def work(i):
+        s = i * chunk
+        sc = getattr(local, "scratch", None)
+        if sc is None:
+            sc = local.scratch = _Scratch(chunk, M, ctx.R, ray_arrays=direct is None)
+        data_i, idx_i, cnt_i, sq_i = bufs[i % slots]
+        nnz, r = _chunk_transfer_numba(kern, p[s:s + chunk], n[s:s + chunk], ctx, caster=caster, texels=texels,
+                                       scratch=sc, out=bufs[i % slots], direct=direct)
+        c = min(chunk, len(p) - s)
+        return data_i[:nnz], idx_i[:nnz], cnt_i[:c], sq_i[:c], r
+
+    return work
+
+
+class _Assembly:
+    """The CSR matrix of ``n`` rows of ``M`` columns assembled from consecutive chunks' pieces: into
+    ``store`` when given (no second copy), else into arrays grown in place (ndarray.resize: realloc, so
+    the old and new sizes are never both held) to an estimate from the rows so far, trimmed at the end."""
+
+    def __init__(self, n: int, M: int, store: "RowStore | None"):
+        if store is not None and store.shape1 != M:
+            raise ValueError(f"store: has {store.shape1} columns, the transfer {M}")
+        self.n, self.M, self.store = n, M, store
+        self.row0 = store.n if store is not None else 0
+        self.counts = np.zeros(n, dtype=np.int64)
+        self.sqn = np.empty(n)
+        self.data = np.empty(0, np.float32)
+        self.indices = np.empty(0, np.int32)
+        self.used = 0
+
+    def add(self, s: int, vals, idx, cnt, sq) -> None:
+        """The pieces of the chunk whose first row is ``s``."""
+        self.sqn[s:s + len(cnt)] = sq
+        if self.store is not None:
+            self.store.append_pieces(vals, idx, cnt)
+            return
+        need = self.used + len(vals)
+        if need > len(self.data):
+            done = s + len(cnt)
+            est = need if done >= self.n else int(need / done * self.n * 1.05) + 1
+            cap = max(need, min(est, self.n * self.M))
+            self.data.resize(cap, refcheck=False)
+            self.indices.resize(cap, refcheck=False)
+        self.data[self.used:need] = vals
+        self.indices[self.used:need] = idx
+        self.counts[s:s + len(cnt)] = cnt
+        self.used = need
+
+    def matrix(self):
+        """The assembled rows: a view into the store, or a ``csr_matrix (n, M) float32``."""
+        if self.store is not None:
+            return self.store.rows(self.row0)
+        used = self.used
+        self.data.resize(used, refcheck=False)
+        self.indices.resize(used, refcheck=False)
+        idx_dtype = np.int32 if used < np.iinfo(np.int32).max else np.int64
+        indptr = np.zeros(self.n + 1, dtype=idx_dtype)
+        np.cumsum(self.counts, out=indptr[1:])
+        return sp.csr_matrix((self.data, self.indices.astype(idx_dtype, copy=False), indptr), shape=(self.n, self.M))
+
+
+def _pipeline(work, items: int, *, threads: int, slots: int, consume) -> None:
+    """``consume(i, work(i))`` for ``i`` in order, the ``work`` calls run ahead on ``threads`` worker
+    threads with at most ``slots`` results in flight (item ``i + slots`` starts after ``i`` is consumed)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(threads) if threads > 1 and items > 1 else None
+    try:
+        pending = deque()
+        nxt = 0
+        for i in range(items):
+            while nxt < items and nxt < i + slots:
+                pending.append(pool.submit(work, nxt) if pool is not None else nxt)
+                nxt += 1
+            f = pending.popleft()
+            consume(i, f.result() if pool is not None else work(f))
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+
+def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None, chunk: int = VERTEX_CHUNK,
                      progress: bool | str = False, threads: int | None = None,
                      store: "RowStore | None" = None) -> Transfer:
     """Precompute the sparse wavelet transfer of vertices.
@@ -265,117 +377,48 @@ def compute_transfer(positions, normals, R: int = 32, caster=None, offset: float
     Parameters
     ----------
     positions, normals : (n, 3) float
-    R : cube face resolution (power of two)
-    caster : RayCaster over every mesh that can occlude, or None for V = 1 (no rays cast)
-    offset : ray origin offset along the normal (see :func:`ray_offset`)
-    rel_threshold : sparsification (see :func:`sparsify`)
+    ctx : :class:`PrecomputeContext`: cube resolution R, the ray offset along the normal and the
+        sparsification (see :func:`sparsify`)
+    caster : RayCaster over every mesh that can occlude (:func:`prt.transfer.context.occluders`), or
+        None for V = 1 (no rays cast)
     chunk : vertices per work item (working set about chunk * 6R^2 * 30 bytes)
     progress : False, True, or a label for a tqdm progress bar
     threads : worker threads (default: the caster's, else all cores)
     store : a :class:`RowStore` (``M = 6 R^2`` columns) to append the rows to, straight from the
         chunks (no second copy of the data); the returned matrix then views them in the store
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     from prt.geometry.raytrace import default_threads
 
-    R = check_resolution(R)
-    if rel_threshold < 0:
-        raise InputError(f"rel_threshold: must be >= 0, got {rel_threshold}")
+    if not isinstance(ctx, PrecomputeContext):
+        raise TypeError(f"compute_transfer: ctx must be a PrecomputeContext, got {type(ctx).__name__}")
     t0 = time.perf_counter()
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    M = 6 * R * R
-    d32 = np.ascontiguousarray(texel_directions(R).reshape(-1, 3), dtype=np.float32)
-    dT = np.ascontiguousarray(d32.T)
     threads = threads or getattr(caster, "threads", None) or default_threads()
     chunk = max(1, min(int(chunk), max(len(p), 1)))
-    starts = list(range(0, len(p), chunk))
-    kern = _kernels()
-    direct = None
-    if kern is not None and caster is not None and backends.enabled("embree") and getattr(kern, "FUSED", False):
-        direct = _direct_scene(caster)
+    items = len(range(0, len(p), chunk))
     slots = max(2, 2 * threads)  # chunks in flight (bounds memory: chunk i + slots starts after i is stored)
-    if kern is not None:
-        bufs = [(np.empty(chunk * M, np.float32), np.empty(chunk * M, np.int32), np.empty(chunk, np.int64),
-                 np.empty(chunk)) for _ in range(slots)]
-        local = threading.local()
-
-        def work(i):
-            s = starts[i]
-            sc = getattr(local, "scratch", None)
-            if sc is None:
-                sc = local.scratch = _Scratch(chunk, M, R, ray_arrays=direct is None)
-            data_i, idx_i, cnt_i, sq_i = bufs[i % slots]
-            nnz, r = _chunk_transfer_numba(kern, p[s:s + chunk], n[s:s + chunk], dT, d32, caster, offset,
-                                           rel_threshold, R, sc, bufs[i % slots], direct)
-            c = min(chunk, len(p) - s)
-            return data_i[:nnz], idx_i[:nnz], cnt_i[:c], sq_i[:c], r
-    else:
-        def work(i):
-            s = starts[i]
-            return _chunk_transfer_numpy(p[s:s + chunk], n[s:s + chunk], dT, d32, caster, offset, rel_threshold)
-
+    work = _chunk_worker(p, n, ctx, caster=caster, chunk=chunk, slots=slots)
+    out = _Assembly(len(p), ctx.M, store)
+    rays = 0
     bar = None
     if progress and len(p) > chunk:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(p), desc=progress if isinstance(progress, str) else "transfer", unit="vertex",
                    leave=False)
-    # the CSR arrays grow in place (ndarray.resize: realloc, so the old and new sizes are never both
-    # held) to an estimate from the rows so far, and are trimmed at the end
-    if store is not None:
-        if store.shape1 != M:
-            raise ValueError(f"store: has {store.shape1} columns, the transfer {M}")
-        row0 = store.n
-    counts = np.zeros(len(p), dtype=np.int64)
-    sqn = np.empty(len(p))
-    data = np.empty(0, np.float32)
-    indices = np.empty(0, np.int32)
-    used, rays = 0, 0
-    pool = None
+
+    def consume(i, piece):
+        nonlocal rays
+        vals, idx, cnt, sq_c, r = piece
+        out.add(i * chunk, vals, idx, cnt, sq_c)
+        rays += r
+        if bar is not None:
+            bar.update(len(cnt))
+
     try:
-        if threads > 1 and len(starts) > 1:
-            pool = ThreadPoolExecutor(threads)
-        pending = deque()
-        nxt = 0
-        for i in range(len(starts)):
-            while nxt < len(starts) and (nxt < i + slots):
-                pending.append(pool.submit(work, nxt) if pool is not None else nxt)
-                nxt += 1
-            f = pending.popleft()
-            vals, idx, cnt, sq_c, r = f.result() if pool is not None else work(f)
-            s = starts[i]
-            sqn[s:s + len(cnt)] = sq_c
-            if store is not None:
-                store.append_pieces(vals, idx, cnt)
-            else:
-                need = used + len(vals)
-                if need > len(data):
-                    done = s + len(cnt)
-                    est = need if done >= len(p) else int(need / done * len(p) * 1.05) + 1
-                    cap = max(need, min(est, len(p) * M))
-                    data.resize(cap, refcheck=False)
-                    indices.resize(cap, refcheck=False)
-                data[used:need] = vals
-                indices[used:need] = idx
-                counts[s:s + len(cnt)] = cnt
-                used = need
-            rays += r
-            del vals, idx, cnt
-            if bar is not None:
-                bar.update(min(chunk, len(p) - s))
+        _pipeline(work, items, threads=threads, slots=slots, consume=consume)
     finally:
         if bar is not None:
             bar.close()
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
-    if store is not None:
-        return Transfer(store.rows(row0), R, rel_threshold, rays, time.perf_counter() - t0, sqn)
-    data.resize(used, refcheck=False)
-    indices.resize(used, refcheck=False)
-    idx_dtype = np.int32 if used < np.iinfo(np.int32).max else np.int64
-    indptr = np.zeros(len(p) + 1, dtype=idx_dtype)
-    np.cumsum(counts, out=indptr[1:])
-    mat = sp.csr_matrix((data, indices.astype(idx_dtype, copy=False), indptr), shape=(len(p), M))
-    return Transfer(mat, R, rel_threshold, rays, time.perf_counter() - t0, sqn)
+    return Transfer(out.matrix(), ctx.R, ctx.rel_threshold, rays, time.perf_counter() - t0, out.sqn)
