@@ -13,7 +13,7 @@ from prt.basis.wavelet import haar_cube_f32, haar_forward
 from prt.lighting.coefficients import truncate
 from prt.relight.product import relight, relight_columns, relight_simple
 from prt.scene.model import default_scene
-from prt.transfer.context import scene_caster
+from prt.transfer.context import PrecomputeContext, scene_caster
 from prt.transfer.matrix import Transfer, sparsify
 from prt.transfer.precompute import compute_transfer, dense_transfer, ray_offset
 
@@ -31,6 +31,10 @@ REL = 1e-5
 #: 21 x 21 at R = 32 (K <= 2,203); sum_m |T_m L_m| <= 2.5 max |B| there. The bound for K = 186 is
 #: 1.1e-5 of sum |T_m L_m|; 1e-5 of max |B| sits between the measurement and that bound.
 RELIGHT_TOLERANCE = 1e-5
+
+
+def _ctx(R, off):
+    return PrecomputeContext(R=R, ray_offset=off)
 
 
 def _rel(a, b):
@@ -59,7 +63,7 @@ def test_pipelined_transfer_equals_simple(small, backend, threads, chunk):
     scene, g, caster, off, T, rays = small
     assert (T == 0).any() and (T > 0).any()  # the occluder shadows part of the ground
     ref = sparsify(haar_forward(T)).toarray()
-    tr = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+    tr = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=chunk, threads=threads)
     assert tr.rays == rays
     assert tr.matrix.shape == ref.shape and tr.matrix.dtype == np.float32
     assert _rel(tr.matrix.toarray(), ref) < REL
@@ -72,7 +76,7 @@ KS = (1, 5, 40, 200, "all", 0)
 @pytest.fixture(scope="module")
 def small_transfer(small):
     scene, g, caster, off, T, rays = small
-    return compute_transfer(g.positions, g.normals, 8, caster, off)
+    return compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster)
 
 
 def _cases(tr, seed=2):
@@ -212,7 +216,7 @@ def test_layout_storage_roundtrip(small_transfer):
 
 def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small, backend):
     scene, g, caster, off, T, rays = small
-    tr = compute_transfer(g.positions, g.normals, 8, caster, off)
+    tr = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster)
     tr.columns()
     tr.save(tmp_path / "t.npz")
     back = Transfer.load(tmp_path / "t.npz")
@@ -230,15 +234,15 @@ def test_numba_transfer_equals_numpy_path(small, backend, threads, chunk):
 
     assert (T._kernels() is not None) == ("numba" in backend)  # a kernel that failed to load fails here
     scene, g, caster, off, dense, rays = small
-    fast = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+    fast = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=chunk, threads=threads)
     with backends.use():
-        slow = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=chunk, threads=threads)
+        slow = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=chunk, threads=threads)
     assert fast.rays == slow.rays == rays
     for a in ("indptr", "indices", "data"):
         assert np.array_equal(getattr(fast.matrix, a), getattr(slow.matrix, a)), a
     ref = sparsify(haar_forward(dense)).toarray()
     assert _rel(fast.matrix.toarray(), ref) < REL
-    free = compute_transfer(g.positions, g.normals, 8, None, off, chunk=chunk, threads=threads)  # V = 1
+    free = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=None, chunk=chunk, threads=threads)  # V = 1
     assert free.rays == 0
     assert _rel(free.matrix.toarray(), sparsify(haar_forward(dense_transfer(g.positions, g.normals, 8)[0])).toarray()) < REL
 
@@ -276,11 +280,11 @@ def test_fused_transfer_equals_embreex_and_numpy_paths(backend, R, grid, threads
     g = scene.objects[0]
     caster, off = scene_caster(scene), ray_offset(scene.scale())
     before = caster.rays_cast
-    got = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
+    got = compute_transfer(g.positions, g.normals, _ctx(R, off), caster=caster, chunk=chunk, threads=threads)
     assert caster.rays_cast - before == got.rays  # every path counts the rays it traced
     with backends.use():
         before = caster.rays_cast
-        ref = compute_transfer(g.positions, g.normals, R, caster, off, chunk=chunk, threads=threads)
+        ref = compute_transfer(g.positions, g.normals, _ctx(R, off), caster=caster, chunk=chunk, threads=threads)
         assert caster.rays_cast - before == ref.rays
     assert got.rays > 0 and (got.matrix.data != 0).all()
     assert got.rays == ref.rays
@@ -326,10 +330,10 @@ def test_store_precompute_equals_plain(small, backend):
     from prt.transfer.store import RowStore
 
     scene, g, caster, off, dense, rays = small
-    plain = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=9)
-    head = compute_transfer(g.positions[:20], g.normals[:20], 8, caster, off)
+    plain = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=9)
+    head = compute_transfer(g.positions[:20], g.normals[:20], _ctx(8, off), caster=caster)
     store = RowStore(head.matrix, rows_hint=len(g.positions) + 20)
-    tail = compute_transfer(g.positions, g.normals, 8, caster, off, chunk=9, store=store)
+    tail = compute_transfer(g.positions, g.normals, _ctx(8, off), caster=caster, chunk=9, store=store)
     assert (tail.matrix != plain.matrix).nnz == 0 and tail.rays == plain.rays
     assert np.shares_memory(tail.matrix.data, store.data)  # no second copy of the rows
     both = store.final()
@@ -338,4 +342,4 @@ def test_store_precompute_equals_plain(small, backend):
     few = store.rows(store.n - 3)  # a small part of the buffer: still a view, still right
     assert np.shares_memory(few.data, store.data) and (few != plain.matrix[-3:]).nnz == 0
     with pytest.raises(ValueError, match="columns"):
-        compute_transfer(g.positions[:3], g.normals[:3], 4, caster, off, store=store)
+        compute_transfer(g.positions[:3], g.normals[:3], _ctx(4, off), caster=caster, store=store)
