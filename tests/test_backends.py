@@ -137,11 +137,11 @@ from prt.refine.config import RefineConfig
 from prt.relight import product
 from prt.scene.model import default_scene
 from prt.transfer import precompute
-from prt.transfer.context import scene_caster
+from prt.transfer.context import PrecomputeContext, occluders
 
 scene = default_scene(grid_vertices=7, width=16, height=16)
 g = scene.objects[0]
-tr = precompute.compute_transfer(g.positions, g.normals, 4, scene_caster(scene), precompute.ray_offset(scene.scale()))
+tr = precompute.compute_transfer(g.positions, g.normals, PrecomputeContext.for_scene(scene, PRTConfig(R=4)), caster=occluders(scene))
 cube = proj.from_latlong(em.procedural_sky(32, sun_elevation=30.0, sun_azimuth=100.0), 4, 20.0)
 L = lighting_coefficients(cube)
 for criterion in ("paper", "lighting"):
