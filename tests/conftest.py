@@ -35,7 +35,7 @@ def backend(request):
 
 @pytest.fixture(scope="session")
 def mitsuba_variant():
-    """``(mi, variant)`` from :func:`harness.mitsuba_env.setup_mitsuba`; skips when none works."""
+    """``(mi, variant)`` from :func:`harness.mitsuba.variant.setup_mitsuba`; skips when none works."""
     try:
         from harness.mitsuba.variant import setup_mitsuba
 

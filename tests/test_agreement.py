@@ -51,7 +51,7 @@ def _load_suite(name, size):
         from prt.scene.assets import scene_assets_missing
         from prt.scene.build import load_scene_file
     except ImportError:
-        pytest.skip("prt.scenefile not available yet")
+        pytest.skip("prt.scene not available yet")
     paths = [p for p in _suite_scene_paths() if p.stem == name]
     if not paths:
         pytest.skip(f"suite scene {name} not shipped")

@@ -1,4 +1,4 @@
-"""The quick reproduction of the built-in scene: CI thresholds (harness/thresholds.py) and the HTML
+"""The quick reproduction of the built-in scene: CI thresholds (harness/experiments/thresholds.py) and the HTML
 report in a real browser."""
 import csv
 import shutil

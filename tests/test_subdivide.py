@@ -1,4 +1,4 @@
-"""Pure mesh operations of prt.subdivide: conformity, watertightness, area, angles, counts."""
+"""Pure mesh operations of prt.refine.subdivide: conformity, watertightness, area, angles, counts."""
 from pathlib import Path
 
 import numpy as np

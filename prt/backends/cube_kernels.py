@@ -1,4 +1,4 @@
-"""numba kernel of :func:`prt.cubemap.from_latlong` (imported lazily, only when numba is installed):
+"""numba kernel of :func:`prt.lighting.projection.from_latlong` (imported lazily, only when numba is installed):
 the same sub-texel quadrature of Mitsuba's bilinear lat-long lookup, one pass, no temporaries.
 
 Arguments: ``env (H, W, 3) float32``; ``frames (6, 3, 3) float64`` (N, U, V rows); ``c (n,) float64``

@@ -1,6 +1,6 @@
-"""numba kernels of :mod:`prt.criteria` (imported lazily: only when numba is installed and a
+"""numba kernels of :mod:`prt.refine.criteria` (imported lazily: only when numba is installed and a
 criterion runs). Compiled on first use and cached on disk (``cache=True``). See
-:func:`prt.criteria._kernels` for why they reproduce the scipy code's numbers bit for bit.
+:func:`prt.refine.criteria._kernels` for why they reproduce the scipy code's numbers bit for bit.
 
 Arrays: ``indptr (n+1,) int``, ``indices (nnz,) int`` (sorted within rows), ``data (nnz,)
 float32|float64`` of a canonical CSR matrix; ``a, b (E,) int64`` rows; ``out (E,) float64``.
@@ -89,12 +89,12 @@ def dot_rows(indptr, indices, data, dense, rb, buf, ws_s, ws_n, ws_state, ws_val
 
 @nb.njit(cache=True, nogil=True)
 def edge_dots(indptr, indices, data, a, b, ncols, out):
-    """``out[e] = T_a[e] . T_b[e]`` as scipy computes it (see :func:`prt.criteria._kernels`). Serial
-    and GIL-free: :func:`prt.criteria.edge_dots` runs chunks of edges on a thread pool (numba's
+    """``out[e] = T_a[e] . T_b[e]`` as scipy computes it (see :func:`prt.refine.criteria._kernels`). Serial
+    and GIL-free: :func:`prt.refine.criteria.edge_dots` runs chunks of edges on a thread pool (numba's
     static ``prange`` waited on descheduled threads on a busy 2-core machine). Row ``a`` is scattered
     into a dense buffer once per run of equal ``a`` (edges sorted by key: about 3.4 per run).
 
-    :func:`prt.criteria.edge_dots` passes ``indptr, indices, a, b`` as unsigned views (uint64,
+    :func:`prt.refine.criteria.edge_dots` passes ``indptr, indices, a, b`` as unsigned views (uint64,
     uint32|uint64): numba then indexes without the negative-index wraparound test, 1.5 x faster on
     the 30,520 edges of a 10,201-vertex mesh with the same results."""
     buf = np.empty(ncols, data.dtype)

@@ -4,7 +4,7 @@ embreex binds only Embree's single-ray ``rtcOccluded1`` behind a Python call tha
 origin and direction as prebuilt arrays. The transfer precompute instead calls ``rtcOccluded8``
 (8-wide ray packets, AVX2's native width) from inside its numba kernel, building each packet in
 registers from the vertex's position and the cube map's texel directions
-(:func:`prt._transfer_kernels.trace_finish`); so no ray arrays are written and no Python runs per chunk.
+(:func:`prt.backends.transfer_kernels.trace_finish`); so no ray arrays are written and no Python runs per chunk.
 
 The scene is built exactly as ``embreex.mesh_construction.TriangleMesh`` builds it (robust scene
 flag, float3 vertices with a 16-byte stride, uint3 indices, one triangle geometry per mesh), and

@@ -3,13 +3,13 @@
 kernel releases the GIL (``nogil``), so one worker's kernels overlap another worker's embree call.
 
 They do, vertex by vertex in L1-sized buffers, exactly the float32 operations of the numpy chunk
-path (``prt.transfer._chunk_transfer_numpy``) in the same order (no fastmath, so no FMA
+path (``prt.transfer.precompute._chunk_transfer_numpy``) in the same order (no fastmath, so no FMA
 contraction), hence the same rays, the same sparsity pattern and bit-identical values:
 
 - :func:`ray_setup`: ``cos = nx dx + ny dy + nz dz`` (float32) and, for each texel with
   ``cos > 0``, the ray's float32 origin and direction written into preallocated buffers;
 - :func:`finish`: the cosines again, the occlusion codes of embree scattered in (``code != -1``:
-  blocked), ``* float32(1/pi)``, the Haar pyramid of :func:`prt.transfer.haar_cube_f32` in place,
+  blocked), ``* float32(1/pi)``, the Haar pyramid of :func:`prt.basis.wavelet.haar_cube_f32` in place,
   the row threshold ``|c| >= max(max|c| * float32(rel), tiny)`` and the CSR row written out.
 
 Arrays: ``n32 (c, 3) float32`` normals, ``org (c, 3) float32`` ray origins (already offset),
@@ -165,7 +165,7 @@ def _write_row(row, face_rays, amax, rel, F, data, indices, nz):
 
 @nb.njit(cache=True, nogil=True)
 def _sqnorm(data, a, b):
-    # sum of float64(x)^2 over data[a:b] in order (np.bincount's order: prt.criteria.row_sqnorms)
+    # sum of float64(x)^2 over data[a:b] in order (np.bincount's order: prt.refine.criteria.row_sqnorms)
     s = 0.0
     for j in range(a, b):
         x = np.float64(data[j])
@@ -181,9 +181,9 @@ HAVE_EMBREE = False
 
 
 def bind_embree() -> bool:
-    """Register the address of ``rtcOccluded8`` (of :func:`prt._embree.library_path`'s library) under
+    """Register the address of ``rtcOccluded8`` (of :func:`prt.backends.embree.library_path`'s library) under
     a private symbol name, for :func:`trace_finish` and :func:`trace_rays8` (compiled, or loaded
-    from numba's cache, after this). Called by :func:`prt.transfer._kernels`, not at import."""
+    from numba's cache, after this). Called by :func:`prt.transfer.precompute._kernels`, not at import."""
     global HAVE_EMBREE
     from prt.backends import embree as _embree
 

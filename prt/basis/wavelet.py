@@ -14,7 +14,7 @@ from prt.basis.cubemap import check_resolution
 
 
 def haar_cube_f32(x) -> np.ndarray:
-    """Fast float32 orthonormal Haar of cube signals, same layout as :func:`prt.wavelet.haar_forward`.
+    """Fast float32 orthonormal Haar of cube signals, same layout as :func:`prt.basis.wavelet.haar_forward`.
 
     x : (B, 6, R, R) float32 -> (B, 6 R^2) float32. Pure numpy pyramid (sum/difference of pairs,
     along columns then rows, per level); about 4x faster than PyWavelets plus ``coeffs_to_array`` on

@@ -5,7 +5,7 @@ batch is cut into chunks that run concurrently on ``threads`` workers (default: 
 
 The transfer precompute does not go through these calls when it can avoid it: its numba kernel
 traces 8-ray packets itself against :meth:`RayCaster.direct_scene`, a second Embree scene over the
-same meshes built through ctypes on the library embreex ships (:mod:`prt._embree`), with the same
+same meshes built through ctypes on the library embreex ships (:mod:`prt.backends.embree`), with the same
 answers ray for ray (tests/test_fast_paths.py).
 """
 from __future__ import annotations
@@ -50,7 +50,7 @@ class RayCaster:
         self._keep = []
         self.rays_cast = 0  #: running count of rays traced (for tests that count work)
         self._count_lock = threading.Lock()
-        self._direct = None  # prt._embree.DirectScene over the same meshes, built on first use
+        self._direct = None  # prt.backends.embree.DirectScene over the same meshes, built on first use
         for positions, faces in meshes:
             v = np.ascontiguousarray(positions, dtype=np.float32)
             f = np.ascontiguousarray(faces, dtype=np.int32)
@@ -61,7 +61,7 @@ class RayCaster:
             self.n_meshes += 1
 
     def direct_scene(self):
-        """A :class:`prt._embree.DirectScene` over the same meshes for the numba kernels that trace
+        """A :class:`prt.backends.embree.DirectScene` over the same meshes for the numba kernels that trace
         packets themselves, built once on first use; None without meshes or without a loadable
         Embree library (callers then use :meth:`occluded`)."""
         if self._direct is None:

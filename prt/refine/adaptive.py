@@ -1,7 +1,7 @@
 """Uniform and adaptive subdivision of a scene object, integrated with the PRT precompute.
 
-Adaptive refinement (Nishimoto et al., Eq. 4; see :mod:`prt.subdivide` for the red-green machinery
-and :mod:`prt.criteria` for eps):
+Adaptive refinement (Nishimoto et al., Eq. 4; see :mod:`prt.refine.subdivide` for the red-green machinery
+and :mod:`prt.refine.criteria` for eps):
 
 1. base mesh (a grid object is rebuilt as ``base_vertices x base_vertices``; any other mesh is its
    own base), transfer of its vertices;

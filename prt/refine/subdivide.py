@@ -253,7 +253,7 @@ def _red_children(lv, mids) -> np.ndarray:
 
 def resample_grid(positions, n_side: int, n: int):
     """A grid object's ``n_side x n_side`` vertices (row-major over z then x, as
-    :func:`prt.mesh.grid_plane`) resampled to ``n x n``, exact for any affine image of the plane.
+    :func:`prt.geometry.mesh.grid_plane`) resampled to ``n x n``, exact for any affine image of the plane.
 
     Returns ``positions (n*n, 3) float64`` and ``faces (2(n-1)^2, 3) int64`` (grid_plane's topology).
     """

@@ -70,7 +70,7 @@ class SceneObject:
 
 @dataclass
 class Environment:
-    """A lat-long environment map in Mitsuba's ``envmap`` convention (see :mod:`prt.envmap`)."""
+    """A lat-long environment map in Mitsuba's ``envmap`` convention (see :mod:`prt.lighting.envmap`)."""
 
     latlong: np.ndarray
     """(H, W, 3) float32 radiance"""

@@ -113,7 +113,7 @@ _SKY_DEFAULTS = {k: p.default for k, p in inspect.signature(procedural_sky).para
 
 
 class SkySpec(_Model):
-    """:func:`prt.envmap.procedural_sky` parameters (keys left out take its defaults)."""
+    """:func:`prt.lighting.envmap.procedural_sky` parameters (keys left out take its defaults)."""
 
     sun_elevation: float = _finite(default=_SKY_DEFAULTS["sun_elevation"], ge=-90.0, le=90.0)
     sun_azimuth: float = _finite(default=_SKY_DEFAULTS["sun_azimuth"])

@@ -52,7 +52,7 @@ class Transfer:
     """wall time of its precompute"""
     sqnorms: np.ndarray | None = field(default=None, repr=False, compare=False)
     """(n,) float64 squared row norms when the precompute gave them (bit-identical to
-    :func:`prt.criteria.row_sqnorms`), else None"""
+    :func:`prt.refine.criteria.row_sqnorms`), else None"""
     _layout: object = field(default=None, repr=False, compare=False)
     """cached :class:`ColumnLayout` for relighting (built on first use; rebuild if matrix changes)"""
 

@@ -32,7 +32,7 @@ VERTEX_CHUNK = 64
 def dense_transfer(positions, normals, R: int, caster=None, offset: float = 1e-4) -> tuple[np.ndarray, int]:
     """Pixel-domain transfer of a few vertices: ``(n, 6, R, R) float32`` and the rays cast.
 
-    ``caster`` is a :class:`prt.raytrace.RayCaster` or None (nothing can occlude: V = 1, no rays).
+    ``caster`` is a :class:`prt.geometry.raytrace.RayCaster` or None (nothing can occlude: V = 1, no rays).
     Only directions in the upper hemisphere of the normal are traced.
     """
     p = np.asarray(positions, dtype=np.float64)
@@ -215,7 +215,7 @@ class _Scratch:
 
 
 def _direct_scene(caster):
-    """The caster's :class:`prt._embree.DirectScene` when the fused kernel can trace for it, else None."""
+    """The caster's :class:`prt.backends.embree.DirectScene` when the fused kernel can trace for it, else None."""
     ds = getattr(caster, "direct_scene", None)
     return ds() if callable(ds) else None
 
@@ -224,7 +224,7 @@ def _chunk_transfer_numba(k, p, n, ctx: PrecomputeContext, *, caster, texels: _T
                           direct=None):
     """Rays, Haar and sparsification of one chunk by the numba kernels.
 
-    With ``direct`` (a :class:`prt._embree.DirectScene`), one fused kernel traces the rays itself in
+    With ``direct`` (a :class:`prt.backends.embree.DirectScene`), one fused kernel traces the rays itself in
     8-ray packets; otherwise the rays are written out and traced by one embreex call. Writes the
     chunk's CSR pieces into ``out = (data (cap,) float32, indices (cap,) int32, counts (c,) int64,
     sq (c,) float64 squared row norms)`` and returns (nnz, rays)."""
@@ -371,7 +371,7 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
     rays, Haar and sparsification, so every core stays busy. With numba and a loadable Embree 4
     library one GIL-free kernel per chunk does all of it, tracing each vertex's rays as 8-ray
     ``rtcOccluded8`` packets built from the vertex position and the texel directions (no ray arrays;
-    :func:`prt._transfer_kernels.trace_finish`); otherwise the rays are written out and traced by one
+    :func:`prt.backends.transfer_kernels.trace_finish`); otherwise the rays are written out and traced by one
     embreex call per chunk. Every path gives the same matrix bit for bit (tests/test_fast_paths.py).
     The CSR matrix is assembled directly from the per-chunk pieces (no COO intermediate), into
     ``store`` when given.

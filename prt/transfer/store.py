@@ -73,7 +73,7 @@ class RowStore:
         return m
 
     def view(self):
-        """:class:`prt.criteria.CSRView` of the rows so far (no copy, no scipy checks)."""
+        """:class:`prt.transfer.store.CSRView` of the rows so far (no copy, no scipy checks)."""
 
         return CSRView(self.data[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1],
                        (self.n, self.shape1), self.canonical)
