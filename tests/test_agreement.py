@@ -156,12 +156,14 @@ def test_decomposition_terms(mitsuba_variant, reference_cache, tmp_path):
     from harness.evaluation.agreement import decompose, write_csv
 
     s = default_scene(21, 32, 32)
-    terms = decompose(s, R=8, k=50, spp=64, width=32, cache_dir=reference_cache, verbose=False)
+    dec = decompose(s, R=8, k=50, spp=64, width=32, cache_dir=reference_cache, verbose=False)
+    terms = dec.terms
     d = {t.term: t.rel_rmse for t in terms}
     assert all(np.isfinite(v) and v >= 0 for v in d.values())
     assert d["reference_noise"] > 0 and d["cube_resolution"] > 0 and d["mesh_interpolation"] > 0
     assert d["root_sum_of_squares"] / 1.5 <= d["total"] <= 1.5 * d["root_sum_of_squares"]
-    write_csv(tmp_path / "d.csv", s.name, terms, decompose.last["meta"])
+    write_csv(tmp_path / "d.csv", s.name, terms, dec.meta)
+    assert not hasattr(decompose, "last")  # results travel in the return value, never on the function
     assert (tmp_path / "d.csv").read_text().count("\n") == len(terms) + 1
 
 

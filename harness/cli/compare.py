@@ -85,10 +85,10 @@ def run(args) -> int:
     print(f"wrote {path}, images and heat map in {args.out}")
     if not args.no_decomposition:
         dw = min(W, 64)
-        terms = decompose(scene, R=R, k=k, spp=spp, width=dw, cache_dir=args.cache or None,
-                          mesh_vertices=args.vertices, verbose=False)
-        print(format_terms(scene.name, terms))
-        write_csv(os.path.join(args.out, "decomposition.csv"), scene.name, terms, decompose.last["meta"])
+        d = decompose(scene, R=R, k=k, spp=spp, width=dw, cache_dir=args.cache or None,
+                      mesh_vertices=args.vertices, verbose=False)
+        print(format_terms(scene.name, d.terms))
+        write_csv(os.path.join(args.out, "decomposition.csv"), scene.name, d.terms, d.meta)
     return 0
 
 

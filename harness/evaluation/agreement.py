@@ -15,7 +15,7 @@ divided by the reference's masked mean, so they are comparable with the total:
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -111,12 +111,23 @@ class Term:
     rel_rmse: float
 
 
-def decompose(scene, R: int = 32, k=200, spp: int = 256, width: int = 64, height: int | None = None,
-              cache_dir=".cache/reference", mesh_vertices: int | None = None, verbose: bool = True) -> list:
+@dataclass
+class Decomposition:
+    """What :func:`decompose` measured: the terms, the CSV metadata and the images behind them."""
+
+    terms: list
+    """``[Term, ...]``"""
+    meta: dict
+    """width, height, R, k, vertices, reference_spp (the columns of :func:`write_csv`)"""
+    images: dict = field(default_factory=dict, repr=False)
+    """scene, reference, mask, prt, full, fine, mesh_image, pixel_image"""
+
+
+def decompose(scene, *, R: int = 32, k=200, spp: int = 256, width: int = 64, height: int | None = None,
+              cache_dir=".cache/reference", mesh_vertices: int | None = None, verbose: bool = True) -> Decomposition:
     """The decomposition of PRT-vs-reference error on ``scene`` rendered at ``width`` x ``height``.
 
     ``mesh_vertices``: replace the receiver by a uniform N x N mesh first (default: keep it).
-    Returns ``[Term, ...]``.
     """
     from harness.evaluation.metrics import coverage_mask
     from harness.mitsuba.reference import reference_noise, render_reference
@@ -162,10 +173,9 @@ def decompose(scene, R: int = 32, k=200, spp: int = 256, width: int = 64, height
     terms.append(Term("root_sum_of_squares", "of the four terms above (independent errors)", rss))
     if verbose:
         print(format_terms(scene.name, terms))
-    decompose.last = dict(scene=scene, reference=ref, mask=mask, prt=base, full=full, fine=fine,
-                          mesh_image=mesh_img, pixel_image=pix_img,
-                          meta=dict(width=W, height=H, R=R, k=k, vertices=base.vertices, reference_spp=spp))
-    return terms
+    return Decomposition(terms, dict(width=W, height=H, R=R, k=k, vertices=base.vertices, reference_spp=spp),
+                         dict(scene=scene, reference=ref, mask=mask, prt=base, full=full, fine=fine,
+                              mesh_image=mesh_img, pixel_image=pix_img))
 
 
 def format_terms(scene_name, terms) -> str:
