@@ -139,7 +139,7 @@ class TransferCache:
             return None
         return out
 
-    def put_refined(self, key, positions, faces, normals, transfer, stats) -> None:
+    def put_refined(self, key, *, positions, faces, normals, transfer, stats) -> None:
         from prt.io import save_npz_atomic
 
         m = transfer.matrix

@@ -49,7 +49,7 @@ def small():
     g = scene.objects[0]
     caster = scene_caster(scene)
     off = ray_offset(scene.scale())
-    T, rays = dense_transfer(g.positions, g.normals, 8, caster, off)
+    T, rays = dense_transfer(g.positions, g.normals, 8, caster=caster, offset=off)
     return scene, g, caster, off, T, rays
 
 

@@ -77,7 +77,7 @@ def test_sparse_product_equals_dense_sum():
     R = 8
     g = scene.objects[0]
     caster = RayCaster(scene.meshes())
-    Tp, rays = dense_transfer(g.positions, g.normals, R, caster, 1e-4)
+    Tp, rays = dense_transfer(g.positions, g.normals, R, caster=caster, offset=1e-4)
     t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=R, ray_offset=1e-4, rel_threshold=0.0),
                          caster=caster)
     assert t.rays == rays > 0

@@ -159,7 +159,7 @@ class SceneRun:
             T, new_scene, stats = res.transfer, res.scene, dict(res.stats)
             stats.setdefault("total_s", res.transfer.seconds)
             r = res.scene.objects[self.index]
-            cache.put_refined(ckey, r.positions, r.faces, r.normals, T, stats)
+            cache.put_refined(ckey, positions=r.positions, faces=r.faces, normals=r.normals, transfer=T, stats=stats)
             self.work["rays"] += int(stats.get("rays", res.transfer.rays))
             self.work["variants"] += 1
         transfers = [others[i] if i != self.index else T for i in range(len(self.scene.objects))]

@@ -29,7 +29,7 @@ __all__ = ["RAY_OFFSET_FRACTION", "VERTEX_CHUNK", "compute_transfer", "dense_tra
 VERTEX_CHUNK = 64
 
 
-def dense_transfer(positions, normals, R: int, caster=None, offset: float = 1e-4) -> tuple[np.ndarray, int]:
+def dense_transfer(positions, normals, R: int, *, caster=None, offset: float = 1e-4) -> tuple[np.ndarray, int]:
     """Pixel-domain transfer of a few vertices: ``(n, 6, R, R) float32`` and the rays cast.
 
     ``caster`` is a :class:`prt.geometry.raytrace.RayCaster` or None (nothing can occlude: V = 1, no rays).
