@@ -38,7 +38,7 @@ def test_outputs_exist(quick_run):
               "default/fig2-uniform_error.png", "default/fig2-uniform_wire.png", "default/plot_error_vs_time.png"):
         assert (out / f).exists(), f
     assert {"fig2", "fig3", "sweep", "mitsuba_time", "robustness"} <= {r["experiment"] for r in rows}
-    assert {c["holds"] for c in claims} <= {"yes", "no"} and len(claims) >= 6
+    assert {c["holds"] for c in claims} <= {"yes", "no", "at floor", "reference not converged"} and len(claims) >= 6
     assert "wrote" in stdout
 
 
@@ -65,7 +65,7 @@ def test_best_adaptive_beats_uniform_at_1681(quick_run):
 def test_equal_quality_vertex_ratio(quick_run):
     _, rows, _, _ = quick_run
     fig3 = [r for r in rows if r["experiment"] == "fig3" and r["method"] == "adaptive"
-            and r["setting"].endswith("equal mesh_rmse")]
+            and r["setting"].endswith("equal quality (mesh error)")]
     assert fig3, "no adaptive mesh reached uniform 101x101's mesh error"
     best = min(fig3, key=lambda r: int(r["vertices"]))
     ratio = int(best["vertices"]) / 10201

@@ -4,9 +4,22 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from prt.refine.config import RefineConfig
+
+#: metrics.csv: one row per (scene, experiment, method, criterion, setting, environment). The columns
+#: are documented in harness/experiments/run.py (module docstring).
 CSV_COLUMNS = ["scene", "experiment", "method", "criterion", "setting", "environment", "vertices", "triangles",
                "data_bytes", "rmse", "rel_rmse", "ssim", "flip", "mesh_rmse", "mesh_rel_rmse", "receiver_rmse",
-               "precompute_s", "relight_ms", "render_s", "reference_spp", "rays", "passes", "min_angle_deg"]
+               "precompute_s", "relight_ms", "render_s", "reference_spp", "rays", "passes", "min_angle_deg",
+               # issue 12
+               "alpha", "mesh_ssim", "mesh_flip", "kb_per_vertex", "scene_data_bytes", "data_bytes_lossy",
+               "kb_per_vertex_lossy", "scene_data_bytes_lossy", "floor_rmse", "reference_rel_noise",
+               "reference_noise", "reference_converged", "near_mesh_rmse", "far_mesh_rmse", "near_rmse", "far_rmse",
+               "near_floor_rmse", "far_floor_rmse", "rmse_tol", "ssim_tol", "flip_tol", "near_rmse_tol",
+               "far_rmse_tol"]
+
+#: the experiments run_scene knows ("alpha" also runs with "fig2" on a curved receiver)
+EXPERIMENTS = ("fig2", "fig3", "sweep", "mitsuba_time", "robustness", "alpha")
 
 
 @dataclass
@@ -25,8 +38,9 @@ class ReproduceConfig:
     """Mitsuba reference samples per pixel (default 512; quick 128)"""
     criteria: str = "paper,lighting"
     """comma-separated subdivision criteria to compare with uniform"""
-    alpha: float = 1.0
-    """Eq. 4's normal-angle constant alpha"""
+    alpha: float = RefineConfig.alpha
+    """Eq. 4's normal-angle constant alpha (default: prt's, RefineConfig.alpha, so render and
+    reproduce-paper agree; it changes nothing on a flat receiver; the "alpha" experiment reports 0, 1, 4)"""
     sweep_sides: str | None = None
     """comma-separated uniform grid sides for the sweeps (default 21,31,41,71,101; quick 21,41,101)"""
     spp_sweep: str | None = None

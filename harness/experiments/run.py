@@ -1,19 +1,39 @@
-"""The paper's experiments against Mitsuba ground truth (issue 4).
+"""The paper's experiments against Mitsuba ground truth (issues 4 and 12).
 
-For each scene: Fig. 2 (equal vertex count, 41 x 41 = 1,681), Fig. 3 (equal quality against uniform
-101 x 101 = 10,201, with the search reported), sweeps of error against vertex count, data size,
-precompute time and relight time, Mitsuba's own error against render time, and relighting
-robustness (a mesh refined under one environment evaluated under others).
+For each scene, with the budgets of its receiver (:mod:`harness.experiments.budgets`: the paper's grid
+counts for a grid receiver, the receiver's own midpoint levels otherwise): Fig. 2 (equal vertex count),
+Fig. 3 (equal quality against uniform high quality, the search of :mod:`harness.experiments.search`
+on one static ladder), sweeps of error against vertex count, data size, precompute time and relight
+time, Mitsuba's own error against render time, relighting robustness (a mesh refined under one
+environment evaluated under others) and, on a curved receiver, Eq. 4's alpha.
 
-Conventions: ``vertices`` and ``data_bytes`` are those of the refined receiver (the paper's counts are
-of the plane); ``precompute_s`` is the receiver's transfer precompute (including refinement);
-``relight_ms`` is the relight of every object of the scene (best of a few repeats). Errors are over
-pixels fully covered by geometry in both renderers (``rmse``, ``rel_rmse``, ``ssim``, ``flip`` against
-Mitsuba). Two more columns isolate what subdivision can change: ``receiver_rmse`` is the error against
-Mitsuba on the receiver's pixels only, and ``mesh_rmse`` / ``mesh_rel_rmse`` compare the mesh's
-Gouraud-interpolated PRT with PRT evaluated at every pixel's own hit point (same cube map, same
-lighting terms), on the receiver's pixels: the mesh interpolation error alone, free of the reference's
-noise and of the cube-map resolution that both share.
+Every mesh is evaluated once per environment (:meth:`SceneRun.evaluate` memoises by variant and
+environment) and metrics.csv has one row per (experiment, method, criterion, setting, environment).
+
+Columns (metrics.csv, :data:`harness.experiments.config.CSV_COLUMNS`):
+
+* ``vertices``, ``triangles``, ``data_bytes``, ``kb_per_vertex``: of the refined receiver (the paper's
+  counts are of the plane); ``scene_data_bytes``: every object's transfer together;
+  ``data_bytes_lossy``, ``kb_per_vertex_lossy``, ``scene_data_bytes_lossy``: the same transfers
+  re-sparsified at :data:`harness.experiments.datasize.LOSSY_REL_THRESHOLD` (same meshes);
+  ``precompute_s``: the receiver's transfer precompute (refinement included); ``relight_ms``: the relight
+  of every object (best of 3).
+* Against Mitsuba, over :func:`comparison mask <_comparison_mask>` pixels: ``rmse``, ``rel_rmse``,
+  ``ssim``, ``flip``; ``receiver_rmse`` on the receiver's pixels (of those, the ones whose every renderer
+  sample hits the receiver and whose centre hits it in Mitsuba); ``near_rmse`` / ``far_rmse`` on the
+  receiver pixels near / far from the occluders (:mod:`harness.evaluation.regions`).
+* Mesh error, the mesh's Gouraud-interpolated PRT against PRT evaluated at every pixel's own hit point
+  (same cube map, same lighting terms) on the receiver's pixels, free of the reference's noise and of
+  the cube-map resolution both share: ``mesh_rmse``, ``mesh_rel_rmse``, ``mesh_ssim``, ``mesh_flip``,
+  ``near_mesh_rmse``, ``far_mesh_rmse``.
+* PRT's floor: PRT with the transfer at every renderer sample (:meth:`SceneRun.floor_image`, the limit of
+  an infinitely fine mesh) against Mitsuba on the same pixels as ``receiver_rmse`` (``floor_rmse``),
+  ``near_rmse`` (``near_floor_rmse``), ``far_rmse`` (``far_floor_rmse``).
+* The reference: ``reference_spp``, ``reference_rel_noise`` (relative RMSE of its own noise, from a second
+  seed), ``reference_noise`` (the same, absolute: times the reference's masked mean),
+  ``reference_converged`` ("yes"/"no", :data:`harness.experiments.judging.REFERENCE_CONVERGED_REL_NOISE`),
+  and each measure's tolerance from that noise (``rmse_tol``, ``ssim_tol``, ``flip_tol``,
+  ``near_rmse_tol``, ``far_rmse_tol``: :func:`harness.experiments.judging.noise_tolerance`).
 """
 from __future__ import annotations
 
@@ -22,12 +42,18 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from harness.experiments.claims import PAPER_EQUAL_COUNT_SIDE, PAPER_UNIFORM_HQ_SIDE
 from harness.experiments.config import ReproduceConfig
-from harness.experiments.search import _base_vertex_count, _search_equal_quality
+
+#: seed offset of the second, independent reference render (as harness.mitsuba.reference.reference_noise)
+SECOND_SEED_OFFSET = 1000003
+
+#: Eq. 4's alpha values of the "alpha" experiment (issue 12: 0, the default, and two that weigh the
+#: normal-angle term)
+ALPHA_VALUES = (0.0, 1.0, 4.0)
 
 
 @dataclass
@@ -40,17 +66,51 @@ class Variant:
     scene: object
     transfers: list
     stats: dict = field(default_factory=dict)
+    key: tuple = ()
+    """the memo key of :meth:`SceneRun.variant` (what the mesh depends on): relabelled copies share it"""
 
     @property
     def receiver(self):
         return self.scene.objects[self.scene.receiver_index()]
 
 
+class ReferenceCheck(NamedTuple):
+    """A reference with its measured noise (issue 12, interface item 3)."""
+
+    reference: object
+    """harness.mitsuba.reference.ReferenceResult"""
+    rel_noise: float
+    """relative RMSE of its own Monte Carlo noise"""
+    converged: bool
+    """rel_noise within the stated bound"""
+
+
+def _comparison_mask(rr, ref) -> np.ndarray:
+    """The one mask of every comparison against Mitsuba: the PRT render's full-coverage pixels eroded
+    by one pixel (:func:`harness.evaluation.metrics.coverage_mask`, its documented default) and covered
+    in the reference (its AOV mask). ``(H, W) bool``.
+
+    TODO(issue 12, interface item 4): ``metrics.comparison_mask(rr, ref)`` once it exists."""
+    from harness.evaluation import metrics
+
+    return metrics.coverage_mask(rr) & ref.mask
+
+
+def is_curved(obj) -> bool:
+    """True when the object's vertex normals are not all the same (Eq. 4's alpha term can act)."""
+    n = np.asarray(obj.normals, np.float64)
+    return bool(len(n)) and not np.allclose(n, n[0], atol=1e-9)
+
+
 class SceneRun:
-    """Everything computed for one scene, reused across experiments (transfers, lighting, references)."""
+    """Everything computed for one scene, reused across experiments (transfers, lighting, references,
+    evaluations)."""
 
     def __init__(self, scene, cfg: ReproduceConfig):
+        from harness.evaluation.regions import near_region
+        from harness.experiments.budgets import budgets_for
         from prt.config import PRTConfig
+        from prt.refine.config import RefineConfig
         from prt.transfer.context import PrecomputeContext
 
         self.cfg = cfg
@@ -58,9 +118,17 @@ class SceneRun:
         self.prt = PRTConfig(R=cfg.R, k=cfg.k, seed=cfg.seed)
         self.ctx = PrecomputeContext.for_scene(self.scene, self.prt)
         self.index = scene.receiver_index()
+        rec = self.scene.objects[self.index]
+        sides = [int(x) for x in cfg.list("sweep_sides")] if cfg.sweep_sides else []
+        self.budgets = budgets_for(rec, sweep_sides=sides, base_side=RefineConfig.base_vertices)
+        self.region = near_region(self.scene, self.index)
+        self.notes = [self.budgets.note, f"Fig. 2 regions: {self.region.definition}"]
         self._variants: dict = {}
         self._others = None
         self._refs: dict = {}
+        self._evals: dict = {}
+        self._row_at: dict = {}
+        self._lossy: dict = {}
         self.rows: list = []
         self.images: dict = {}
         self.skipped: list = []
@@ -102,40 +170,69 @@ class SceneRun:
             self._tcache = TransferCache(os.path.join(self.cfg.cache_dir, "transfer"))
         return self._tcache
 
-    def reference(self, environment=None):
-        """Mitsuba reference (cached on disk) for the scene under ``environment`` (default: its own).
+    def _spp(self, env) -> int:
+        own = env.key() == self.scene.environment.key()
+        return self.cfg.spp if own else max(16, self.cfg.spp // 4)
 
-        The scene's own environment gets ``cfg.spp`` and a noise estimate from a second seed; the
-        robustness environments get ``cfg.spp // 4`` and no noise estimate (their rows compare
-        methods with each other under the same reference)."""
+    def reference_check(self, environment=None) -> ReferenceCheck:
+        """Mitsuba reference (cached on disk) for the scene under ``environment`` (default: its own),
+        its measured relative noise (from a second seed) and whether it converged (noise at most
+        :data:`harness.experiments.judging.REFERENCE_CONVERGED_REL_NOISE`).
+
+        The scene's own environment gets ``cfg.spp``; the robustness environments ``cfg.spp // 4``
+        (their rows compare methods with each other under the same reference).
+
+        Issue 12, interface item 3 names this ``SceneRun.reference(environment)``; until harness/report
+        reads three values, :meth:`reference` keeps returning ``(reference, rel_noise)``. TODO(issue 12):
+        on merge, wire ``harness.mitsuba.reference.converged_reference`` in here."""
+        from harness.experiments.judging import REFERENCE_CONVERGED_REL_NOISE
         from harness.mitsuba.reference import reference_noise, render_reference
 
         env = environment or self.scene.environment
         key = env.key()
         if key not in self._refs:
-            own = key == self.scene.environment.key()
-            spp = self.cfg.spp if own else max(16, self.cfg.spp // 4)
+            spp = self._spp(env)
             sc = dataclasses.replace(self.scene, environment=env)
             cache = os.path.join(self.cfg.cache_dir, "reference")
             ref = render_reference(sc, spp, self.cfg.seed, cache)
             self.work["references"] += 0 if ref.cached else 1
-            noise = reference_noise(sc, spp, self.cfg.seed, cache_dir=cache, reference=ref) if own else float("nan")
-            self._refs[key] = (ref, noise)
+            noise = float(reference_noise(sc, spp, self.cfg.seed, cache_dir=cache, reference=ref))
+            self._refs[key] = ReferenceCheck(ref, noise, bool(noise <= REFERENCE_CONVERGED_REL_NOISE))
         return self._refs[key]
 
-    def variant(self, method, criterion="-", vertices=None, lighting_env=None) -> Variant:
-        """The receiver meshed uniformly (``vertices`` = N^2 for a grid) or adaptively with ``criterion``
-        to exactly ``vertices`` (memoised)."""
+    def reference(self, environment=None):
+        """``(ReferenceResult, rel_noise)`` of :meth:`reference_check` (what harness/report reads)."""
+        ref, noise, _ = self.reference_check(environment)
+        return ref, noise
+
+    def second_reference(self, environment=None) -> np.ndarray:
+        """The independent render the reference's noise is measured from (seed + :data:`SECOND_SEED_OFFSET`,
+        same spp; a disk-cache hit after :meth:`reference_check`): ``(H, W, 3) float32``."""
+        from harness.mitsuba.reference import render_image
+
+        env = environment or self.scene.environment
+        ref = self.reference_check(env).reference
+        sc = dataclasses.replace(self.scene, environment=env)
+        img, _, _, _ = render_image(sc, ref.spp, self.cfg.seed + SECOND_SEED_OFFSET,
+                                    os.path.join(self.cfg.cache_dir, "reference"))
+        return img
+
+    def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None) -> Variant:
+        """The receiver meshed uniformly (``vertices`` = N^2 for a grid, a midpoint level's count
+        otherwise) or adaptively with ``criterion`` to exactly ``vertices`` (memoised); ``alpha``: Eq. 4's
+        constant (default ``cfg.alpha``; adaptive only)."""
         from prt.refine.adaptive import refine_scene
         from prt.refine.config import RefineConfig
 
         env = lighting_env or self.scene.environment
-        key = (method, criterion, int(vertices), env.key() if criterion == "lighting" else None)
+        a = float(self.cfg.alpha if alpha is None else alpha)
+        key = (method, criterion, int(vertices), env.key() if criterion == "lighting" else None,
+               a if method == "adaptive" else None)
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
         rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
-                          vertices=int(vertices), alpha=self.cfg.alpha)
+                          vertices=int(vertices), alpha=a)
         from harness.cache import refined_key
 
         cache = self._transfer_cache()
@@ -149,7 +246,7 @@ class SceneRun:
                 obj = dataclasses.replace(new_scene.objects[self.index],
                                           grid=(self.scene.objects[self.index].grid[0], math.isqrt(len(pos))))
                 new_scene = new_scene.replace_object(self.index, obj)
-            elif rc.method == "adaptive":
+            else:
                 new_scene = new_scene.replace_object(
                     self.index, dataclasses.replace(new_scene.objects[self.index], grid=None))
             self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
@@ -164,7 +261,8 @@ class SceneRun:
             self.work["variants"] += 1
         transfers = [others[i] if i != self.index else T for i in range(len(self.scene.objects))]
         setting = f"{int(vertices)} vertices"
-        v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats)
+        v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats,
+                    key=key)
         self._variants[key] = v
         return v
 
@@ -192,30 +290,116 @@ class SceneRun:
             self._truth[key] = relight(T, light.kept, self.scene.objects[self.index].albedo).astype(np.float64)
         return hits, sel, self._truth[key]
 
-    def mesh_error(self, v: Variant, colors, environment=None) -> tuple[float, float]:
-        """RMSE and relative RMSE of the mesh's interpolated PRT against per-pixel PRT, receiver pixels."""
+    def floor_image(self, environment=None):
+        """PRT's floor as an image: the transfer computed at every one of the renderer's own jittered
+        samples on the receiver (``prt_cfg.spp_side``^2 a pixel, the primary rays of the PRT render),
+        relit under ``environment`` and box filtered like the render. Returns ``(image (H, W, 3)
+        float64, full (H, W) bool)``: ``full`` marks the pixels whose every sample hits the receiver (the
+        image is defined there). The transfer is lighting-independent: computed once.
+
+        Not :meth:`pixel_truth` (one ray through each pixel centre): against Mitsuba's box-filtered
+        pixels a centre sample aliases at every shadow edge (quick default scene, uniform 101 x 101
+        receiver pixels: centre samples 0.165 RMSE, box-filtered samples 0.120, the mesh render 0.108)."""
+        from harness.evaluation.agreement import pixel_hits
+        from prt.relight.product import relight
+        from prt.transfer.context import occluders
+        from prt.transfer.precompute import compute_transfer
+
+        S = int(self.prt.spp_side) ** 2
+        H, W = self.scene.camera.height, self.scene.camera.width
+        if getattr(self, "_floor_T", None) is None:
+            hits = pixel_hits(self.scene, self.prt.spp_side, self.cfg.seed)
+            sel = hits["geom"] == self.index
+            T = compute_transfer(hits["position"][sel], hits["normal"][sel], self.ctx,
+                                 caster=occluders(self.scene))
+            self.work["rays"] += T.rays
+            self._floor_T = (sel, T)
+            self._floor_img = {}
+        sel, T = self._floor_T
+        env = environment or self.scene.environment
+        if env.key() not in self._floor_img:
+            light = self.ctx.lighting(env)
+            samples = np.zeros((len(sel), 3))
+            samples[sel] = relight(T, light.kept, self.scene.objects[self.index].albedo)
+            img = samples.reshape(H, W, S, 3).mean(axis=2)
+            self._floor_img[env.key()] = (img, sel.reshape(H, W, S).all(axis=2))
+        return self._floor_img[env.key()]
+
+    def near_pixels(self) -> np.ndarray:
+        """``(H*W,) bool``: receiver pixels (pixel-centre hits of the scene's own receiver) whose hit
+        point is near an occluder (:func:`harness.evaluation.regions.near_mask`); computed once."""
+        from harness.evaluation.regions import near_mask
+
+        if getattr(self, "_near_px", None) is None:
+            hits, sel, _ = self.pixel_truth()
+            near = np.zeros(len(sel), bool)
+            near[sel] = near_mask(hits["position"][sel], self.region)
+            self._near_px = near
+        return self._near_px
+
+    def mesh_error(self, v: Variant, colors, environment=None, base_image=None) -> dict:
+        """The mesh's interpolated PRT against per-pixel PRT on the receiver's pixels:
+        ``{mesh_rmse, mesh_rel_rmse, mesh_ssim, mesh_flip, near_mesh_rmse, far_mesh_rmse}`` (NaN where a
+        region has no pixel). SSIM and FLIP compare two images that agree off the receiver's pixels
+        (both ``base_image (H, W, 3)`` there, default 0)."""
+        from harness.evaluation import metrics
         from harness.evaluation.agreement import mesh_at_hits, pixel_hits
 
+        nan = float("nan")
         _, sel0, truth = self.pixel_truth(environment)
         hits = pixel_hits(v.scene, 1, self.cfg.seed)
         mine = mesh_at_hits(v.scene, colors, hits)
         both = sel0 & (hits["geom"] == self.index)
+        out = dict(mesh_rmse=nan, mesh_rel_rmse=nan, mesh_ssim=nan, mesh_flip=nan, near_mesh_rmse=nan,
+                   far_mesh_rmse=nan)
         if not both.any():
-            return float("nan"), float("nan")
+            return out
         full = np.zeros_like(mine)
         full[sel0] = truth
-        d = mine[both] - full[both]
-        r = float(np.sqrt(np.mean(d * d)))
-        return r, r / float(np.mean(full[both]))
+        d2 = ((mine - full) ** 2).mean(axis=1)
+        r = float(np.sqrt(d2[both].mean()))
+        out.update(mesh_rmse=r, mesh_rel_rmse=r / float(np.mean(full[both])))
+        near = self.near_pixels()
+        for name, m in (("near_mesh_rmse", both & near), ("far_mesh_rmse", both & ~near)):
+            if m.any():
+                out[name] = float(np.sqrt(d2[m].mean()))
+        H, W = self.scene.camera.height, self.scene.camera.width
+        base = np.zeros((H * W, 3)) if base_image is None else np.asarray(base_image, np.float64).reshape(-1, 3)
+        a, b = base.copy(), base.copy()
+        a[both], b[both] = mine[both], full[both]
+        a, b, m2 = a.reshape(H, W, 3), b.reshape(H, W, 3), both.reshape(H, W)
+        if min(H, W) >= 7:
+            out["mesh_ssim"] = metrics.ssim(a, b, m2, metrics.exposure_from(b, m2))
+        f = metrics.flip(a, b, m2)
+        out["mesh_flip"] = nan if f is None else f
+        return out
 
-    def evaluate(self, v: Variant, experiment: str, environment=None, name=None, keep_image=False) -> dict:
-        """Relight and render ``v`` under ``environment``; metrics against the reference; one CSV row."""
+    def lossy_bytes(self, v: Variant) -> tuple:
+        """``(receiver bytes, every object's bytes)`` of ``v``'s transfers re-sparsified at
+        :data:`harness.experiments.datasize.LOSSY_REL_THRESHOLD` (memoised per transfer)."""
+        from harness.experiments.datasize import lossy_nbytes
+
+        sizes = []
+        for i, t in enumerate(v.transfers):
+            k = ("other", i) if i != self.index else ("receiver", v.key)
+            if k not in self._lossy:
+                self._lossy[k] = lossy_nbytes(t)
+            sizes.append(self._lossy[k])
+        return sizes[self.index], int(sum(sizes))
+
+    def _measure(self, v: Variant, env) -> dict:
+        """Everything measured of ``v`` under ``env`` (no labels), memoised by (variant, environment):
+        ``{"metrics": {...}, "rr", "mask", "ref"}``."""
         from harness.evaluation import metrics
+        from harness.experiments.judging import noise_tolerance
         from prt.pipeline import vertex_colors
         from prt.render.raster import render
 
-        env = environment or self.scene.environment
-        ref, noise = self.reference(env)
+        mkey = (v.key, env.key())
+        if mkey in self._evals:
+            return self._evals[mkey]
+        ref, noise, converged = self.reference_check(env)
+        ref_b = self.second_reference(env)
         light = self.ctx.lighting(env)
         scene = dataclasses.replace(v.scene, environment=env)
         best = math.inf
@@ -226,66 +410,124 @@ class SceneRun:
         t0 = time.perf_counter()
         rr = render(scene, colors, spp_side=self.prt.spp_side, seed=self.cfg.seed)
         render_s = time.perf_counter() - t0
-        mask = (rr.coverage >= 1.0) & ref.mask
+        mask = _comparison_mask(rr, ref)
         m = metrics.all_metrics(rr.image, ref.image, mask, metrics.exposure_from(ref.image, mask))
-        rmask = mask & (rr.object_id == self.index) & (ref.aov["shape_index"] == self.index)
-        receiver_rmse = metrics.rmse(rr.image, ref.image, rmask) if rmask.any() else float("nan")
-        mesh_rmse, mesh_rel = self.mesh_error(v, colors, env)
+        mb = metrics.all_metrics(rr.image, ref_b, mask, metrics.exposure_from(ref_b, mask))
+        nan = float("nan")
+        floor_img, full = self.floor_image(env)
+        H, W = mask.shape
+        # the receiver's pixels: every renderer sample on it, its pixel centre on it in Mitsuba too
+        rmask = mask & full & (rr.object_id == self.index) & (ref.aov["shape_index"] == self.index)
+        near = self.near_pixels().reshape(H, W)
+        x = {}
+        for pre, pm in (("receiver_", rmask), ("near_", rmask & near), ("far_", rmask & ~near)):
+            a = metrics.rmse(rr.image, ref.image, pm) if pm.any() else nan
+            b = metrics.rmse(rr.image, ref_b, pm) if pm.any() else nan
+            x[pre + "rmse"], x[pre + "tol"] = a, noise_tolerance(a, b)
+            x[pre + "floor"] = metrics.rmse(floor_img, ref.image, pm) if pm.any() else nan
+        me = self.mesh_error(v, colors, env, base_image=rr.image)
         rec = v.receiver
-        row = {"scene": self.scene.name, "experiment": experiment, "method": v.method, "criterion": v.criterion,
-               "setting": v.setting, "environment": env.name, "vertices": rec.n_vertices,
-               "triangles": len(rec.faces), "data_bytes": v.transfers[self.index].nbytes,
+        T = v.transfers[self.index]
+        lossy, scene_lossy = self.lossy_bytes(v)
+        ref_mean = float(np.asarray(ref.image, np.float64)[ref.mask].mean()) if ref.mask.any() else nan
+        out = {"vertices": rec.n_vertices, "triangles": len(rec.faces), "data_bytes": T.nbytes,
                "rmse": m["rmse"], "rel_rmse": m["rel_rmse"], "ssim": m["ssim"], "flip": m["flip"],
-               "mesh_rmse": mesh_rmse, "mesh_rel_rmse": mesh_rel, "receiver_rmse": receiver_rmse,
+               "mesh_rmse": me["mesh_rmse"], "mesh_rel_rmse": me["mesh_rel_rmse"],
+               "receiver_rmse": x["receiver_rmse"],
                "precompute_s": float(v.stats.get("total_s", 0.0)), "relight_ms": 1e3 * best, "render_s": render_s,
                "reference_spp": ref.spp, "rays": int(v.stats.get("rays", 0)),
-               "passes": v.stats.get("passes", ""), "min_angle_deg": v.stats.get("min_angle_deg", "")}
-        self.rows.append(row)
+               "passes": v.stats.get("passes", ""), "min_angle_deg": v.stats.get("min_angle_deg", ""),
+               "alpha": v.key[4] if len(v.key) > 4 and v.key[4] is not None else "",
+               "mesh_ssim": me["mesh_ssim"], "mesh_flip": me["mesh_flip"],
+               "kb_per_vertex": T.nbytes / rec.n_vertices / 1e3,
+               "scene_data_bytes": int(sum(t.nbytes for t in v.transfers)),
+               "data_bytes_lossy": lossy, "kb_per_vertex_lossy": lossy / rec.n_vertices / 1e3,
+               "scene_data_bytes_lossy": scene_lossy,
+               "floor_rmse": x["receiver_floor"], "reference_rel_noise": noise,
+               "reference_noise": noise * ref_mean, "reference_converged": "yes" if converged else "no",
+               "near_mesh_rmse": me["near_mesh_rmse"], "far_mesh_rmse": me["far_mesh_rmse"],
+               "near_rmse": x["near_rmse"], "far_rmse": x["far_rmse"],
+               "near_floor_rmse": x["near_floor"], "far_floor_rmse": x["far_floor"],
+               "rmse_tol": noise_tolerance(m["rmse"], mb["rmse"]), "ssim_tol": noise_tolerance(m["ssim"], mb["ssim"]),
+               "flip_tol": noise_tolerance(m["flip"], mb["flip"]),
+               "near_rmse_tol": x["near_tol"], "far_rmse_tol": x["far_tol"]}
+        self._evals[mkey] = {"metrics": out, "rr": rr, "mask": mask, "ref": ref}
+        return self._evals[mkey]
+
+    def evaluate(self, v: Variant, experiment: str, environment=None, name=None, keep_image=False) -> dict:
+        """Relight and render ``v`` under ``environment``; metrics against the reference; its CSV row.
+
+        Each (variant, environment) is measured once (:meth:`_measure`); each (experiment, method,
+        criterion, setting, environment) is one row of :attr:`rows`: asked again, the same row is
+        returned and nothing is appended."""
+        env = environment or self.scene.environment
+        e = self._measure(v, env)
+        rkey = (experiment, v.method, v.criterion, v.setting, env.name)
+        row = self._row_at.get(rkey)
+        if row is None:
+            row = {"scene": self.scene.name, "experiment": experiment, "method": v.method, "criterion": v.criterion,
+                   "setting": v.setting, "environment": env.name, **e["metrics"]}
+            self._row_at[rkey] = row
+            self.rows.append(row)
         if keep_image:
-            self.images[name or f"{experiment}-{v.method}-{v.criterion}-{rec.n_vertices}"] = (rr, v, mask, ref)
+            rec = v.receiver
+            self.images[name or f"{experiment}-{v.method}-{v.criterion}-{rec.n_vertices}"] = \
+                (e["rr"], v, e["mask"], e["ref"])
         return row
+
+
+def _relabel(v: Variant, setting: str) -> Variant:
+    return dataclasses.replace(v, setting=setting)
 
 
 def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
     """All requested experiments on one scene."""
+    from harness.experiments.judging import JUDGED_BY
+    from harness.experiments.search import search_run
+
     cfg = cfg.resolved()
     run = SceneRun(scene, cfg)
     exps = set(cfg.list("experiments"))
     criteria = cfg.list("criteria")
-    grid = run.scene.objects[run.index].grid is not None
-    n41 = PAPER_EQUAL_COUNT_SIDE ** 2
-    n101 = PAPER_UNIFORM_HQ_SIDE ** 2
+    b = run.budgets
     step = (lambda s: progress.set_postfix_str(s)) if progress is not None else (lambda s: None)
-    if not grid:
-        run.skipped.append("uniform N x N meshes need a grid receiver: uniform uses midpoint levels instead")
+    curved = is_curved(run.scene.objects[run.index])
 
-    run.reference()
+    run.reference_check()
     if "fig2" in exps:
         step("fig2")
-        run.evaluate(run.variant("uniform", "-", n41), "fig2", keep_image=True, name="fig2-uniform")
+        run.evaluate(run.variant("uniform", "-", b.equal_count), "fig2", keep_image=True, name="fig2-uniform")
         for c in criteria:
-            run.evaluate(run.variant("adaptive", c, n41), "fig2", keep_image=True, name=f"fig2-adaptive-{c}")
+            run.evaluate(run.variant("adaptive", c, b.equal_count), "fig2", keep_image=True, name=f"fig2-adaptive-{c}")
+    if "alpha" in exps or "fig2" in exps:
+        if curved:
+            step("alpha")
+            for c in criteria:
+                for a in ALPHA_VALUES:
+                    v = run.variant("adaptive", c, b.equal_count, alpha=a)
+                    run.evaluate(_relabel(v, f"alpha={a:g}"), "alpha")
+        elif "alpha" in exps:
+            run.skipped.append("alpha: the receiver is flat (one normal), so Eq. 4's alpha term changes nothing")
     if "fig3" in exps:
         step("fig3")
-        u = run.evaluate(run.variant("uniform", "-", n101), "fig3", keep_image=True, name="fig3-uniform")
-        run.fig3 = {"uniform": u, "search": {}}
+        u = run.evaluate(run.variant("uniform", "-", b.high_quality), "fig3", keep_image=True, name="fig3-uniform")
+        run.fig3 = {"uniform": u, "search": {}, "ladder": b.search, "target": b.high_quality_label}
         for c in criteria:
-            for metric in ("rmse", "mesh_rmse"):
-                # search from the adaptive base mesh (RefineConfig.base_vertices^2) up to 10,201
-                lo = _base_vertex_count(run)
-                n, trail = _search_equal_quality(run, c, target=u[metric], metric=metric, lo=lo, hi=n101)
-                run.fig3["search"][(c, metric)] = (n, trail)
-                if n is not None and metric in ("rmse", "mesh_rmse"):
-                    tag = "" if metric == "rmse" else "-mesh"
-                    v = run.variant("adaptive", c, n)
-                    v = dataclasses.replace(v, setting=f"{v.setting}, equal {metric}")
-                    run.evaluate(v, "fig3", keep_image=True, name=f"fig3-adaptive-{c}{tag}")
+            for jb in JUDGED_BY:
+                res = search_run(run, c, target_row=u, judged_by=jb, ladder=b.search)
+                run.fig3["search"][(c, jb)] = res
+                if res.found is not None:
+                    tag = "" if jb == JUDGED_BY[0] else "-mesh"
+                    v = run.variant("adaptive", c, res.found)
+                    run.evaluate(_relabel(v, f"{v.setting}, equal quality ({jb})"), "fig3", keep_image=True,
+                                 name=f"fig3-adaptive-{c}{tag}")
     if "sweep" in exps:
         step("sweep")
-        for s in (int(x) for x in cfg.list("sweep_sides")):
-            run.evaluate(run.variant("uniform", "-", s * s), "sweep")
+        for n in b.sweep:
+            run.evaluate(run.variant("uniform", "-", n), "sweep")
             for c in criteria:
-                run.evaluate(run.variant("adaptive", c, s * s), "sweep")
+                if n >= b.base:
+                    run.evaluate(run.variant("adaptive", c, n), "sweep")
     if "mitsuba_time" in exps:
         step("mitsuba time")
         run.mitsuba_curve = mitsuba_error_vs_time(run, [int(x) for x in cfg.list("spp_sweep")])
@@ -296,15 +538,16 @@ def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
         if not envs:
             for deg in (90.0, 180.0):
                 envs.append(dataclasses.replace(base, rotate_y=base.rotate_y + deg, name=f"{base.name} rotated {deg:g}"))
+        n = b.equal_count
         for env in envs:
-            run.evaluate(run.variant("uniform", "-", n41), "robustness", environment=env)
+            run.evaluate(run.variant("uniform", "-", n), "robustness", environment=env)
             for c in criteria:
                 # refined under the scene's own environment, evaluated under another one
-                run.evaluate(run.variant("adaptive", c, n41), "robustness", environment=env)
+                run.evaluate(run.variant("adaptive", c, n), "robustness", environment=env)
             if "lighting" in criteria:
-                v = run.variant("adaptive", "lighting", n41, lighting_env=env)
-                v2 = dataclasses.replace(v, setting=v.setting + " (refined under this environment)")
-                run.evaluate(v2, "robustness", environment=env)
+                v = run.variant("adaptive", "lighting", n, lighting_env=env)
+                run.evaluate(_relabel(v, v.setting + " (refined under this environment)"), "robustness",
+                             environment=env)
     return run
 
 
@@ -314,7 +557,7 @@ def mitsuba_error_vs_time(run: SceneRun, spps) -> list:
     from harness.evaluation import metrics
     from harness.mitsuba.reference import render_image
 
-    ref, _ = run.reference()
+    ref = run.reference_check().reference
     mask = ref.mask
     out = []
     for spp in spps:
