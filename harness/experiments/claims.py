@@ -24,8 +24,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from harness.experiments.judging import (JUDGED_BY, MEASURES, MESH_ERROR, VS_MITSUBA, better_quality,
-                                         equal_quality, rows_at_floor)
+from harness.experiments.judging import (JUDGED_BY, MEASURES, VS_MITSUBA, better_quality, equal_quality,
+                                         rows_at_floor)
 
 if TYPE_CHECKING:
     from harness.experiments.run import SceneRun

@@ -30,10 +30,12 @@ def resparsify(matrix, rel_threshold: float) -> sp.csr_matrix:
     n = m.shape[0]
     data = np.asarray(m.data, np.float32)
     a = np.abs(data)
-    rows = np.repeat(np.arange(n), np.diff(m.indptr))
+    counts = np.diff(m.indptr)
+    rows = np.repeat(np.arange(n), counts)
     rmax = np.zeros(n, np.float32)
-    if len(a):
-        np.maximum.at(rmax, rows, a)
+    full = counts > 0
+    if full.any():
+        rmax[full] = np.maximum.reduceat(a, m.indptr[:-1][full])
     thr = np.maximum(rmax * np.float32(rel_threshold), np.finfo(np.float32).tiny)
     keep = a >= thr[rows]
     indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[keep], minlength=n))]).astype(m.indptr.dtype)

@@ -139,13 +139,15 @@ FLOOR_COLUMNS = {"whole": ("receiver_rmse", "floor_rmse"), "near": ("near_rmse",
 
 
 def rows_at_floor(test_row, ref_row, *, region="whole") -> bool:
-    """:func:`at_floor` of two metrics.csv rows on ``region``: each row's RMSE (receiver pixels of the
-    region) against its own floor on the same pixels, with the reference's absolute noise
-    (``reference_noise``) of ``ref_row``."""
+    """:func:`at_floor` of two metrics.csv rows on ``region``: each row's RMSE against Mitsuba (the
+    region's receiver pixels) against the floor on that row's own pixels (the same pixels for a planar
+    receiver; a curved receiver's refined meshes cover slightly different ones), with the reference's
+    absolute noise (``reference_noise``) of ``ref_row``."""
     col, fcol = FLOOR_COLUMNS[region]
     noise = _num(ref_row, "reference_noise")
-    return (at_floor(_num(test_row, col), _num(ref_row, col), floor=_num(ref_row, fcol), noise=noise)
-            and at_floor(_num(test_row, col), _num(test_row, col), floor=_num(test_row, fcol), noise=noise))
+    t, r = _num(test_row, col), _num(ref_row, col)
+    return (at_floor(t, t, floor=_num(test_row, fcol), noise=noise)
+            and at_floor(r, r, floor=_num(ref_row, fcol), noise=noise))
 
 
 def at_floor(test_rmse, ref_rmse, *, floor, noise) -> bool:

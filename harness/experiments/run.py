@@ -68,6 +68,8 @@ class Variant:
     stats: dict = field(default_factory=dict)
     key: tuple = ()
     """the memo key of :meth:`SceneRun.variant` (what the mesh depends on): relabelled copies share it"""
+    alpha: float | None = None
+    """Eq. 4's alpha of an adaptive mesh (None for uniform)"""
 
     @property
     def receiver(self):
@@ -262,7 +264,7 @@ class SceneRun:
         transfers = [others[i] if i != self.index else T for i in range(len(self.scene.objects))]
         setting = f"{int(vertices)} vertices"
         v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats,
-                    key=key)
+                    key=key, alpha=a if method == "adaptive" else None)
         self._variants[key] = v
         return v
 
@@ -437,7 +439,7 @@ class SceneRun:
                "precompute_s": float(v.stats.get("total_s", 0.0)), "relight_ms": 1e3 * best, "render_s": render_s,
                "reference_spp": ref.spp, "rays": int(v.stats.get("rays", 0)),
                "passes": v.stats.get("passes", ""), "min_angle_deg": v.stats.get("min_angle_deg", ""),
-               "alpha": v.key[4] if len(v.key) > 4 and v.key[4] is not None else "",
+               "alpha": "" if v.alpha is None else v.alpha,
                "mesh_ssim": me["mesh_ssim"], "mesh_flip": me["mesh_flip"],
                "kb_per_vertex": T.nbytes / rec.n_vertices / 1e3,
                "scene_data_bytes": int(sum(t.nbytes for t in v.transfers)),
