@@ -50,8 +50,8 @@ def torus_run(tmp_path_factory, mitsuba_variant):
     _write_obj(d / "torus.obj")
     (d / "torus.toml").write_text(SCENE.format(obj=d / "torus.obj"))
     out = d / "out"
-    p = subprocess.run([sys.executable, "-m", "harness.cli", "reproduce-paper", "--quick", "--scene", str(d / "torus.toml"),
-                        "--out", str(out), "--width", "32", "--R", "4", "--spp", "16", "--cache-dir", str(d / "cache")],
+    p = subprocess.run([sys.executable, "-m", "harness.cli", "reproduce-paper", "--quick",
+                        "--scene", str(d / "torus.toml"), "--out", str(out), "--width", "32", "--R", "4", "--spp", "16", "--cache-dir", str(d / "cache")],
                        capture_output=True, text=True, cwd=REPO, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     with open(out / "metrics.csv") as f:

@@ -145,8 +145,8 @@ def _fig2(run) -> list:
                 meas = _compared(r, u, jb, region)
                 if holds == "at floor":
                     meas += _floor_note(r, u, region)
-                out.append({"scene": run.scene.name,
-                            "claim": f"adaptive better than uniform at equal vertex count ({label} = {u['vertices']:,})",
+                claim = f"adaptive better than uniform at equal vertex count ({label} = {u['vertices']:,})"
+                out.append({"scene": run.scene.name, "claim": claim,
                             "criterion": r["criterion"], "region": region, "judged_by": jb,
                             "paper_value": "adaptive smoother shadows than uniform, near the object",
                             "measured_value": meas, "decided_by": decided, "holds": holds,
