@@ -84,3 +84,47 @@ def test_heatmap_png(tmp_path):
 def test_exposure_maps_percentile():
     ref = np.full((10, 10, 3), 4.0, np.float32)
     assert metrics.exposure_from(ref) == pytest.approx(0.9 / 4.0)
+
+
+def _render_result(coverage):
+    from types import SimpleNamespace
+
+    cov = np.asarray(coverage, np.float32)
+    return SimpleNamespace(coverage=cov, object_id=np.where(cov > 0, 0, -1))
+
+
+def test_comparison_mask_is_eroded_and_anded_with_the_reference():
+    """The one mask (finding 6): PRT full coverage eroded by DEFAULT_ERODE = 1 pixel, AND the reference's
+    AOV mask. The old construction ``(coverage >= 1) & ref.mask`` kept the pixel beside a silhouette."""
+    from types import SimpleNamespace
+
+    assert metrics.DEFAULT_ERODE == 1
+    cov = np.ones((7, 9), np.float32)
+    cov[:, 0] = 0.0   # environment
+    cov[:, 1] = 0.5   # the silhouette: part geometry
+    ref = SimpleNamespace(mask=np.ones((7, 9), bool))
+    ref.mask[3, 6] = False  # Mitsuba's centre ray misses here
+    m = metrics.comparison_mask(_render_result(cov), ref)
+    old = (cov >= 1.0) & ref.mask
+    # a fully covered pixel next to the part-covered silhouette column is out (eroded), it was in before
+    assert old[3, 2] and not m[3, 2]
+    # so is the image border (erosion with border 0) and the reference's miss
+    assert not m[0].any() and not m[-1].any() and not m[:, -1].any() and not m[3, 6]
+    # the interior survives: rows 1..5, columns 3..7, minus the reference's miss
+    want = np.zeros((7, 9), bool)
+    want[1:6, 3:8] = True
+    want[3, 6] = False
+    np.testing.assert_array_equal(m, want)
+    with pytest.raises(InputError, match="comparison_mask"):
+        metrics.comparison_mask(_render_result(cov), SimpleNamespace(mask=np.ones((7, 8), bool)))
+
+
+def test_reference_mask_erodes_the_aov_mask():
+    from types import SimpleNamespace
+
+    aov = np.zeros((6, 6), bool)
+    aov[1:6, 1:6] = True
+    got = metrics.reference_mask(SimpleNamespace(mask=aov))
+    want = np.zeros((6, 6), bool)
+    want[2:5, 2:5] = True  # one pixel in from the miss and from the image border
+    np.testing.assert_array_equal(got, want)

@@ -1,8 +1,10 @@
 """Image metrics between a test image and a reference, over a mask of pixels covered by geometry.
 
-Mask convention: the default mask of the harness is :func:`coverage_mask` of the PRT render, the
-pixels whose every sub-sample hits geometry (``RenderResult.coverage == 1``), eroded by one pixel
-(``DEFAULT_ERODE``). Silhouette pixels,
+Mask convention: every comparison with Mitsuba uses :func:`comparison_mask`, the one definition:
+:func:`coverage_mask` of the PRT render, the pixels whose every sub-sample hits geometry
+(``RenderResult.coverage == 1``), eroded by one pixel (``DEFAULT_ERODE``), and the reference's AOV
+mask (its pixel-centre ray hits geometry). Where no PRT render is at hand (the reference's own noise,
+its exposure), :func:`reference_mask` erodes the reference's AOV mask the same way. Silhouette pixels,
 part geometry and part environment, are left out: there PRT's box-filtered jittered samples and
 Mitsuba's differ by where each sample lands, not by shading. Environment pixels are left out
 because both renderers show the same lat-long lookup there.
@@ -59,6 +61,33 @@ def coverage_mask(render_result, full: bool = True, erode: int = DEFAULT_ERODE) 
 
         m = binary_erosion(m, np.ones((3, 3), bool), iterations=int(erode), border_value=0)
     return m
+
+
+def reference_mask(reference, erode: int = DEFAULT_ERODE) -> np.ndarray:
+    """``(H, W) bool`` the reference's own pixels covered by geometry (its AOV mask: the pixel-centre ray
+    hits), eroded by ``erode`` pixels like :func:`coverage_mask`: the mask where no PRT render is at hand
+    (the reference's own noise, its tone-mapping exposure)."""
+    m = np.asarray(reference.mask, bool)
+    if erode:
+        from scipy.ndimage import binary_erosion
+
+        m = binary_erosion(m, np.ones((3, 3), bool), iterations=int(erode), border_value=0)
+    return m
+
+
+def comparison_mask(render_result, reference) -> np.ndarray:
+    """``(H, W) bool`` the one mask of every comparison of a PRT render with a Mitsuba reference:
+    :func:`coverage_mask` of the PRT render (full coverage, eroded by ``DEFAULT_ERODE`` pixels, so
+    silhouette pixels are out) AND the reference's AOV mask (its pixel-centre ray hits geometry).
+
+    ``render_result``: a :class:`prt.render.RenderResult` (``coverage (H, W)``); ``reference``: a
+    :class:`harness.mitsuba.reference.ReferenceResult` (``mask (H, W) bool``)."""
+    m = coverage_mask(render_result)
+    r = np.asarray(reference.mask, bool)
+    if r.shape != m.shape:
+        raise InputError(f"comparison_mask: PRT render {m.shape} and reference {r.shape} differ in shape "
+                         "(render both at the same camera resolution)")
+    return m & r
 
 
 def rmse(test, ref, mask=None) -> float:

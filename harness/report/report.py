@@ -112,8 +112,8 @@ def scene_images(run, out_dir, exr: bool = True) -> list:
 
     name = run.scene.name
     os.makedirs(os.path.join(out_dir, name), exist_ok=True)
-    ref, noise = run.reference()
-    mask = ref.mask
+    ref, noise = run.reference()[:2]
+    mask = metrics.reference_mask(ref)
     exposure = metrics.exposure_from(ref.image, mask)
     write_png(os.path.join(out_dir, name, "reference.png"), tonemap(ref.image, exposure))
     write_exr(os.path.join(out_dir, name, "reference.exr"), ref.image)  # always: the ground truth
