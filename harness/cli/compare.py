@@ -6,20 +6,32 @@ import os
 NAME = "compare"
 
 
-HELP = ("Render a scene with PRT (uniform N x N receiver) and with Mitsuba; writes DIR/metrics.csv, "
+HELP = ("Render a scene with PRT (uniform receiver: --side N for an N x N grid, --vertices N for a count) and "
+        "with Mitsuba (its noise checked, spp raised and the frame rotated where needed); writes DIR/metrics.csv, "
         "DIR/decomposition.csv, images and heat maps, and prints the table.")
 
 
 #: metrics.csv columns
 COLUMNS = ["scene", "experiment", "method", "criterion", "vertices", "triangles", "data_bytes", "rmse", "rel_rmse",
-           "ssim", "flip", "precompute_s", "relight_ms", "reference_spp", "R", "k", "width", "height"]
+           "ssim", "flip", "precompute_s", "relight_ms", "reference_spp", "reference_rel_noise", "reference_converged",
+           "reference_frame", "R", "k", "width", "height"]
 
 
 def add_arguments(p):
     p.add_argument("scene", help="scene file (TOML), a shipped scene's name, or 'default'")
     p.add_argument("--out", default="out/compare", help="output directory (default: out/compare)")
-    p.add_argument("--vertices", type=int, default=41, help="uniform receiver N x N (default: 41)")
-    p.add_argument("--spp", type=int, default=None, help="reference spp (default 256; 64 with --quick)")
+    from harness.cli.scenes import add_side_option
+    from harness.mitsuba.reference import MAX_REFERENCE_SPP
+
+    add_side_option(p, "uniform receiver N x N (a grid receiver; default: 41)")
+    p.add_argument("--vertices", type=int, default=None, metavar="N",
+                   help="uniform receiver of N vertices: a square n^2 for a grid, a midpoint level's count for a "
+                        "mesh (default for a mesh: level 1)")
+    p.add_argument("--spp", type=int, default=None,
+                   help="reference spp to start from (default 256; 64 with --quick); raised while the "
+                        "reference's noise exceeds the bound")
+    p.add_argument("--max-spp", type=int, default=MAX_REFERENCE_SPP,
+                   help=f"spp budget of the reference (default: {MAX_REFERENCE_SPP})")
     p.add_argument("--R", type=int, default=32, help="cube face resolution (default 32; 16 with --quick)")
     p.add_argument("--k", default="200", help="lighting terms kept, or 'all' (default 200)")
     p.add_argument("--width", type=int, default=None, help="image width (default: the scene's; 96 with --quick)")
@@ -29,10 +41,10 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from harness.cli.scenes import load_scene
+    from harness.cli.scenes import load_scene, uniform_level
     from harness.evaluation.agreement import decompose, format_terms, uniform_receiver, write_csv
-    from harness.evaluation.metrics import all_metrics, coverage_mask, exposure_from, write_heatmap
-    from harness.mitsuba.reference import render_reference
+    from harness.evaluation.metrics import all_metrics, comparison_mask, exposure_from, write_heatmap
+    from harness.mitsuba.reference import converged_reference
     from prt.basis.cubemap import check_resolution
     from prt.config import PRTConfig
     from prt.errors import InputError
@@ -45,48 +57,57 @@ def run(args) -> int:
     k = check_k(args.k if args.k == "all" else _int(args.k, "--k"), "--k")
     R = 16 if args.quick and args.R == 32 else args.R
     check_resolution(R, "--R")
-    spp = args.spp or (64 if args.quick else 256)
+    spp = args.spp if args.spp is not None else (64 if args.quick else 256)
     if spp < 1:
         raise InputError(f"--spp: must be >= 1, got {spp}")
-    if args.vertices < 2:
-        raise InputError(f"--vertices: need at least 2 per side, got {args.vertices}")
+    if args.max_spp < spp:
+        raise InputError(f"--max-spp: must be >= the starting spp {spp}, got {args.max_spp}")
     width = args.width if args.width is not None else (96 if args.quick else None)
     scene = load_scene(args.scene, width)
+    receiver = scene.objects[scene.receiver_index()]
+    n, mesh_label = uniform_level(receiver, side=args.side, vertices=args.vertices)
     from harness.cli.reproduce import check_camera_sees_geometry
 
     check_camera_sees_geometry(scene, scene.camera.width)  # before the reference is rendered and cached
-    ref = render_reference(scene, spp, 0, args.cache or None)
-    s = uniform_receiver(scene, args.vertices)
+    conv = converged_reference(scene, spp=spp, seed=0, cache_dir=args.cache or None, max_spp=args.max_spp)
+    ref = conv.reference
+    print(conv.describe())
+    if not conv.converged:
+        print("reference not converged: the errors below are dominated by the reference's own noise, "
+              "no ground truth")
+    s = uniform_receiver(scene, n)
     res = render_prt(s, PRTConfig(R=R, k=k), progress=True)
-    mask = coverage_mask(res.render)
+    mask = comparison_mask(res.render, ref)
     if not mask.any():
         raise InputError(f"{scene.name}: no pixel is fully covered by geometry at this resolution")
     e = exposure_from(ref.image, mask)
     met = all_metrics(res.render.image, ref.image, mask, e)
     os.makedirs(args.out, exist_ok=True)
-    tag = f"uniform_{args.vertices}"
+    tag = f"uniform_{res.vertices}"
     write_exr(os.path.join(args.out, "reference.exr"), ref.image)
     write_exr(os.path.join(args.out, f"prt_{tag}.exr"), res.render.image)
     write_png(os.path.join(args.out, "reference.png"), tonemap(ref.image, e))
     write_png(os.path.join(args.out, f"prt_{tag}.png"), tonemap(res.render.image, e))
     write_heatmap(os.path.join(args.out, f"heat_{tag}.png"), res.render.image, ref.image, mask,
-                  title=f"{scene.name} {tag}: rel RMSE {100 * met['rel_rmse']:.2f} %")
+                  title=f"{scene.name} uniform {mesh_label}: rel RMSE {100 * met['rel_rmse']:.2f} %")
     H, W = ref.image.shape[:2]
     row = {"scene": scene.name, "experiment": "compare", "method": "uniform", "criterion": "",
            "vertices": res.vertices, "triangles": sum(len(o.faces) for o in s.objects),
            "data_bytes": res.data_bytes, "rmse": f"{met['rmse']:.6g}", "rel_rmse": f"{met['rel_rmse']:.6g}",
            "ssim": f"{met['ssim']:.6g}", "flip": "" if met["flip"] is None else f"{met['flip']:.6g}",
            "precompute_s": f"{res.timings['precompute_s']:.3f}", "relight_ms": f"{res.timings['relight_ms']:.3f}",
-           "reference_spp": spp, "R": R, "k": k, "width": W, "height": H}
+           "reference_spp": conv.spp, "reference_rel_noise": f"{conv.rel_noise:.6g}",
+           "reference_converged": "yes" if conv.converged else "no", "reference_frame": conv.frame, "R": R, "k": k, "width": W, "height": H}
     path = os.path.join(args.out, "metrics.csv")
     write_rows(path, [row], COLUMNS)
-    print(f"reference: {ref.variant}, {spp} spp, {ref.seconds:.2f} s{' (cached)' if ref.cached else ''}")
+    print(f"reference: {ref.variant}, {conv.spp} spp, {ref.seconds:.2f} s{' (cached)' if ref.cached else ''}, "
+          f"frame: {conv.frame}; PRT receiver: uniform {mesh_label}")
     print(" ".join(f"{c}={row[c]}" for c in COLUMNS))
     print(f"wrote {path}, images and heat map in {args.out}")
     if not args.no_decomposition:
         dw = min(W, 64)
-        terms = decompose(scene, R=R, k=k, spp=spp, width=dw, cache_dir=args.cache or None,
-                          mesh_vertices=args.vertices, verbose=False)
+        terms = decompose(s, R=R, k=k, spp=spp, width=dw, cache_dir=args.cache or None, verbose=False,
+                          max_spp=args.max_spp)
         print(format_terms(scene.name, terms))
         write_csv(os.path.join(args.out, "decomposition.csv"), scene.name, terms, decompose.last["meta"])
     return 0

@@ -81,3 +81,68 @@ def resolve_many(specs) -> list:
         for p in paths:
             out.append((p, None if p in BUILTIN else scene_assets_missing(p)))
     return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Mesh sizes on the command line: one meaning per option in every subcommand.
+#   --side N      an N x N grid (grid receivers only)
+#   --vertices N  a vertex count (a uniform mesh: N = n^2 of a grid, or a midpoint level's count of a mesh)
+
+
+def add_side_option(p, what: str = "the receiver as a uniform N x N grid (grid receivers only)") -> None:
+    """``--side N``: a grid side, the same option in every subcommand."""
+    p.add_argument("--side", type=int, default=None, metavar="N", help=f"{what}; --vertices gives a count instead")
+
+
+def uniform_counts(obj, levels: int = 6) -> list:
+    """Vertex counts a uniform mesh of ``obj`` can have: ``n^2`` (n = 2 .. 10) for a grid object (any
+    square works), else the counts of its midpoint levels 0 .. ``levels``."""
+    from prt.refine.subdivide import midpoint_vertex_counts
+
+    if obj.grid is not None:
+        return [n * n for n in range(2, 11)]
+    return midpoint_vertex_counts(obj.faces, obj.n_vertices, levels)
+
+
+def uniform_level(obj, *, side=None, vertices=None, default_side: int = 41, default_level: int = 1) -> tuple:
+    """``(n, label)``: the argument of :func:`prt.refine.uniform.uniform_object` for a uniform mesh of
+    ``obj`` given ``--side`` or ``--vertices`` (a grid: ``n`` is the side; a mesh: the midpoint level),
+    and a label such as ``"41 x 41 = 1,681 vertices"``. Neither given: ``default_side`` for a grid,
+    midpoint level ``default_level`` for a mesh.
+
+    ``--vertices`` is a count: an N x N grid is ``--side N``; the old ``--vertices <side>`` spelling of
+    ``compare`` (a count no uniform mesh has) is a one-line error saying so."""
+    import math
+
+    if side is not None and vertices is not None:
+        raise InputError(f"--side and --vertices: give one (--side {side} is {side * side:,} vertices)")
+    if side is not None:
+        if obj.grid is None:
+            raise InputError(f"--side: receiver {obj.name!r} is a mesh, not a grid; give --vertices (its uniform "
+                             f"midpoint levels have {', '.join(map(str, uniform_counts(obj)))} vertices)")
+        if int(side) < 2:
+            raise InputError(f"--side: need at least 2 vertices per side, got {side}")
+        n = int(side)
+        return n, f"{n} x {n} = {n * n:,} vertices"
+    if vertices is None:
+        if obj.grid is not None:
+            return int(default_side), f"{default_side} x {default_side} = {default_side ** 2:,} vertices"
+        c = uniform_counts(obj)[default_level]
+        return int(default_level), f"midpoint level {default_level} = {c:,} vertices"
+    v = int(vertices)
+    if v < 1:
+        raise InputError(f"--vertices: must be a positive count, got {v}")
+    if obj.grid is not None:
+        n = math.isqrt(v)
+        if n * n == v and n >= 2:
+            return n, f"{n} x {n} = {v:,} vertices"
+        if v >= 2:
+            raise InputError(f"--vertices is a vertex count now; for a {v} x {v} grid use --side {v} "
+                             f"(a count of a uniform grid is a square: {max(n, 2) ** 2:,} or {(max(n, 2) + 1) ** 2:,})")
+        raise InputError(f"--vertices: a uniform grid needs a square count >= 4, got {v}")
+    counts = uniform_counts(obj)
+    if v not in counts:
+        raise InputError(f"--vertices: uniform midpoint levels of {obj.name!r} give {', '.join(map(str, counts))} "
+                         f"vertices, got {v}")
+    level = counts.index(v)
+    return level, f"midpoint level {level} = {v:,} vertices"

@@ -1,6 +1,6 @@
 """Where the difference between PRT and the Mitsuba reference comes from.
 
-Terms, each a relative RMSE over the same mask (PRT full coverage, see :mod:`harness.metrics`) and
+Terms, each a relative RMSE over the same mask (:func:`harness.evaluation.metrics.comparison_mask`) and
 divided by the reference's masked mean, so they are comparable with the total:
 
 - ``reference_noise``: the reference's own Monte Carlo noise, ``rmse(a, b) / sqrt(2)`` of two
@@ -112,14 +112,18 @@ class Term:
 
 
 def decompose(scene, R: int = 32, k=200, spp: int = 256, width: int = 64, height: int | None = None,
-              cache_dir=".cache/reference", mesh_vertices: int | None = None, verbose: bool = True) -> list:
+              cache_dir=".cache/reference", mesh_vertices: int | None = None, verbose: bool = True,
+              max_spp: int | None = None) -> list:
     """The decomposition of PRT-vs-reference error on ``scene`` rendered at ``width`` x ``height``.
 
-    ``mesh_vertices``: replace the receiver by a uniform N x N mesh first (default: keep it).
+    ``mesh_vertices``: replace the receiver by a uniform N x N mesh first (default: keep it). The
+    reference is :func:`harness.mitsuba.reference.converged_reference` from ``spp`` (raised up to
+    ``max_spp``, default its budget; in a rotated frame where the sun sits on the map's pole), and its
+    noise term is measured over the same mask as the other terms (:func:`harness.evaluation.metrics.comparison_mask`).
     Returns ``[Term, ...]``.
     """
-    from harness.evaluation.metrics import coverage_mask
-    from harness.mitsuba.reference import reference_noise, render_reference
+    from harness.evaluation.metrics import comparison_mask
+    from harness.mitsuba.reference import MAX_REFERENCE_SPP, converged_reference, reference_noise
     from prt.basis.cubemap import check_resolution
     from prt.config import PRTConfig
     from prt.pipeline import render_prt
@@ -129,20 +133,23 @@ def decompose(scene, R: int = 32, k=200, spp: int = 256, width: int = 64, height
     scene = _resized(scene, width, height)
     if mesh_vertices:
         scene = uniform_receiver(scene, mesh_vertices)
-    ref = render_reference(scene, spp, 0, cache_dir)
+    conv = converged_reference(scene, spp=spp, seed=0, cache_dir=cache_dir,
+                               max_spp=MAX_REFERENCE_SPP if max_spp is None else max_spp)
+    ref, spp = conv.reference, conv.spp
     H, W = scene.camera.height, scene.camera.width
 
     def prt(Rx, kx, transfers=None):
         return render_prt(scene, PRTConfig(R=Rx, k=kx), transfers=transfers)
 
     base = prt(R, k)
-    mask = coverage_mask(base.render)
+    mask = comparison_mask(base.render, ref)
     if not mask.any():
         raise InputError(f"{scene.name}: no pixel is covered by geometry at {W} x {H}")
     denom = float(np.asarray(ref.image, np.float64)[mask].mean())
     full = prt(R, "all", base.transfers)
     fine = prt(2 * R, "all")
-    terms = [Term("reference_noise", f"Mitsuba {spp} spp seed 0 vs independent seed, / sqrt(2)",
+    terms = [Term("reference_noise", f"Mitsuba {spp} spp seed 0 vs independent seed, / sqrt(2)"
+                  + ("" if ref.frame is None else f" ({ref.frame_name})"),
                   reference_noise(scene, spp, 0, mask, cache_dir, ref))]
     terms.append(Term("cube_resolution", f"PRT R={R} vs R={2 * R} (k=all)",
                       _rel(full.render.image, fine.render.image, mask, denom)))
@@ -164,7 +171,8 @@ def decompose(scene, R: int = 32, k=200, spp: int = 256, width: int = 64, height
         print(format_terms(scene.name, terms))
     decompose.last = dict(scene=scene, reference=ref, mask=mask, prt=base, full=full, fine=fine,
                           mesh_image=mesh_img, pixel_image=pix_img,
-                          meta=dict(width=W, height=H, R=R, k=k, vertices=base.vertices, reference_spp=spp))
+                          meta=dict(width=W, height=H, R=R, k=k, vertices=base.vertices, reference_spp=spp),
+                    converged=conv)
     return terms
 
 

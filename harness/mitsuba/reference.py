@@ -9,7 +9,13 @@ sensor (look_at, fov along x) on an ``hdrfilm`` with a ``box`` filter and float3
 integrator (direct light with visibility: what PRT computes) and the ``independent`` sampler.
 
 Renders are cached on disk as float32 EXR under a key that hashes everything the image depends on
-(scene content, resolution, spp, seed, variant, Mitsuba version, this module's format version).
+(scene content, resolution, spp, seed, variant, Mitsuba version, this module's format version, and the
+frame the image was rendered in).
+
+A ground truth that has not converged is no ground truth: :func:`converged_reference` measures the
+reference's own noise (two seeds) against :data:`MAX_REFERENCE_REL_NOISE`, raises spp within
+:data:`MAX_REFERENCE_SPP`, and renders in a rigidly rotated frame (:class:`Frame`) where the
+environment's brightest part sits near a pole of the map, where Mitsuba's envmap sampling cannot find it.
 """
 from __future__ import annotations
 
@@ -56,6 +62,17 @@ class ReferenceResult:
     cache_path: str | None = None
     cached: bool = False
     """True when the image came from the disk cache"""
+    frame: "Frame | None" = None
+    """the rigidly rotated frame the image was rendered in (:class:`Frame`); None: the scene's own"""
+
+    @property
+    def rotated_deg(self) -> float:
+        """degrees of the frame's rotation (0.0: the scene's own frame)"""
+        return 0.0 if self.frame is None else float(self.frame.degrees)
+
+    @property
+    def frame_name(self) -> str:
+        return "scene" if self.frame is None else self.frame.name
 
     @property
     def mask(self) -> np.ndarray:
@@ -136,8 +153,9 @@ def load_mitsuba_scene(scene, spp: int = 64, seed: int = 0, integrator=None, sam
     return mi, variant, mi.load_dict(scene_dict(mi, scene, spp, seed, integrator, sampler))
 
 
-def cache_key(scene, spp: int, seed: int, variant: str, kind: str = "direct") -> str:
-    """Hex digest of everything a reference image depends on."""
+def cache_key(scene, spp: int, seed: int, variant: str, kind: str = "direct", frame: "Frame | None" = None) -> str:
+    """Hex digest of everything a reference image depends on, the frame it is rendered in included
+    (``frame=None``, the scene's own, keeps the keys of the images rendered before frames existed)."""
     from harness.mitsuba.variant import mitsuba_version
 
     cam = scene.camera
@@ -145,6 +163,8 @@ def cache_key(scene, spp: int, seed: int, variant: str, kind: str = "direct") ->
     h.update(scene.key().encode())
     h.update(repr((kind, int(cam.width), int(cam.height), int(spp), int(seed), variant, mitsuba_version(),
                    FORMAT_VERSION)).encode())
+    if frame is not None:
+        h.update(frame.key().encode())
     return h.hexdigest()[:24]
 
 
@@ -172,14 +192,18 @@ def _render(mi, mscene, spp: int, seed: int) -> np.ndarray:
     return np.array(img, dtype=np.float32)
 
 
-def render_image(scene, spp: int = 64, seed: int = 0, cache_dir: str | None = DEFAULT_CACHE):
-    """The ``direct``-integrator image alone: ``(image (H, W, 3) float32, seconds, cache_path, cached)``."""
+def render_image(scene, spp: int = 64, seed: int = 0, cache_dir: str | None = DEFAULT_CACHE,
+                 frame: "Frame | None" = None):
+    """The ``direct``-integrator image alone: ``(image (H, W, 3) float32, seconds, cache_path, cached)``.
+
+    ``frame``: render in that rigidly rotated frame (:func:`rotated_scene`; the same image, other
+    Monte Carlo samples); None renders the scene as it is."""
     if int(spp) < 1:
         raise InputError(f"spp: must be >= 1, got {spp}")
     mi, variant = setup_mitsuba()
     path = None
     if cache_dir:
-        key = cache_key(scene, spp, seed, variant)
+        key = cache_key(scene, spp, seed, variant, frame=frame)
         path = os.path.join(cache_dir, f"{key}.exr")
         if os.path.exists(path) and os.path.exists(path[:-4] + ".json"):
             img = _read_cached_exr(path)
@@ -187,7 +211,7 @@ def render_image(scene, spp: int = 64, seed: int = 0, cache_dir: str | None = DE
                 with open(path[:-4] + ".json") as f:
                     meta = json.load(f)
                 return img, float(meta.get("seconds", 0.0)), path, True
-    _, _, mscene = load_mitsuba_scene(scene, spp, seed)
+    _, _, mscene = load_mitsuba_scene(scene if frame is None else rotated_scene(scene, frame), spp, seed)
     t0 = time.perf_counter()
     img = _render(mi, mscene, spp, seed)
     seconds = time.perf_counter() - t0
@@ -197,7 +221,8 @@ def render_image(scene, spp: int = 64, seed: int = 0, cache_dir: str | None = DE
         write_exr(path, img)
         _write_json(path[:-4] + ".json", {"seconds": seconds, "variant": variant, "spp": int(spp), "seed": int(seed),
                                           "scene": scene.name, "width": int(scene.camera.width),
-                                          "height": int(scene.camera.height)})
+                                          "height": int(scene.camera.height),
+                                          "frame": "scene" if frame is None else frame.name})
     return img, seconds, path, False
 
 
@@ -259,27 +284,280 @@ def _shape_registry_ids(mi, mscene) -> np.ndarray:
 
 
 def render_reference(scene, spp: int = 256, seed: int = 0, cache_dir: str | None = DEFAULT_CACHE,
-                     aov: bool = True) -> ReferenceResult:
-    """Mitsuba ``direct`` render of ``scene`` (cached), with the pixel-centre AOVs when ``aov``."""
+                     aov: bool = True, frame: "Frame | None" = None) -> ReferenceResult:
+    """Mitsuba ``direct`` render of ``scene`` (cached), with the pixel-centre AOVs when ``aov``.
+
+    ``frame``: render the image in that rigidly rotated frame (:class:`Frame`). The AOVs are always
+    of the scene's own frame (they hold no lighting: positions and normals stay in world space)."""
     _, variant = setup_mitsuba()
-    img, seconds, path, cached = render_image(scene, spp, seed, cache_dir)
+    img, seconds, path, cached = render_image(scene, spp, seed, cache_dir, frame)
     return ReferenceResult(img, variant, int(spp), int(seed), seconds, render_aov(scene, cache_dir) if aov else {},
-                           path, cached)
+                           path, cached, frame)
+
+
+#: the second seed of a noise estimate is ``seed + NOISE_SEED_OFFSET`` (any seed independent of the first)
+NOISE_SEED_OFFSET = 1000003
 
 
 def reference_noise(scene, spp: int = 256, seed: int = 0, mask=None, cache_dir: str | None = DEFAULT_CACHE,
-                    reference: ReferenceResult | None = None) -> float:
+                    reference: ReferenceResult | None = None, frame: "Frame | None" = None) -> float:
     """Relative RMSE of one reference image from its own Monte Carlo noise.
 
     Two renders with independent seeds ``a`` (seed) and ``b`` (seed + 1000003) differ by
     ``a - b`` whose variance is twice each image's, so the noise of one image is
     ``rmse(a, b) / sqrt(2)``, divided by the masked mean of ``a`` (as :func:`harness.metrics.rel_rmse`).
-    ``mask (H, W) bool`` defaults to the pixels covered by geometry (the AOV mask).
+    ``mask (H, W) bool`` defaults to :func:`harness.evaluation.metrics.reference_mask` (the reference's
+    AOV mask, eroded as every comparison mask is). Both renders are in ``frame`` (default: the frame
+    ``reference`` was rendered in, else the scene's own).
     """
-    from harness.evaluation.metrics import rel_rmse
+    from harness.evaluation.metrics import reference_mask, rel_rmse
 
-    a = reference or render_reference(scene, spp, seed, cache_dir)
-    b, _, _, _ = render_image(scene, spp, seed + 1000003, cache_dir)
+    if reference is not None and frame is None:
+        frame = getattr(reference, "frame", None)
+    a = reference or render_reference(scene, spp, seed, cache_dir, frame=frame)
+    b, _, _, _ = render_image(scene, spp, seed + NOISE_SEED_OFFSET, cache_dir, frame)
     if mask is None:
-        mask = a.mask if a.aov else None
+        mask = reference_mask(a) if a.aov else None
     return rel_rmse(b, a.image, mask) / np.sqrt(2.0)
+
+
+# ------------------------------------------------------------------------------------------------
+# A rigidly rotated frame, for an environment whose brightest part sits near a pole of the map.
+#
+# Mitsuba's envmap samples directions from the bitmap's luminance times sin(theta) of each row (row j
+# at theta = pi j / (H - 1), docs/conventions.md): the first and last rows get no sampling weight, so
+# a sun on the map's pole is found only by BSDF sampling and the reference is fireflies. Rotating the
+# emitter's to_world (with the meshes and the camera) changes nothing at all, the sun stays on the
+# same texels of the bitmap (measured: the zenith-sun image and its noise are identical to 1e-8). So
+# the frame resamples the environment: the rotated frame's lat-long map holds the radiance the scene's
+# environment sends along each rotated direction, the meshes and the camera are rotated the same way,
+# and the image is the same, with the sun off the map's pole.
+
+#: the environment's brightest part (by flux: luminance x pixel solid angle) is "near a pole" when it is
+#: within this many degrees of the map's zenith or nadir, or within :data:`POLE_ROWS` of the map's row
+#: spacings, whichever is larger. Measured (built-in scene, 48 x 48, 64 spp, relative noise): a
+#: 256-row sky's sun fails only on the pole itself (90 deg: 829 %; 89.5 deg: 6.4 %; 30 deg: 5.3 %); a
+#: 64-row sky's (2.86 deg per row) fails within one row of it (89-90 deg: 237-661 %; 88 deg: 7.7 %).
+#: Two rows, or 5 deg, leave a margin of 2; the rotation changes nothing physically, so erring wide
+#: costs only the resampling.
+POLE_MIN_DEG = 5.0
+
+
+POLE_ROWS = 2
+
+
+#: the rotated frame's map has this many times the rows and columns of the scene's, so resampling blurs
+#: the environment by at most half a texel of the original
+ROTATED_MAP_UPSAMPLE = 2
+
+
+#: sub-samples per axis of each texel of the rotated map (solid-angle weighted mean over its footprint)
+ROTATED_MAP_SUPERSAMPLE = 4
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A rigid rotation of the whole scene, world -> frame: ``degrees`` about the world ``axis``
+    (right-handed, as Mitsuba's ``rotate``)."""
+
+    axis: tuple = (1.0, 0.0, 0.0)
+    degrees: float = 90.0
+
+    @property
+    def name(self) -> str:
+        a = "".join(f"{'+' if c > 0 else '-'}{n}" for c, n in zip(self.axis, "xyz") if c)
+        return f"rotated {self.degrees:g} deg about {a}"
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """``(3, 3) float64`` the rotation (column vectors: ``d_frame = matrix @ d_world``); exact
+        (entries 0, +-1) for a quarter turn about a coordinate axis."""
+        a = np.asarray(self.axis, np.float64)
+        a = a / np.linalg.norm(a)
+        t = np.deg2rad(self.degrees)
+        c, s = np.cos(t), np.sin(t)
+        if float(self.degrees) % 90 == 0:
+            c, s = float(np.rint(c)), float(np.rint(s))
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        return np.eye(3) + s * K + (1 - c) * (K @ K)
+
+    def key(self) -> str:
+        return repr(("frame", tuple(float(x) for x in self.axis), float(self.degrees), ROTATED_MAP_UPSAMPLE,
+                     ROTATED_MAP_SUPERSAMPLE))
+
+
+def brightest_texel(environment) -> tuple:
+    """The environment's brightest part by flux: ``(direction (3,) float64 world, degrees from the
+    nearest pole of the map, row, column)`` of the texel with the largest luminance x pixel solid angle."""
+    from prt.lighting.envmap import pixel_solid_angles, uv_to_directions
+
+    img = np.asarray(environment.latlong, np.float64)
+    H, W = img.shape[:2]
+    lum = img @ np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 luminance, as Mitsuba's envmap sampling
+    flux = lum * pixel_solid_angles(H, W)[:, None]
+    j, i = np.unravel_index(int(np.argmax(flux)), flux.shape)
+    theta = 180.0 * j / (H - 1)
+    d = uv_to_directions((i + 0.5) / W, j / (H - 1), float(environment.rotate_y))
+    return d, float(min(theta, 180.0 - theta)), int(j), int(i)
+
+
+def pole_limit_deg(environment) -> float:
+    """Degrees from a pole within which the brightest part counts as near it (:data:`POLE_MIN_DEG`,
+    :data:`POLE_ROWS`)."""
+    H = np.asarray(environment.latlong).shape[0]
+    return max(POLE_MIN_DEG, POLE_ROWS * 180.0 / (H - 1))
+
+
+def reference_frame(environment) -> "Frame | None":
+    """The frame to render a reference in: None (the scene's own) unless the environment's brightest
+    part sits near a pole of the map (:func:`pole_limit_deg`), then :class:`Frame` (), a quarter turn
+    about +x: the world's zenith goes to the frame's +z, on its map's horizon (the frame's poles are the
+    world's -z and +z horizon)."""
+    _, deg, _, _ = brightest_texel(environment)
+    return Frame() if deg <= pole_limit_deg(environment) else None
+
+
+def rotated_environment(environment, frame: Frame, *, upsample: int = ROTATED_MAP_UPSAMPLE,
+                        supersample: int = ROTATED_MAP_SUPERSAMPLE):
+    """The environment seen from ``frame``: a lat-long map ``(upsample H, upsample W, 3) float32`` with
+    ``rotate_y = 0`` whose radiance along a frame direction ``d'`` is the scene's along
+    ``matrix^T d'``. Each texel is the solid-angle-weighted mean of the scene's (bilinear, rotated)
+    environment over its footprint, ``supersample^2`` sub-samples, as :func:`prt.lighting.procedural_sky`
+    integrates its sun; the flux is kept to the resampling's quadrature (tests: 0.1 %)."""
+    from prt.lighting.envmap import lookup, uv_to_directions
+    from prt.scene.model import Environment
+
+    src = np.asarray(environment.latlong, np.float32)
+    H, W = src.shape[:2]
+    H2, W2, s = int(upsample) * H, int(upsample) * W, int(supersample)
+    Q = frame.matrix
+    k = (np.arange(s) + 0.5) / s
+    uu = (np.arange(W2)[:, None] + k[None, :]) / W2  # (W2, s) columns cover [i/W2, (i+1)/W2)
+    out = np.empty((H2, W2, 3), np.float32)
+    step = max(1, 2 ** 22 // (W2 * s * s))  # rows per chunk: about 4M sub-samples
+    for j0 in range(0, H2, step):
+        rows = np.arange(j0, min(H2, j0 + step))
+        lo = np.clip((rows - 0.5) / (H2 - 1), 0.0, 1.0)  # row j's band: theta = pi (j +- 1/2) / (H2 - 1)
+        hi = np.clip((rows + 0.5) / (H2 - 1), 0.0, 1.0)
+        vv = lo[:, None] + (hi - lo)[:, None] * k[None, :]  # (r, s)
+        d = uv_to_directions(uu[None, :, :, None], vv[:, None, None, :])  # (r, W2, s, s, 3) frame directions
+        rad = lookup(src, d @ Q, float(environment.rotate_y)).astype(np.float64)  # world d = Q^T d'
+        w = np.broadcast_to(np.sin(np.pi * vv)[:, None, None, :], d.shape[:-1])
+        out[rows] = ((rad * w[..., None]).sum(axis=(2, 3)) / w.sum(axis=(2, 3))[..., None]).astype(np.float32)
+    return Environment(out, 0.0, f"{environment.name} ({frame.name})")
+
+
+#: the last few rotated scenes, keyed by (scene key, frame key): the resampling takes seconds and every
+#: render of a reference and its noise seed needs it (a memo: a hit returns what a miss would compute)
+_ROTATED: dict = {}
+
+
+def rotated_scene(scene, frame: Frame):
+    """The scene in ``frame``: meshes (positions, normals) and camera (origin, target, up) rotated by
+    ``frame.matrix``, the environment resampled (:func:`rotated_environment`). Rendered, it gives the
+    scene's image with other Monte Carlo samples."""
+    key = (scene.key(), frame.key())
+    if key not in _ROTATED:
+        while len(_ROTATED) >= 2:
+            _ROTATED.pop(next(iter(_ROTATED)))
+        _ROTATED[key] = _rotated_scene(scene, frame)
+    return _ROTATED[key]
+
+
+def _rotated_scene(scene, frame: Frame):
+    import dataclasses
+
+    Q = frame.matrix
+    objs = [dataclasses.replace(o, positions=np.asarray(o.positions, np.float64) @ Q.T,
+                                normals=np.asarray(o.normals, np.float64) @ Q.T) for o in scene.objects]
+    cam = scene.camera
+    rot = lambda v: tuple(float(x) for x in Q @ np.asarray(v, np.float64))  # noqa: E731
+    cam = dataclasses.replace(cam, origin=rot(cam.origin), target=rot(cam.target), up=rot(cam.up))
+    return dataclasses.replace(scene, objects=objs, camera=cam,
+                               environment=rotated_environment(scene.environment, frame), extra_environments=[])
+
+
+# ------------------------------------------------------------------------------------------------
+# A converged reference
+
+#: the largest relative noise (:func:`reference_noise`: two seeds, over the reference's eroded AOV mask)
+#: a reference may have and still be a ground truth. Source: the published default run
+#: (reports/published, 256 x 256, 512 spp) measured 0.019-0.029 on the four suite scenes (0.0289 on
+#: spot_studio); 0.05 is that with a margin of 1.7, and the bound the judging used before this function
+#: existed (harness/experiments: ``converged = rel_noise <= 0.05``), so a scene that met it then meets it now.
+MAX_REFERENCE_REL_NOISE = 0.05
+
+
+#: the spp budget of :func:`converged_reference`: 8 x the default run's 512 spp, which divides a
+#: well-behaved reference's noise by sqrt(8) = 2.8. One 256 x 256 render of 4,096 spp takes about 2.3 min
+#: on the project's 2-core machine (17.6 s at 512 spp), so a scene that needs the whole budget costs about
+#: 5 min for its two seeds, once (the renders are cached); more would make a full run's reference
+#: stage longer than its experiments.
+MAX_REFERENCE_SPP = 4096
+
+
+@dataclass
+class ConvergedReference:
+    """A reference with its measured noise (:func:`converged_reference`)."""
+
+    reference: ReferenceResult
+    rel_noise: float
+    """relative noise of ``reference`` (:func:`reference_noise`, at ``spp``, in its frame)"""
+    spp: int
+    rotated_deg: float
+    """0.0 when rendered in the scene's own frame, else the frame's rotation (:class:`Frame`)"""
+    converged: bool
+    """``rel_noise <= max_rel_noise``"""
+    max_rel_noise: float = MAX_REFERENCE_REL_NOISE
+    frame: str = "scene"
+    """the frame's name (``"scene"``: the scene's own)"""
+    tried: list = field(default_factory=list)
+    """``[(spp, rel_noise), ...]`` in the order rendered"""
+    why: str = ""
+    """where not converged: why the spp was not raised further"""
+
+    def describe(self) -> str:
+        """One line: noise, bound, spp, frame, verdict."""
+        steps = ", ".join(f"{s} spp: {100 * n:.2f} %" for s, n in self.tried)
+        verdict = "converged" if self.converged else f"NOT converged ({self.why})" if self.why else "NOT converged"
+        return (f"reference noise {100 * self.rel_noise:.2f} % at {self.spp} spp (bound "
+                f"{100 * self.max_rel_noise:.2f} %; tried {steps}), frame: {self.frame}: {verdict}")
+
+
+def converged_reference(scene, *, spp: int, seed: int = 0, cache_dir: str | None = DEFAULT_CACHE,
+                        max_rel_noise: float = MAX_REFERENCE_REL_NOISE, max_spp: int = MAX_REFERENCE_SPP,
+                        frame="auto") -> ConvergedReference:
+    """The reference of ``scene`` with its noise checked against ``max_rel_noise``.
+
+    Renders at ``spp`` in the frame :func:`reference_frame` picks (a quarter turn where the brightest
+    part of the environment sits near a pole of the map; ``frame``: None or a :class:`Frame` to choose
+    it), measures the noise from a second seed (:func:`reference_noise`) and, while it exceeds the bound,
+    raises spp by doubling (at least once, else straight to the power-of-two multiple that noise ~
+    spp^-1/2 predicts) up to ``max_spp``. Stops without rendering when even that prediction exceeds
+    ``max_spp`` (fireflies fall no faster than spp^-1/2). Every render is cached.
+    """
+    import math
+
+    if int(spp) < 1:
+        raise InputError(f"spp: must be >= 1, got {spp}")
+    if not (math.isfinite(max_rel_noise) and max_rel_noise > 0):
+        raise InputError(f"max_rel_noise: must be a finite number > 0, got {max_rel_noise}")
+    fr = reference_frame(scene.environment) if isinstance(frame, str) and frame == "auto" else frame
+    budget = max(int(max_spp), int(spp))
+    s, tried, why = int(spp), [], ""
+    while True:
+        ref = render_reference(scene, s, seed, cache_dir, frame=fr)
+        noise = float(reference_noise(scene, s, seed, cache_dir=cache_dir, reference=ref, frame=fr))
+        tried.append((s, noise))
+        if noise <= max_rel_noise:
+            break
+        if s >= budget:
+            why = f"the spp budget {budget} is spent"
+            break
+        need = s * (noise / max_rel_noise) ** 2
+        if need > budget:
+            why = f"noise ~ spp^-1/2 would need about {need:,.0f} spp, over the budget of {budget}"
+            break
+        s = min(budget, s * 2 ** max(1, math.ceil(math.log2(need / s))))
+    return ConvergedReference(ref, noise, s, 0.0 if fr is None else float(fr.degrees), noise <= max_rel_noise,
+                              float(max_rel_noise), "scene" if fr is None else fr.name, tried, why)
