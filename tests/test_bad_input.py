@@ -24,6 +24,12 @@ render                    missing scene file, corrupt EXR / HDR, NaN or       th
                           negative pixels, corrupt or empty mesh
 reference                 --spp 0, --width 0                                  the option
 compare                   --k -1, --width 0, camera that sees no geometry     the option / ``camera``
+compare                   --vertices 41 (the old spelling of --side 41),      ``--vertices is a vertex count
+                          --side with --vertices, --side 1, --side or a       now; ... use --side 41``,
+                          count no midpoint level has on a mesh receiver,     ``--side``, ``--vertices``,
+                          --max-spp below --spp                               ``--max-spp``
+render                    --side with --vertices, --side on a mesh receiver   ``--side``
+reference                 --max-noise 0                                       ``--max-noise``
 reproduce-paper           --width 0 / 100000, --R 12, --spp 0, --k -1,        the option
                           --alpha nan, --criteria foo, --experiments foo,
                           --sweep-sides abc / 1, --spp-sweep 0,
@@ -95,6 +101,7 @@ def _files(tmp):
         "look_at_nothing": PAPER_TEXT.replace("target = [0.0, 0.0, 0.0]", "target = [0.0, 2.2, 10.0]"),
         "inside_sphere": PAPER_TEXT.replace("origin = [0.0, 2.2, 2.6]", "origin = [0.0, 0.32, 0.0]")
                                    .replace("target = [0.0, 0.0, 0.0]", "target = [0.0, 0.32, 1.0]"),
+        "sphere_receiver": PAPER_TEXT.replace("refine = true\n", "").replace(SPHERE, SPHERE + "\nrefine = true"),
     }
     for k, v in scenes.items():
         (tmp / f"{k}.toml").write_text(v)
@@ -141,6 +148,23 @@ CASES = {
     "reference width 0": (["reference", "default", "--width", "0"], "--width: must be an integer"),
     "compare k negative": (["compare", "default", "--k", "-1", "--width", "8", "--R", "4"], "--k: expected a count >= 0 or 'all'"),
     "compare width 0": (["compare", "default", "--width", "0"], "--width: must be an integer"),
+    "compare old vertices spelling": (["compare", "default", "--vertices", "41", "--width", "8", "--R", "4"],
+                                      "--vertices is a vertex count now; for a 41 x 41 grid use --side 41"),
+    "compare side and vertices": (["compare", "default", "--side", "41", "--vertices", "1681", "--width", "8",
+                                   "--R", "4"], "--side and --vertices: give one"),
+    "compare side 1": (["compare", "default", "--side", "1", "--width", "8", "--R", "4"], "--side: need at least 2"),
+    "compare side of a mesh receiver": (["compare", "{tmp}/sphere_receiver.toml", "--side", "41", "--width", "8",
+                                         "--R", "4"], "--side: receiver 'sphere' is a mesh, not a grid"),
+    "compare vertices of a mesh receiver": (["compare", "{tmp}/sphere_receiver.toml", "--vertices", "41",
+                                             "--width", "8", "--R", "4"],
+                                            "--vertices: uniform midpoint levels of 'sphere' give 642, 2562"),
+    "compare max spp below spp": (["compare", "default", "--spp", "64", "--max-spp", "32", "--width", "8", "--R", "4"],
+                                  "--max-spp: must be >="),
+    "render side and vertices": (["render", "default", "--side", "21", "--vertices", "441", *R],
+                                 "--side and --vertices: give one"),
+    "render side of a mesh receiver": (["render", "{tmp}/sphere_receiver.toml", "--side", "21", *R],
+                                       "--side: receiver 'sphere' is a mesh, not a grid"),
+    "reference max noise 0": (["reference", "default", "--max-noise", "0", "--width", "8"], "--max-noise: must be"),
     "compare looks at nothing": (["compare", "{tmp}/look_at_nothing.toml", "--width", "8", "--R", "4"],
                                  "camera: sees no geometry"),
     "reproduce width 0": (["reproduce-paper", "--scene", "default", "--width", "0"], "--width: must be"),

@@ -14,8 +14,8 @@ HELP = ("Render a scene with PRT (precompute transfer, relight, rasterise); writ
         "--method uniform|adaptive subdivides the receiver first.")
 
 
-#: RefineConfig options that switch refinement on when given
-_REFINE_TRIGGERS = ("method", "vertices", "threshold")
+#: options that switch refinement on when given (RefineConfig's, and --side)
+_REFINE_TRIGGERS = ("method", "vertices", "threshold", "side")
 
 
 def add_arguments(p):
@@ -27,8 +27,13 @@ def add_arguments(p):
     p.add_argument("--width", type=int, default=None, help="image width (default: the scene's)")
     p.add_argument("--height", type=int, default=None, help="image height (default: keeps the aspect)")
     add_dataclass_args(p, PRTConfig)
-    g = p.add_argument_group("subdivision of the receiver (on when --method, --vertices or --threshold is given)")
+    from harness.cli.scenes import add_side_option
+
+    g = p.add_argument_group("subdivision of the receiver (on when --method, --vertices, --side or --threshold "
+                             "is given)")
     add_dataclass_args(g, RefineConfig)
+    add_side_option(g, "budget of an N x N grid's count, N^2 vertices (a grid receiver; e.g. --method uniform "
+                       "--side 41)")
 
 
 def run(args) -> int:
@@ -53,6 +58,14 @@ def run(args) -> int:
     if refining:
         rcfg = dataclass_from_args(RefineConfig, args)
         from prt.errors import InputError
+
+        if args.side is not None:
+            import dataclasses
+
+            from harness.cli.scenes import uniform_level
+
+            n, _ = uniform_level(scene.objects[scene.receiver_index()], side=args.side, vertices=rcfg.vertices)
+            rcfg = dataclasses.replace(rcfg, vertices=n * n)
 
         if rcfg.max_vertices < 1 or rcfg.max_passes < 0:
             raise InputError(f"--max-vertices / --max-passes: must be >= 1 / >= 0, got {rcfg.max_vertices} / "

@@ -21,8 +21,40 @@ def add_arguments(p):
                    help="scene file (repeatable; 'default' is the built-in scene). Default: the built-in paper "
                         "scene plus every suite scene whose assets are present")
     p.add_argument("--out", default=None, help="output directory (default: reports/latest, quick: reports/quick)")
-    add_dataclass_args(p, ReproduceConfig, skip=("quick",))
+    add_dataclass_args(p, ReproduceConfig, skip=("quick", "alpha"))
+    add_alpha_option(p)
     p.add_argument("--quick", action="store_true", help="smaller images, cube maps and spp; same experiments")
+
+
+def default_alpha() -> float:
+    """Eq. 4's alpha when --alpha is not given: :attr:`prt.refine.config.RefineConfig.alpha`, the one
+    default of every subcommand (render takes it from there too)."""
+    from prt.refine.config import RefineConfig
+
+    return float(RefineConfig().alpha)
+
+
+def add_alpha_option(p) -> None:
+    """``--alpha`` with RefineConfig's help and default (the same option as ``render --alpha``)."""
+    from harness.cli.options import field_docs
+    from prt.refine.config import RefineConfig
+
+    doc = field_docs(RefineConfig).get("alpha", "Eq. 4's normal-angle constant alpha")
+    p.add_argument("--alpha", dest="alpha", type=float, default=None,
+                   help=f"{doc} (default: {default_alpha()}, RefineConfig.alpha, as in render)".replace("%", "%%"))
+
+
+def config_from_args(args):
+    """The :class:`ReproduceConfig` of parsed arguments (options not given keep its defaults, alpha
+    :func:`default_alpha`), checked (:func:`check_config`) and resolved for ``--quick``."""
+    import dataclasses
+
+    from harness.experiments.config import ReproduceConfig
+
+    base = dataclasses.replace(ReproduceConfig(), alpha=default_alpha())
+    cfg = dataclass_from_args(ReproduceConfig, args, base=base)
+    check_config(cfg)  # before resolved(): 0 would read as "unset"
+    return cfg.__class__(**{**vars(cfg), "quick": bool(args.quick)}).resolved()
 
 
 def default_scene_specs():
@@ -37,13 +69,10 @@ def run(args) -> int:
     from tqdm.auto import tqdm
 
     from harness.cli.scenes import load_scene
-    from harness.experiments.config import ReproduceConfig
     from harness.experiments.run import run_scene
     from harness.report.report import run_metadata, write_report
 
-    cfg = dataclass_from_args(ReproduceConfig, args)
-    check_config(cfg)  # before resolved(): 0 would read as "unset"
-    cfg = cfg.__class__(**{**vars(cfg), "quick": bool(args.quick)}).resolved()
+    cfg = config_from_args(args)
     from prt.basis.cubemap import check_resolution
 
     check_resolution(cfg.R, "--R")
