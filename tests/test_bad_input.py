@@ -33,7 +33,8 @@ reference                 --max-noise 0                                       ``
 reproduce-paper           --width 0 / 100000, --R 12, --spp 0, --k -1,        the option
                           --alpha nan, --criteria foo, --experiments foo,
                           --sweep-sides abc / 1, --spp-sweep 0,
-                          --cache-dir naming a file
+                          --cache-dir naming a file, --readme without the
+                          verdict markers or absent
 reproduce-paper           camera looking at nothing, camera inside the        ``camera: sees no geometry``,
                           sphere                                              ``camera: ... sees only the
                                                                               back``
@@ -185,6 +186,10 @@ CASES = {
     "reproduce spp sweep 0": (["reproduce-paper", "--scene", "default", "--spp-sweep", "0,4"], "--spp-sweep: each"),
     "reproduce cache dir is a file": (["reproduce-paper", "--scene", "default", "--cache-dir", "{tmp}/nan.exr"],
                                       "--cache-dir: "),
+    "reproduce readme without markers": (["reproduce-paper", "--scene", "default", "--readme",
+                                          "{tmp}/look_at_nothing.toml"], "--readme: "),
+    "reproduce readme missing": (["reproduce-paper", "--scene", "default", "--readme", "{tmp}/absent.md"],
+                                 "--readme: "),
     "reproduce looks at nothing": (["reproduce-paper", "--scene", "{tmp}/look_at_nothing.toml"],
                                    "camera: sees no geometry"),
     "reproduce camera inside": (["reproduce-paper", "--scene", "{tmp}/inside_sphere.toml"],

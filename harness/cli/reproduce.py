@@ -24,6 +24,10 @@ def add_arguments(p):
     add_dataclass_args(p, ReproduceConfig, skip=("quick", "alpha"))
     add_alpha_option(p)
     p.add_argument("--quick", action="store_true", help="smaller images, cube maps and spp; same experiments")
+    p.add_argument("--readme", default=None, metavar="FILE",
+                   help="also write the verdict generated from this run's claims.csv and metrics.csv into FILE "
+                        "between its <!-- verdict:begin --> and <!-- verdict:end --> markers (e.g. README.md "
+                        "with --out reports/published); every run writes it to DIR/verdict.md")
 
 
 def default_alpha() -> float:
@@ -71,12 +75,23 @@ def run(args) -> int:
     from harness.cli.scenes import load_scene
     from harness.experiments.run import run_scene
     from harness.report.report import run_metadata, write_report
+    from prt.errors import InputError
 
     cfg = config_from_args(args)
     from prt.basis.cubemap import check_resolution
 
     check_resolution(cfg.R, "--R")
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
+    if args.readme:  # before anything runs: a README without the markers is bad input
+        from harness.report.verdict import splice
+
+        if not os.path.isfile(args.readme):
+            raise InputError(f"--readme: {args.readme}: no such file")
+        try:
+            with open(args.readme, encoding="utf-8") as f:
+                splice(f.read(), "")
+        except (InputError, UnicodeDecodeError) as exc:
+            raise InputError(f"--readme: {args.readme}: {str(exc).removeprefix('README: ')}") from None
     if args.scene:
         specs = [(s, None) for s in args.scene]
         scenes = [load_scene(s) for s in args.scene]  # named alone: a missing asset is an error (exit 2)
@@ -98,6 +113,12 @@ def run(args) -> int:
     seconds = time.perf_counter() - t0
     variant = runs[0].reference()[0].variant if runs else "none"
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))
+    if args.readme:
+        from harness.report.verdict import update_readme
+
+        link = os.path.relpath(out, os.path.dirname(os.path.abspath(args.readme)))
+        changed = update_readme(args.readme, out, link)
+        print(f"{args.readme}: verdict {'written' if changed else 'unchanged'} from {out}")
     _summary(runs, out, path, seconds)
     return 0
 
