@@ -8,9 +8,53 @@ import platform
 
 import numpy as np
 
+from harness.experiments import claims as _claims
 from harness.experiments.config import CSV_COLUMNS
 
-CLAIM_COLUMNS = ["scene", "claim", "criterion", "paper_value", "measured_value", "holds"]
+#: claims.csv's columns: harness.experiments.claims.CLAIM_COLUMNS (issue 12's interface item 1; the
+#: list below is that interface, used until the judging defines it)
+CLAIM_COLUMNS = list(getattr(_claims, "CLAIM_COLUMNS", [
+    "scene", "claim", "criterion", "region", "judged_by", "paper_value", "measured_value", "decided_by", "holds",
+    "at_least_paper", "matches_paper"]))
+
+
+#: claims.csv's ``holds`` values -> (CSS class of a cell, legend text), in the legend's order
+HOLDS_CLASSES = {"yes": ("yes", "holds"), "no": ("no", "does not hold"),
+                 "at floor": ("floor", "at PRT's floor: both meshes within the reference's noise of per-pixel PRT"),
+                 "reference not converged": ("noref", "reference not converged: no ground truth, no verdict")}
+
+
+def claims_matrix(claims) -> dict:
+    """The report's top matrix from claims rows: scenes (rows) x claims (column groups: claim, region,
+    judged by, in order of appearance) x criteria (columns within a group). Each cell is None (no such
+    row) or ``{holds, cls, value, title}``: ``cls`` the CSS class of :data:`HOLDS_CLASSES` (``"other"``
+    for an unknown value), ``value`` the measured value."""
+    def key(c):
+        return (c.get("claim", ""), c.get("region", "") or "", c.get("judged_by", "") or "")
+
+    groups, criteria, scenes = [], [], []
+    for c in claims:
+        for lst, v in ((groups, key(c)), (criteria, c.get("criterion", "")), (scenes, c.get("scene", ""))):
+            if v not in lst:
+                lst.append(v)
+    index = {(c.get("scene", ""), key(c), c.get("criterion", "")): c for c in claims}
+    rows = []
+    for sc in scenes:
+        cells = []
+        for g in groups:
+            for cr in criteria:
+                c = index.get((sc, g, cr))
+                if c is None:
+                    cells.append(None)
+                    continue
+                h = str(c.get("holds", ""))
+                title = f"{sc} / {g[0]} / {cr}: {h}" + (f" (decided by {c['decided_by']})"
+                                                         if c.get("decided_by") not in (None, "", "-") else "")
+                cells.append({"holds": h, "cls": HOLDS_CLASSES.get(h, ("other", ""))[0],
+                              "value": c.get("measured_value", ""), "title": title})
+        rows.append({"scene": sc, "cells": cells})
+    return {"criteria": criteria, "rows": rows,
+            "groups": [{"claim": g[0], "region": g[1], "judged_by": g[2]} for g in groups]}
 
 
 def write_csv(path, rows, columns) -> None:
@@ -112,7 +156,7 @@ def scene_images(run, out_dir, exr: bool = True) -> list:
 
     name = run.scene.name
     os.makedirs(os.path.join(out_dir, name), exist_ok=True)
-    ref, noise = run.reference()[:2]
+    ref = run.reference()[0]
     mask = metrics.reference_mask(ref)
     exposure = metrics.exposure_from(ref.image, mask)
     write_png(os.path.join(out_dir, name, "reference.png"), tonemap(ref.image, exposure))
@@ -150,19 +194,29 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     all_claims = [c for run in runs for c in claims(run)]
     write_csv(os.path.join(out_dir, "metrics.csv"), all_rows, CSV_COLUMNS)
     write_csv(os.path.join(out_dir, "claims.csv"), all_claims, CLAIM_COLUMNS)
+    _write_run_json(os.path.join(out_dir, "run.json"), meta)
+    _write_verdict(out_dir)
     scenes = []
     for run in runs:
-        ref, noise = run.reference()
+        r = run.reference()
+        ref, noise = r[0], r[1]
+        converged = r[2] if len(r) > 2 else None
         scenes.append({"name": run.scene.name, "images": scene_images(run, out_dir, not run.cfg.no_exr), "plots": scene_plots(run, out_dir),
-                       "noise": noise, "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
+                       "noise": noise, "converged": converged, "frame": getattr(ref, "frame_name", "scene"),
+                       "regions_note": getattr(run, "regions_note", None), "budget_note": getattr(run, "budget_note", None),
+                       "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
                        "robust": [r for r in run.rows if r["experiment"] == "robustness"],
                        "crossover": crossover(run), "skipped": run.skipped, "work": run.work})
     env = jinja2.Environment(loader=jinja2.PackageLoader("harness.report", "templates"),
                              autoescape=jinja2.select_autoescape(("html", "html.j2")), undefined=jinja2.StrictUndefined)
+    env.globals["holds_class"] = lambda h: HOLDS_CLASSES.get(str(h), ("other", ""))[0]
     env.filters["g"] = lambda v, p=4: (f"{v:.{p}g}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
+    legend = [(cls, h, text) for h, (cls, text) in HOLDS_CLASSES.items()]
     page = env.get_template("index.html.j2").render(scenes=scenes, claims=all_claims, skipped=skipped, meta=meta,
+                                            matrix=claims_matrix(all_claims), legend=legend,
+                                            claim_columns=[c for c in CLAIM_COLUMNS],
                                             columns=["experiment", "method", "criterion", "vertices", "triangles",
                                                      "data_bytes", "rmse", "rel_rmse", "ssim", "flip",
                                                      "receiver_rmse", "mesh_rmse", "mesh_rel_rmse",
@@ -174,6 +228,33 @@ def write_report(out_dir, runs, skipped, meta) -> str:
         with open(tmp, "w") as f:
             f.write(page)
     return path
+
+
+def _write_run_json(path, meta) -> None:
+    """The run's metadata beside its CSVs (date, commit, seconds, cores, ...): what the README's run line
+    reads (:mod:`harness.report.verdict`)."""
+    import json
+
+    from prt.io import atomic_path
+
+    keep = {k: v for k, v in meta.items() if k != "config"}
+    keep["config"] = {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))
+                      for k, v in dict(meta.get("config", {})).items()}
+    with atomic_path(path, suffix=".json") as tmp:
+        with open(tmp, "w") as f:
+            json.dump(keep, f, indent=1, default=str)
+
+
+def _write_verdict(out_dir) -> None:
+    """``DIR/verdict.md``: the README's Results section generated from the CSVs just written
+    (:func:`harness.report.verdict.verdict_from_dir`)."""
+    from harness.report.verdict import verdict_from_dir
+    from prt.io import atomic_path
+
+    text = verdict_from_dir(out_dir)
+    with atomic_path(os.path.join(out_dir, "verdict.md"), suffix=".md") as tmp:
+        with open(tmp, "w") as f:
+            f.write(text)
 
 
 def run_metadata(cfg, seconds, variant) -> dict:
@@ -195,7 +276,7 @@ def run_metadata(cfg, seconds, variant) -> dict:
     import datetime
 
     return {"date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "commit": commit or "unknown",
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}",
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}", "cores": os.cpu_count(),
             "python": platform.python_version(), "versions": vers, "variant": variant,
             "seconds": seconds, "config": {k: v for k, v in vars(cfg).items()}}
 
