@@ -80,7 +80,7 @@ def test_mask_agreement_default(mitsuba_variant, reference_cache):
     assert frac >= MASK_AGREEMENT
 
 
-@pytest.mark.parametrize("name", ["paper", "bunny_rooitou", "spot_studio", "potsdamer_overcast"])
+@pytest.mark.parametrize("name", ["paper", "bunny_rooitou", "spot_studio", "potsdamer_overcast", "torus_rooitou"])
 def test_mask_agreement_suite(mitsuba_variant, reference_cache, name):
     s = _load_suite(name, 96)
     frac, a, b = _mask_agreement(s, reference_cache)

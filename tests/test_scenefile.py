@@ -66,6 +66,26 @@ def test_list_suite_scenes_paper_first_and_all_exist():
         parse.read_scene_spec(p)
 
 
+#: the suite scene whose refined object is curved (issue 12)
+CURVED_RECEIVER_SCENE = "torus_rooitou.toml"
+
+
+@needs_assets
+def test_curved_receiver_scene_is_closed_and_curved():
+    """torus_rooitou's receiver is a closed 2-manifold (every edge in exactly two faces, Euler
+    characteristic 0 of a torus) whose normals vary, so Eq. 4's alpha term acts on it."""
+    from prt.refine.subdivide import edge_face_counts
+
+    s = load_scene_file(REPO / "scenes" / CURVED_RECEIVER_SCENE)
+    t = s.objects[s.receiver_index()]
+    assert t.name == "torus" and t.n_vertices == 32 * 16
+    _, count = edge_face_counts(t.faces)
+    assert (count == 2).all()
+    assert t.n_vertices - len(count) + len(t.faces) == 0
+    # normals spread over the whole sphere of directions: no flat receiver
+    assert np.ptp(t.normals, axis=0).min() > 1.9
+
+
 @needs_assets
 @pytest.mark.parametrize("name", [n for n in assets.SUITE if n != "paper.toml"])
 def test_suite_scene_loads(name):
@@ -73,7 +93,12 @@ def test_suite_scene_loads(name):
     assert scene_assets_missing(path) is None
     s = load_scene_file(path)
     assert s.name == Path(name).stem and s.path == os.fspath(path)
-    assert s.objects[s.receiver_index()].grid == (2.0, 41)
+    rec = s.objects[s.receiver_index()]
+    if name == CURVED_RECEIVER_SCENE:  # the one curved receiver: a closed torus, the ground not refined
+        assert rec.grid is None and rec.refine and sum(o.refine for o in s.objects) == 1
+        assert s.objects[0].grid == (2.0, 41) and not s.objects[0].refine
+    else:
+        assert rec.grid == (2.0, 41)
     assert len(s.extra_environments) == 3
     for env in [s.environment, *s.extra_environments]:
         assert env.latlong.dtype == np.float32 and env.latlong.ndim == 3

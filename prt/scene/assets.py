@@ -17,7 +17,7 @@ ASSETS_ENV = "PRT_ASSETS"
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 
 
-SUITE = ("paper.toml", "bunny_rooitou.toml", "spot_studio.toml", "potsdamer_overcast.toml")
+SUITE = ("paper.toml", "bunny_rooitou.toml", "spot_studio.toml", "potsdamer_overcast.toml", "torus_rooitou.toml")
 
 
 _PLACEHOLDER = "${ASSETS}"
