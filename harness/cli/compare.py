@@ -83,7 +83,7 @@ def run(args) -> int:
     e = exposure_from(ref.image, mask)
     met = all_metrics(res.render.image, ref.image, mask, e)
     os.makedirs(args.out, exist_ok=True)
-    tag = f"uniform_{res.vertices}"
+    tag = f"uniform_{s.objects[s.receiver_index()].n_vertices}"  # the receiver's vertex count
     write_exr(os.path.join(args.out, "reference.exr"), ref.image)
     write_exr(os.path.join(args.out, f"prt_{tag}.exr"), res.render.image)
     write_png(os.path.join(args.out, "reference.png"), tonemap(ref.image, e))
@@ -97,7 +97,8 @@ def run(args) -> int:
            "ssim": f"{met['ssim']:.6g}", "flip": "" if met["flip"] is None else f"{met['flip']:.6g}",
            "precompute_s": f"{res.timings['precompute_s']:.3f}", "relight_ms": f"{res.timings['relight_ms']:.3f}",
            "reference_spp": conv.spp, "reference_rel_noise": f"{conv.rel_noise:.6g}",
-           "reference_converged": "yes" if conv.converged else "no", "reference_frame": conv.frame, "R": R, "k": k, "width": W, "height": H}
+           "reference_converged": "yes" if conv.converged else "no", "reference_frame": conv.frame,
+           "R": R, "k": k, "width": W, "height": H}
     path = os.path.join(args.out, "metrics.csv")
     write_rows(path, [row], COLUMNS)
     print(f"reference: {ref.variant}, {conv.spp} spp, {ref.seconds:.2f} s{' (cached)' if ref.cached else ''}, "
