@@ -20,8 +20,9 @@ CLAIM_COLUMNS = list(getattr(_claims, "CLAIM_COLUMNS", [
 
 #: claims.csv's ``holds`` values -> (CSS class of a cell, legend text), in the legend's order
 HOLDS_CLASSES = {"yes": ("yes", "holds"), "no": ("no", "does not hold"),
-                 "at floor": ("floor", "at PRT's floor: both meshes within the reference's noise of per-pixel PRT"),
-                 "reference not converged": ("noref", "reference not converged: no ground truth, no verdict")}
+                 "at floor": ("floor", "both meshes within the reference's noise of PRT's floor (per-pixel PRT)"),
+                 "reference not converged": ("noref", "the reference's noise exceeds its bound: no ground truth, "
+                                                      "no verdict")}
 
 
 def claims_matrix(claims) -> dict:
