@@ -112,8 +112,12 @@ def overall(claims) -> str:
     other = sum(1 for r in claims if r.get("holds") not in HOLDS)
     if other:
         parts.append(f"{other} say something else")
-    return (f"Of the {len(claims)} claim rows of this run ({len(scenes)} scenes: {_list(scenes)}; criteria "
-            f"{_list(f'`{c}`' for c in crits)}), {_list(parts)}.")
+    return (f"Of the {len(claims)} claim rows of this run ({_n(len(scenes), 'scene')}: {_list(scenes)}; "
+            f"{'criterion' if len(crits) == 1 else 'criteria'} {_list(f'`{c}`' for c in crits)}), {_list(parts)}.")
+
+
+def _n(k: int, word: str) -> str:
+    return f"{k} {word}" + ("" if k == 1 else "s")
 
 
 def by_criterion(claims) -> list:
@@ -122,7 +126,7 @@ def by_criterion(claims) -> list:
     for c in _uniq(r.get("criterion", "") for r in claims):
         rows = [r for r in claims if r.get("criterion", "") == c]
         s = f"`{c}`: {_count(rows, 'yes')} of {len(rows)} rows hold"
-        if any("judged_by" in r for r in rows):
+        if any(r.get("judged_by") for r in rows):
             how = [f"{_count([r for r in rows if r.get('judged_by') == j], 'yes')} of "
                    f"{sum(1 for r in rows if r.get('judged_by') == j)} {j}" for j in _uniq(r.get("judged_by") for r in rows)]
             s += f" ({_list(how)})"
