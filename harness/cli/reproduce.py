@@ -21,8 +21,44 @@ def add_arguments(p):
                    help="scene file (repeatable; 'default' is the built-in scene). Default: the built-in paper "
                         "scene plus every suite scene whose assets are present")
     p.add_argument("--out", default=None, help="output directory (default: reports/latest, quick: reports/quick)")
-    add_dataclass_args(p, ReproduceConfig, skip=("quick",))
+    add_dataclass_args(p, ReproduceConfig, skip=("quick", "alpha"))
+    add_alpha_option(p)
     p.add_argument("--quick", action="store_true", help="smaller images, cube maps and spp; same experiments")
+    p.add_argument("--readme", default=None, metavar="FILE",
+                   help="also write the verdict generated from this run's claims.csv and metrics.csv into FILE "
+                        "between its <!-- verdict:begin --> and <!-- verdict:end --> markers (e.g. README.md "
+                        "with --out reports/published); every run writes it to DIR/verdict.md")
+
+
+def default_alpha() -> float:
+    """Eq. 4's alpha when --alpha is not given: :attr:`prt.refine.config.RefineConfig.alpha`, the one
+    default of every subcommand (render takes it from there too)."""
+    from prt.refine.config import RefineConfig
+
+    return float(RefineConfig().alpha)
+
+
+def add_alpha_option(p) -> None:
+    """``--alpha`` with RefineConfig's help and default (the same option as ``render --alpha``)."""
+    from harness.cli.options import field_docs
+    from prt.refine.config import RefineConfig
+
+    doc = field_docs(RefineConfig).get("alpha", "Eq. 4's normal-angle constant alpha")
+    p.add_argument("--alpha", dest="alpha", type=float, default=None,
+                   help=f"{doc} (default: {default_alpha()}, RefineConfig.alpha, as in render)".replace("%", "%%"))
+
+
+def config_from_args(args):
+    """The :class:`ReproduceConfig` of parsed arguments (options not given keep its defaults, alpha
+    :func:`default_alpha`), checked (:func:`check_config`) and resolved for ``--quick``."""
+    import dataclasses
+
+    from harness.experiments.config import ReproduceConfig
+
+    base = dataclasses.replace(ReproduceConfig(), alpha=default_alpha())
+    cfg = dataclass_from_args(ReproduceConfig, args, base=base)
+    check_config(cfg)  # before resolved(): 0 would read as "unset"
+    return cfg.__class__(**{**vars(cfg), "quick": bool(args.quick)}).resolved()
 
 
 def default_scene_specs():
@@ -37,17 +73,25 @@ def run(args) -> int:
     from tqdm.auto import tqdm
 
     from harness.cli.scenes import load_scene
-    from harness.experiments.config import ReproduceConfig
     from harness.experiments.run import run_scene
     from harness.report.report import run_metadata, write_report
+    from prt.errors import InputError
 
-    cfg = dataclass_from_args(ReproduceConfig, args)
-    check_config(cfg)  # before resolved(): 0 would read as "unset"
-    cfg = cfg.__class__(**{**vars(cfg), "quick": bool(args.quick)}).resolved()
+    cfg = config_from_args(args)
     from prt.basis.cubemap import check_resolution
 
     check_resolution(cfg.R, "--R")
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
+    if args.readme:  # before anything runs: a README without the markers is bad input
+        from harness.report.verdict import splice
+
+        if not os.path.isfile(args.readme):
+            raise InputError(f"--readme: {args.readme}: no such file")
+        try:
+            with open(args.readme, encoding="utf-8") as f:
+                splice(f.read(), "")
+        except (InputError, UnicodeDecodeError) as exc:
+            raise InputError(f"--readme: {args.readme}: {str(exc).removeprefix('README: ')}") from None
     if args.scene:
         specs = [(s, None) for s in args.scene]
         scenes = [load_scene(s) for s in args.scene]  # named alone: a missing asset is an error (exit 2)
@@ -69,6 +113,12 @@ def run(args) -> int:
     seconds = time.perf_counter() - t0
     variant = runs[0].reference()[0].variant if runs else "none"
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))
+    if args.readme:
+        from harness.report.verdict import update_readme
+
+        link = os.path.relpath(out, os.path.dirname(os.path.abspath(args.readme)))
+        changed = update_readme(args.readme, out, link)
+        print(f"{args.readme}: verdict {'written' if changed else 'unchanged'} from {out}")
     _summary(runs, out, path, seconds)
     return 0
 
