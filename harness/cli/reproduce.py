@@ -6,6 +6,7 @@ import sys
 import time
 
 from harness.cli.options import add_dataclass_args, dataclass_from_args
+from harness.experiments.config import EXPERIMENTS
 
 NAME = "reproduce-paper"
 
@@ -124,7 +125,6 @@ def run(args) -> int:
 
 
 #: experiments reproduce-paper knows
-EXPERIMENTS = ("fig2", "fig3", "sweep", "mitsuba_time", "robustness")
 
 
 def check_config(cfg) -> None:

@@ -52,12 +52,6 @@ NOISE_TOLERANCE_SIGMAS = 2.0
 #: noise lets one see, so within one noise RMS of it two meshes cannot be ranked against this reference.
 AT_FLOOR_NOISE_MULTIPLE = 1.0
 
-#: Until harness.mitsuba.reference.MAX_REFERENCE_REL_NOISE exists (issue 12, interface item 3): a
-#: reference is converged when its measured relative noise is at most this. 5 % is the smallest
-#: relative RMSE difference the claims resolve (the published runs' measured noise: 1.9-2.9 % at 512 spp,
-#: 3.8 % at the quick run's 128 spp; the pole-sun scene of issue 12 measured 994 %).
-REFERENCE_CONVERGED_REL_NOISE = 0.05
-
 TINY = 1e-12
 
 

@@ -31,7 +31,7 @@ Columns (metrics.csv, :data:`harness.experiments.config.CSV_COLUMNS`):
   ``near_rmse`` (``near_floor_rmse``), ``far_rmse`` (``far_floor_rmse``).
 * The reference: ``reference_spp``, ``reference_rel_noise`` (relative RMSE of its own noise, from a second
   seed), ``reference_noise`` (the same, absolute: times the reference's masked mean),
-  ``reference_converged`` ("yes"/"no", :data:`harness.experiments.judging.REFERENCE_CONVERGED_REL_NOISE`),
+  ``reference_converged`` ("yes"/"no", :data:`harness.mitsuba.reference.MAX_REFERENCE_REL_NOISE`),
   and each measure's tolerance from that noise (``rmse_tol``, ``ssim_tol``, ``flip_tol``,
   ``near_rmse_tol``, ``far_rmse_tol``: :func:`harness.experiments.judging.noise_tolerance`).
 """
@@ -92,10 +92,10 @@ def _comparison_mask(rr, ref) -> np.ndarray:
     by one pixel (:func:`harness.evaluation.metrics.coverage_mask`, its documented default) and covered
     in the reference (its AOV mask). ``(H, W) bool``.
 
-    TODO(issue 12, interface item 4): ``metrics.comparison_mask(rr, ref)`` once it exists."""
+    (:func:`harness.evaluation.metrics.comparison_mask`.)"""
     from harness.evaluation import metrics
 
-    return metrics.coverage_mask(rr) & ref.mask
+    return metrics.comparison_mask(rr, ref)
 
 
 def is_curved(obj) -> bool:
@@ -179,27 +179,25 @@ class SceneRun:
     def reference_check(self, environment=None) -> ReferenceCheck:
         """Mitsuba reference (cached on disk) for the scene under ``environment`` (default: its own),
         its measured relative noise (from a second seed) and whether it converged (noise at most
-        :data:`harness.experiments.judging.REFERENCE_CONVERGED_REL_NOISE`).
+        :data:`harness.mitsuba.reference.MAX_REFERENCE_REL_NOISE`).
 
         The scene's own environment gets ``cfg.spp``; the robustness environments ``cfg.spp // 4``
         (their rows compare methods with each other under the same reference).
 
-        Issue 12, interface item 3 names this ``SceneRun.reference(environment)``; until harness/report
-        reads three values, :meth:`reference` keeps returning ``(reference, rel_noise)``. TODO(issue 12):
-        on merge, wire ``harness.mitsuba.reference.converged_reference`` in here."""
-        from harness.experiments.judging import REFERENCE_CONVERGED_REL_NOISE
-        from harness.mitsuba.reference import reference_noise, render_reference
+        The reference is :func:`harness.mitsuba.reference.converged_reference`: spp raised while the
+        noise exceeds its bound, within its budget, and rendered in a rotated frame where the
+        environment's brightest part sits on a pole of the map. :meth:`reference` returns the first two
+        values (what harness/report reads)."""
+        from harness.mitsuba.reference import converged_reference
 
         env = environment or self.scene.environment
         key = env.key()
         if key not in self._refs:
-            spp = self._spp(env)
             sc = dataclasses.replace(self.scene, environment=env)
-            cache = os.path.join(self.cfg.cache_dir, "reference")
-            ref = render_reference(sc, spp, self.cfg.seed, cache)
-            self.work["references"] += 0 if ref.cached else 1
-            noise = float(reference_noise(sc, spp, self.cfg.seed, cache_dir=cache, reference=ref))
-            self._refs[key] = ReferenceCheck(ref, noise, bool(noise <= REFERENCE_CONVERGED_REL_NOISE))
+            c = converged_reference(sc, spp=self._spp(env), seed=self.cfg.seed,
+                                    cache_dir=os.path.join(self.cfg.cache_dir, "reference"))
+            self.work["references"] += 0 if c.reference.cached else 1
+            self._refs[key] = ReferenceCheck(c.reference, float(c.rel_noise), bool(c.converged))
         return self._refs[key]
 
     def reference(self, environment=None):
@@ -216,7 +214,7 @@ class SceneRun:
         ref = self.reference_check(env).reference
         sc = dataclasses.replace(self.scene, environment=env)
         img, _, _, _ = render_image(sc, ref.spp, self.cfg.seed + SECOND_SEED_OFFSET,
-                                    os.path.join(self.cfg.cache_dir, "reference"))
+                                    os.path.join(self.cfg.cache_dir, "reference"), frame=ref.frame)
         return img
 
     def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None) -> Variant:
@@ -560,10 +558,10 @@ def mitsuba_error_vs_time(run: SceneRun, spps) -> list:
     from harness.mitsuba.reference import render_image
 
     ref = run.reference_check().reference
-    mask = ref.mask
+    mask = metrics.reference_mask(ref)
     out = []
     for spp in spps:
-        img, seconds, _, _ = render_image(run.scene, spp, run.cfg.seed + 7919, cache_dir=None)
+        img, seconds, _, _ = render_image(run.scene, spp, run.cfg.seed + 7919, cache_dir=None, frame=ref.frame)
         m = metrics.all_metrics(img, ref.image, mask, metrics.exposure_from(ref.image, mask))
         out.append({"spp": spp, "seconds": seconds, **m})
         run.rows.append({"scene": run.scene.name, "experiment": "mitsuba_time", "method": "mitsuba",

@@ -11,11 +11,8 @@ import numpy as np
 from harness.experiments import claims as _claims
 from harness.experiments.config import CSV_COLUMNS
 
-#: claims.csv's columns: harness.experiments.claims.CLAIM_COLUMNS (issue 12's interface item 1; the
-#: list below is that interface, used until the judging defines it)
-CLAIM_COLUMNS = list(getattr(_claims, "CLAIM_COLUMNS", [
-    "scene", "claim", "criterion", "region", "judged_by", "paper_value", "measured_value", "decided_by", "holds",
-    "at_least_paper", "matches_paper"]))
+#: claims.csv's columns (defined with the claims)
+CLAIM_COLUMNS = list(_claims.CLAIM_COLUMNS)
 
 
 #: claims.csv's ``holds`` values -> (CSS class of a cell, legend text), in the legend's order
