@@ -31,6 +31,22 @@ reproduce-paper           camera looking at nothing, camera inside the        ``
                                                                               back``
 reproduce-paper           corrupt EXR, NaN pixel, corrupt mesh, missing       the file and the field
                           scene
+(every scene command)     a scene, object or environment name with a path     ``name: must not contain a
+                          separator, ``..``, NUL or another control           path separator`` / ``'..'`` /
+                          character (``name = "../ESCAPED_DIR"``)             ``control characters``
+reproduce-paper           two scenes whose names map to one output folder     ``map to the same output
+                          (same name twice, ``--scene default`` twice), a     file``
+                          scene named like the report's own files
+                          (``index.html``)
+(every scene command)     --max-memory abc / 0                                ``--max-memory: expected a
+                                                                              size``
+render                    --method uniform --vertices 4000000 (the issue's    ``needs about N GiB of memory,
+                          case), --R 1024, 8192 x 8192 x 16^2 samples,        more than M GiB available
+                          a sky too large for --max-memory, 33 skies          (...)``, the part, the flag
+compare                   --vertices 2000 (4 M), before the reference is      to lower and ``--max-memory``
+                          rendered and cached
+reference                 8192 x 8192 with --max-memory 1G
+reproduce-paper           --sweep-sides 2001, --max-memory 1M
 ========================  ==================================================  ==============================
 
 Decision: ``render`` of a camera that sees no geometry is valid (the image is the environment);
@@ -53,6 +69,7 @@ SPHERE = "icosphere = { radius = 0.3, subdivisions = 3 }"
 SKY = "sky = { sun_elevation = 30.0, sun_azimuth = 60.0 }"
 #: small settings so a case that wrongly runs finishes quickly instead of hanging the suite
 R = ["--R", "4", "--width", "8"]
+TINY = ["--experiments", "fig2", "--criteria", "paper", "--width", "16", "--R", "4", "--spp", "4"]
 
 
 def _tree_hash(root) -> str:
@@ -65,6 +82,11 @@ def _tree_hash(root) -> str:
             with open(p, "rb") as fh:
                 h.update(fh.read())
     return h.hexdigest()
+
+
+def _named(name: str) -> str:
+    """The paper scene under another top-level name."""
+    return PAPER_TEXT.replace('name = "paper"', f'name = "{name}"', 1)
 
 
 def _files(tmp):
@@ -93,6 +115,16 @@ def _files(tmp):
         "look_at_nothing": PAPER_TEXT.replace("target = [0.0, 0.0, 0.0]", "target = [0.0, 2.2, 10.0]"),
         "inside_sphere": PAPER_TEXT.replace("origin = [0.0, 2.2, 2.6]", "origin = [0.0, 0.32, 0.0]")
                                    .replace("target = [0.0, 0.0, 0.0]", "target = [0.0, 0.32, 1.0]"),
+        # names that would become paths outside --out (issue 15)
+        "name_escape": _named("../ESCAPED_DIR"),
+        "name_object_nul": PAPER_TEXT.replace('name = "sphere"', 'name = "a\\u0000b"'),
+        "name_env_newline": PAPER_TEXT.replace(SKY, f'{SKY}\nname = "sky\\nrm -rf"'),
+        "twin_a": _named("twin"),
+        "twin_b": _named("twin"),
+        "name_index": _named("index.html"),
+        # environments too large for the memory (issue 15)
+        "sky_huge": PAPER_TEXT.replace(SKY, "sky = { width = 8192, supersample = 64 }"),
+        "skies_33": PAPER_TEXT + "".join("\n[[environment.alternates]]\nsky = { width = 4096 }\n" for _ in range(32)),
     }
     for k, v in scenes.items():
         (tmp / f"{k}.toml").write_text(v)
@@ -168,6 +200,51 @@ CASES = {
     "reproduce mesh corrupt": (["reproduce-paper", "--scene", "{tmp}/mesh_corrupt.toml"], "object[1].file: "),
     "reproduce scene missing": (["reproduce-paper", "--scene", "{tmp}/absent.toml"], "scene file not found"),
     "bench unknown option": (["bench", "--foo"], "unrecognized arguments: --foo"),
+    # names that become paths (issue 15): refused by the schema, before any work or output
+    "render name escapes": (["render", "{tmp}/name_escape.toml", *R], "name: must not contain a path separator"),
+    "reference name escapes": (["reference", "{tmp}/name_escape.toml", "--width", "8", "--spp", "1"],
+                               "name: must not contain a path separator"),
+    "compare name escapes": (["compare", "{tmp}/name_escape.toml", "--width", "8", "--R", "4"],
+                             "name: must not contain a path separator"),
+    "reproduce name escapes": (["reproduce-paper", "--quick", "--scene", "{tmp}/name_escape.toml", *TINY],
+                               "name_escape.toml: name: must not contain a path separator"),
+    "reproduce object name nul": (["reproduce-paper", "--scene", "{tmp}/name_object_nul.toml", *TINY],
+                                  "object[1].name: must not contain control characters (found U+0000)"),
+    "reproduce env name newline": (["reproduce-paper", "--scene", "{tmp}/name_env_newline.toml", *TINY],
+                                   "environment.name: must not contain control characters (found U+000A)"),
+    "reproduce two scenes one name": (["reproduce-paper", "--scene", "{tmp}/twin_a.toml", "--scene", "{tmp}/twin_b.toml",
+                                       *TINY], "twin_b.toml: scene name: 'twin' and 'twin'"),
+    "reproduce default twice": (["reproduce-paper", "--scene", "default", "--scene", "default", *TINY],
+                                "map to the same output file 'default'"),
+    "reproduce scene named index.html": (["reproduce-paper", "--scene", "{tmp}/name_index.toml", *TINY],
+                                         "'index.html' and 'index.html' (the report's own file)"),
+    # memory estimated before any work (issue 15)
+    "render max memory text": (["render", "default", "--max-memory", "lots", *R], "--max-memory: expected a size"),
+    "render max memory 0": (["render", "default", "--max-memory", "0", *R], "--max-memory: expected a size"),
+    "render 4M vertices": (["render", "default", "--method", "uniform", "--vertices", "4000000"],
+                           "of memory, more than "),
+    "render 4M vertices limit": (["render", "default", "--method", "uniform", "--vertices", "4000000",
+                                  "--max-memory", "8G"], "more than --max-memory 8.0 GiB: transfer of 'ground'"),
+    "render adaptive budget": (["render", "default", "--vertices", "2000000", "--max-memory", "8G", "--width", "8"],
+                               "lower --vertices, --R or --width or raise --max-memory"),
+    "render threshold cap": (["render", "default", "--threshold", "0.01", "--max-vertices", "10000000",
+                              "--max-memory", "8G", *R], "lower --max-vertices"),
+    "render R 1024": (["render", "default", "--R", "1024", "--max-memory", "8G", "--width", "8"],
+                      "precompute scratch"),
+    "render samples": (["render", "default", "--width", "8192", "--height", "8192", "--spp-side", "16",
+                        "--max-memory", "8G", "--R", "4"], "render 4.0 TiB (8192 x 8192 x 256 samples)"),
+    "render sky huge": (["render", "{tmp}/sky_huge.toml", "--max-memory", "4G", *R], "environment.sky"),
+    "render 33 skies": (["render", "{tmp}/skies_33.toml", "--max-memory", "4G", *R], "skies_33.toml: needs about"),
+    "compare 4M vertices": (["compare", "default", "--vertices", "2000", "--max-memory", "8G", "--width", "8",
+                             "--R", "4"], "lower --vertices, --R or --width"),
+    "compare max memory text": (["compare", "default", "--max-memory", "8Q", "--width", "8", "--R", "4"],
+                                "--max-memory: expected a size"),
+    "reference huge": (["reference", "default", "--width", "8192", "--height", "8192", "--max-memory", "1G"],
+                       "Mitsuba reference 16.0 GiB"),
+    "reproduce sweep huge": (["reproduce-paper", "--scene", "default", "--sweep-sides", "2001", "--max-memory", "8G"],
+                             "lower --sweep-sides"),
+    "reproduce max memory tiny": (["reproduce-paper", "--scene", "default", "--max-memory", "1M"],
+                                  "more than --max-memory 1.0 MiB"),
 }
 
 
@@ -181,7 +258,12 @@ def workdir(tmp_path, monkeypatch):
     return tmp_path
 
 
-def _check(rc, err, out_dir, expected, before, tmp):
+def _listing(root) -> set:
+    """Every file and folder under ``root``, relative."""
+    return {os.path.relpath(os.path.join(d, n), root) for d, dirs, files in os.walk(root) for n in dirs + files}
+
+
+def _check(rc, err, out_dir, expected, before, tmp, listed=None):
     lines = [l for l in err.splitlines() if l.strip()]
     assert rc == 2, err
     assert len(lines) == 1, err
@@ -189,6 +271,8 @@ def _check(rc, err, out_dir, expected, before, tmp):
     assert expected in lines[0], lines[0]
     assert not out_dir.exists()
     assert _tree_hash(tmp / ".cache") == before
+    if listed is not None:  # nothing written anywhere in the working directory (a name like ../x)
+        assert _listing(tmp) == listed, sorted(_listing(tmp) - listed)
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -199,16 +283,18 @@ def test_bad_input_in_process(workdir, capsys, case):
     argv = [a.replace("{tmp}", os.fspath(workdir)) for a in argv]
     out_dir = workdir / "out"
     before = _tree_hash(workdir / ".cache")
+    listed = _listing(workdir)
     try:
         rc = main([*argv, "--out", os.fspath(out_dir)] if argv[0] != "bench" else argv)
     except SystemExit as e:  # argparse
         rc = e.code
     err = capsys.readouterr().err
     err = "\n".join(l for l in err.splitlines() if not l.startswith("  mitsuba "))  # variant notice
-    _check(rc, err, out_dir, expected, before, workdir)
+    _check(rc, err, out_dir, expected, before, workdir, listed)
 
 
-@pytest.mark.parametrize("case", ["render width text", "reproduce looks at nothing", "render env nan"])
+@pytest.mark.parametrize("case", ["render width text", "reproduce looks at nothing", "render env nan",
+                                  "reproduce name escapes", "render 4M vertices"])
 def test_bad_input_subprocess(workdir, case):
     """The same through ``python -m harness.cli`` (import-time path, real stderr)."""
     argv, expected = CASES[case]

@@ -26,6 +26,9 @@ def add_arguments(p):
     p.add_argument("--quick", action="store_true", help="small and fast: 96 px wide, R=16, 64 spp")
     p.add_argument("--no-decomposition", action="store_true", help="skip the error decomposition")
     p.add_argument("--cache", default=".cache/reference", help="reference cache directory ('' for none)")
+    from harness.cli.options import add_memory_option
+
+    add_memory_option(p)
 
 
 def run(args) -> int:
@@ -52,10 +55,12 @@ def run(args) -> int:
     if args.vertices < 2:
         raise InputError(f"--vertices: need at least 2 per side, got {args.vertices}")
     width = args.width if args.width is not None else (96 if args.quick else None)
-    scene = load_scene(args.scene, width)
+    scene = load_scene(args.scene, width, max_memory=args.max_memory)
     from harness.cli.reproduce import check_camera_sees_geometry
 
     check_camera_sees_geometry(scene, scene.camera.width)  # before the reference is rendered and cached
+    check_compare_memory(scene, PRTConfig(R=R, k=k), args.vertices, args.max_memory,
+                         decomposition=not args.no_decomposition)  # likewise
     ref = render_reference(scene, spp, 0, args.cache or None)
     s = uniform_receiver(scene, args.vertices)
     res = render_prt(s, PRTConfig(R=R, k=k), progress=True)
@@ -91,6 +96,40 @@ def run(args) -> int:
         print(format_terms(scene.name, terms))
         write_csv(os.path.join(args.out, "decomposition.csv"), scene.name, terms, decompose.last["meta"])
     return 0
+
+
+def check_compare_memory(scene, cfg, side: int, max_memory, *, decomposition: bool = True) -> None:
+    """Refuse (one line) a comparison whose estimated peak memory exceeds ``--max-memory`` (default:
+    the memory available): the receiver as a uniform ``side x side`` mesh, the other objects, the
+    render, the cube projection and the Mitsuba reference; with the decomposition, also its second
+    precompute at 2R (held beside the first; non-zeros per vertex taken as 4x those at R, at most
+    dense) and its per-pixel transfers (at most 64 pixels wide, 4 samples each)."""
+    import dataclasses
+
+    from prt import memory
+
+    cam = scene.camera
+    limit = memory.resolve_limit(max_memory)
+    what, change = f"compare {scene.path or scene.name}", "--vertices, --R or --width (or --no-decomposition)"
+    ref = memory.Estimate((memory.Part("Mitsuba reference", memory.reference_bytes(cam.width, cam.height)),))
+    verts = {scene.receiver_index(): int(side) ** 2}
+    main = memory.check_run(scene, cfg, limit, what=what, change=change, vertices=verts, extra=ref)
+    if not decomposition:
+        return
+    cfg2 = dataclasses.replace(cfg, R=2 * cfg.R)
+    w = min(cam.width, 64)
+    samples = w * max(1, round(w * cam.height / cam.width)) * cfg.spp_side ** 2
+
+    def with_decomposition(main):
+        nnz2 = [min(4 * x, memory.texels(cfg2.R)) for x in main.nnz]
+        pix = memory.Part("per-pixel transfers", int(memory.TRANSFER_PEAK_FACTOR
+                                                     * memory.transfer_bytes(samples, max(main.nnz))), f"{samples:,} samples")
+        return main + memory.run_estimate(scene, cfg2, nnz=nnz2, vertices=verts) + memory.Estimate((pix,))
+
+    est = with_decomposition(main)
+    if est.total > limit[0] and memory.is_dense(main, cfg.R):  # the free bound was too loose: measure
+        est = with_decomposition(memory.run_estimate(scene, cfg, nnz=memory.sample_scene(scene, cfg), vertices=verts) + ref)
+    memory.check(est, limit, what=what, change=change)
 
 
 def _int(v, where):

@@ -61,3 +61,10 @@ def dataclass_from_args(cls, args, prefix="", base=None):
         if v is not None:
             changes[f.name] = v
     return dataclasses.replace(base, **changes)
+
+
+def add_memory_option(parser) -> None:
+    """``--max-memory SIZE``: the memory a command may plan to use (:mod:`prt.memory`)."""
+    parser.add_argument("--max-memory", default=None, metavar="SIZE",
+                        help="refuse to start work whose estimated peak memory exceeds SIZE (e.g. 8G, 512M; "
+                             "default: the memory available, the smaller of the cgroup limit and MemAvailable)")

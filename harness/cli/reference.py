@@ -18,6 +18,9 @@ def add_arguments(p):
     p.add_argument("--height", type=int, default=None, help="image height (default: keeps the aspect)")
     p.add_argument("--cache", default=".cache/reference", help="reference cache directory ('' for none)")
     p.add_argument("--noise", action="store_true", help="also render an independent seed and print the noise")
+    from harness.cli.options import add_memory_option
+
+    add_memory_option(p)
 
 
 def run(args) -> int:
@@ -31,7 +34,14 @@ def run(args) -> int:
 
     if args.spp < 1:
         raise InputError(f"--spp: must be >= 1, got {args.spp}")
-    scene = load_scene(args.scene, args.width, args.height)
+    scene = load_scene(args.scene, args.width, args.height, max_memory=args.max_memory)
+    from prt import memory
+
+    cam = scene.camera
+    memory.check(memory.Estimate((memory.Part("Mitsuba reference", memory.reference_bytes(cam.width, cam.height),
+                                              f"{cam.width} x {cam.height} pixels"),)),
+                 memory.resolve_limit(args.max_memory), what=f"reference {scene.path or scene.name}",
+                 change="--width or --height")  # before the reference is rendered and cached
     ref = render_reference(scene, args.spp, args.seed, args.cache or None)
     os.makedirs(args.out, exist_ok=True)
     write_exr(os.path.join(args.out, "reference.exr"), ref.image)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from harness.cli.options import add_dataclass_args, dataclass_from_args
+from harness.cli.options import add_dataclass_args, add_memory_option, dataclass_from_args
 
 NAME = "render"
 
@@ -26,6 +26,7 @@ def add_arguments(p):
     p.add_argument("--out", default="out/render", help="output directory (default: out/render)")
     p.add_argument("--width", type=int, default=None, help="image width (default: the scene's)")
     p.add_argument("--height", type=int, default=None, help="image height (default: keeps the aspect)")
+    add_memory_option(p)
     add_dataclass_args(p, PRTConfig)
     g = p.add_argument_group("subdivision of the receiver (on when --method, --vertices or --threshold is given)")
     add_dataclass_args(g, RefineConfig)
@@ -47,7 +48,7 @@ def run(args) -> int:
 
     cfg = check_config(dataclass_from_args(PRTConfig, args))
     check_resolution(cfg.R, "--R")
-    scene = load_scene(args.scene, args.width, args.height)
+    scene = load_scene(args.scene, args.width, args.height, max_memory=args.max_memory)
     refining = any(getattr(args, k, None) is not None for k in _REFINE_TRIGGERS)
     rr = None
     if refining:
@@ -57,6 +58,8 @@ def run(args) -> int:
         if rcfg.max_vertices < 1 or rcfg.max_passes < 0:
             raise InputError(f"--max-vertices / --max-passes: must be >= 1 / >= 0, got {rcfg.max_vertices} / "
                              f"{rcfg.max_passes}")
+    check_render_memory(scene, cfg, rcfg if refining else None, args.max_memory)  # before any work
+    if refining:
         light = None
         t_l = time.perf_counter()
         if rcfg.criterion == "lighting":  # memoised: render_prt below reuses it
@@ -109,6 +112,23 @@ def run(args) -> int:
     print(f"wrote {os.path.join(args.out, 'prt.exr')} and {os.path.join(args.out, 'prt.png')}")
     print(f"wrote {os.path.join(args.out, 'mesh.ply')} and {os.path.join(args.out, 'wireframe.png')}")
     return 0
+
+
+def check_render_memory(scene, cfg, rcfg, max_memory) -> None:
+    """Refuse (one line) a render whose estimated peak memory exceeds ``--max-memory`` (default: the
+    memory available): the receiver at its vertex budget (``--vertices``, or ``--max-vertices`` in
+    threshold mode), the other objects as they are, the render and the cube projection."""
+    from prt import memory
+
+    vertices, store, change = {}, None, "--R, --width or --spp-side"
+    if rcfg is not None:
+        budget = rcfg.vertices if rcfg.vertices is not None else (rcfg.max_vertices if rcfg.method == "adaptive" else None)
+        if budget is not None and int(budget) >= 1:
+            vertices = {scene.receiver_index(): int(budget)}
+            change = ("--vertices" if rcfg.vertices is not None else "--max-vertices") + ", --R or --width"
+        store = scene.receiver_index() if rcfg.method == "adaptive" else None
+    memory.check_run(scene, cfg, memory.resolve_limit(max_memory), what=f"render {scene.path or scene.name}",
+                     change=change, vertices=vertices, store_index=store)
 
 
 def auto_exposure(render_result) -> float:

@@ -5,7 +5,7 @@ import os
 import sys
 import time
 
-from harness.cli.options import add_dataclass_args, dataclass_from_args
+from harness.cli.options import add_dataclass_args, add_memory_option, dataclass_from_args
 
 NAME = "reproduce-paper"
 
@@ -23,6 +23,7 @@ def add_arguments(p):
     p.add_argument("--out", default=None, help="output directory (default: reports/latest, quick: reports/quick)")
     add_dataclass_args(p, ReproduceConfig, skip=("quick",))
     p.add_argument("--quick", action="store_true", help="smaller images, cube maps and spp; same experiments")
+    add_memory_option(p)
 
 
 def default_scene_specs():
@@ -50,14 +51,22 @@ def run(args) -> int:
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
     if args.scene:
         specs = [(s, None) for s in args.scene]
-        scenes = [load_scene(s) for s in args.scene]  # named alone: a missing asset is an error (exit 2)
+        scenes = [load_scene(s, max_memory=args.max_memory) for s in args.scene]  # a missing asset: exit 2
         skipped = []
     else:
         specs = default_scene_specs()
         skipped = [f"{s}: {why}" for s, why in specs if why]
-        scenes = [load_scene(s) for s, why in specs if not why]
+        scenes = [load_scene(s, max_memory=args.max_memory) for s, why in specs if not why]
+    from harness.paths import check_distinct
+    from harness.report.report import REPORT_FILES
+
+    # one output folder per scene name: two that map to one folder are refused before any work
+    check_distinct([(s.name, s.path or s.name) for s in scenes], what="scene name", reserved=REPORT_FILES)
     for scene in scenes:
         check_camera_sees_geometry(scene, cfg.width)
+    from harness.experiments.budget import check_reproduce_memory
+
+    check_reproduce_memory(scenes, cfg, args.max_memory)  # before any work
     for s in skipped:
         print(f"skipped {s}", file=sys.stderr)
     t0 = time.perf_counter()

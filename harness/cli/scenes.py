@@ -38,9 +38,11 @@ def _suite():
     return list_suite_scenes()
 
 
-def load_scene(spec: str, width: int | None = None, height: int | None = None):
+def load_scene(spec: str, width: int | None = None, height: int | None = None, *, max_memory=None):
     """``default`` gives :func:`prt.scene.default_scene`; otherwise a TOML scene file (or a shipped
-    scene's name). Raises :class:`InputError` for anything wrong, missing assets included."""
+    scene's name). Raises :class:`InputError` for anything wrong, missing assets included, and for
+    a scene whose environments and procedural meshes alone need more memory than ``max_memory``
+    (``--max-memory``; default: the memory available), before building it."""
     from prt.scene.model import default_scene
 
     check_size(width, "--width")
@@ -51,6 +53,7 @@ def load_scene(spec: str, width: int | None = None, height: int | None = None):
     else:
         from prt.scene.build import load_scene_file
 
+        check_scene_memory(path, max_memory)
         scene = load_scene_file(path)
     if width is not None or height is not None:
         scene.camera = scene.camera.resized(width if width is not None else scene.camera.width, height)
@@ -81,3 +84,19 @@ def resolve_many(specs) -> list:
         for p in paths:
             out.append((p, None if p in BUILTIN else scene_assets_missing(p)))
     return out
+
+
+def check_scene_memory(path, max_memory=None) -> None:
+    """Refuse (one line) a scene file whose environments and procedural meshes need more memory than
+    the limit (:func:`prt.memory.scene_build_estimate`), before any of it is built."""
+    from pathlib import Path
+
+    from prt import memory
+    from prt.scene.assets import _asset_files
+    from prt.scene.parse import read_scene_spec
+
+    where = os.fspath(path)
+    spec = read_scene_spec(where)
+    files = [(f, p) for f, p, _ in _asset_files(spec, Path(where).resolve().parent, where) if f.startswith("environment")]
+    memory.check(memory.scene_build_estimate(spec, files), memory.resolve_limit(max_memory), what=where,
+                 change="the environments' sizes (sky width, supersample) or their number")

@@ -52,6 +52,7 @@ def export_mitsuba_xml(scene, out_dir, spp: int = 256, seed: int = 0) -> str:
     ``mi.load_file``); it uses the same sensor, film, integrator, sampler and shape order as
     :func:`harness.reference.scene_dict`.
     """
+    from harness.paths import output_path, relative_name, safe_name
     from prt.io import atomic_path
     from prt.lighting.envmap import write_exr
 
@@ -88,9 +89,9 @@ def export_mitsuba_xml(scene, out_dir, spp: int = 256, seed: int = 0) -> str:
              '        </transform>',
              '    </emitter>']
     for i, o in enumerate(scene.objects):
-        safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in o.name)
-        rel = f"meshes/{i:03d}_{safe}.ply"
-        write_ply(os.path.join(out_dir, rel), o.positions, o.faces, o.normals)
+        file = f"{i:03d}_{safe_name(o.name)}.ply"
+        rel = relative_name("meshes", file)
+        write_ply(output_path(out_dir, "meshes", file), o.positions, o.faces, o.normals)
         lines += [f'    <shape type="ply" id={quoteattr(f"shape_{i:03d}")}>',
                   f'        <string name="filename" value="{rel}"/>',
                   '        <boolean name="face_normals" value="false"/>',

@@ -13,6 +13,10 @@ from harness.experiments.config import CSV_COLUMNS
 CLAIM_COLUMNS = ["scene", "claim", "criterion", "paper_value", "measured_value", "holds"]
 
 
+#: the files :func:`write_report` writes at the top of the output folder, beside one folder per scene
+REPORT_FILES = ("metrics.csv", "claims.csv", "index.html")
+
+
 def write_csv(path, rows, columns) -> None:
     from prt.io import atomic_path
 
@@ -63,6 +67,7 @@ def crossover(run) -> dict | None:
 
 def scene_plots(run, out_dir) -> list:
     """Sweep plots of one scene; returns ``[(title, relative path)]``."""
+    from harness.paths import output_path, relative_name
     from harness.report.figures import sweep_plot
 
     name = run.scene.name
@@ -86,8 +91,8 @@ def scene_plots(run, out_dir) -> list:
         hl = None
         if fig3 and metric in ("rmse", "ssim", "mesh_rmse"):
             hl = (fig3["uniform"][metric], "uniform 101x101")
-        fn = f"{name}/plot_{metric}_vs_{x}.png"
-        sweep_plot(os.path.join(out_dir, fn), series, xlabel=xl, ylabel=metric.upper(), title=f"{name}: {title}",
+        fn = relative_name(name, f"plot_{metric}_vs_{x}.png")
+        sweep_plot(output_path(out_dir, name, f"plot_{metric}_vs_{x}.png"), series, xlabel=xl, ylabel=metric.upper(), title=f"{name}: {title}",
                    logx=lx, logy=ly, hline=hl)
         plots.append((title, fn))
     curve = getattr(run, "mitsuba_curve", None)
@@ -96,8 +101,8 @@ def scene_plots(run, out_dir) -> list:
         for lab, g in groups.items():
             series[f"PRT {lab}: precompute"] = ([r["precompute_s"] for r in g], [r["rel_rmse"] for r in g])
             series[f"PRT {lab}: relight"] = ([r["relight_ms"] / 1e3 for r in g], [r["rel_rmse"] for r in g])
-        fn = f"{name}/plot_error_vs_time.png"
-        sweep_plot(os.path.join(out_dir, fn), series, xlabel="time (s)", ylabel="relative RMSE",
+        fn = relative_name(name, "plot_error_vs_time.png")
+        sweep_plot(output_path(out_dir, name, "plot_error_vs_time.png"), series, xlabel="time (s)", ylabel="relative RMSE",
                    title=f"{name}: error against run time", logx=True, logy=True)
         plots.append(("Error against run time (Mitsuba spp sweep vs PRT)", fn))
     return plots
@@ -106,35 +111,37 @@ def scene_plots(run, out_dir) -> list:
 def scene_images(run, out_dir, exr: bool = True) -> list:
     """Reference, PRT images, heat maps and wireframes of one scene: ``[dict]`` for the HTML."""
     from harness.evaluation import metrics
+    from harness.paths import output_path, relative_name, safe_name
     from harness.report.figures import wireframe_png
     from prt.io import tonemap, write_png
     from prt.lighting.envmap import write_exr
 
     name = run.scene.name
-    os.makedirs(os.path.join(out_dir, name), exist_ok=True)
+    os.makedirs(output_path(out_dir, name), exist_ok=True)
     ref, noise = run.reference()
     mask = ref.mask
     exposure = metrics.exposure_from(ref.image, mask)
-    write_png(os.path.join(out_dir, name, "reference.png"), tonemap(ref.image, exposure))
-    write_exr(os.path.join(out_dir, name, "reference.exr"), ref.image)  # always: the ground truth
+    write_png(output_path(out_dir, name, "reference.png"), tonemap(ref.image, exposure))
+    write_exr(output_path(out_dir, name, "reference.exr"), ref.image)  # always: the ground truth
     items = []
     for key, (rr, v, m, r) in run.images.items():
         if r is not ref:
             continue
-        base = os.path.join(name, key)
+        file = {s: f"{safe_name(key)}{s}" for s in (".png", ".exr", "_error.png", "_wire.png")}
         img01 = tonemap(rr.image, exposure)
-        write_png(os.path.join(out_dir, base + ".png"), img01)
+        write_png(output_path(out_dir, name, file[".png"]), img01)
         if exr:
-            write_exr(os.path.join(out_dir, base + ".exr"), rr.image)
-        metrics.write_heatmap(os.path.join(out_dir, base + "_error.png"), rr.image, ref.image, m,
+            write_exr(output_path(out_dir, name, file[".exr"]), rr.image)
+        metrics.write_heatmap(output_path(out_dir, name, file["_error.png"]), rr.image, ref.image, m,
                               title=f"{key}: |PRT - Mitsuba| / mean")
         rec = v.receiver
         up = max(1, 300 // max(img01.shape[:2]))  # at least 300 pixels wide, lines scaled with the picture
-        wireframe_png(os.path.join(out_dir, base + "_wire.png"), run.scene.camera, img01, rec.positions, rec.faces,
-                      title=f"{rec.n_vertices} vertices", upscale=up, dpi=100 * up)
+        wireframe_png(output_path(out_dir, name, file["_wire.png"]), run.scene.camera, img01, rec.positions,
+                      rec.faces, title=f"{rec.n_vertices} vertices", upscale=up, dpi=100 * up)
         row = next((x for x in run.rows if x["method"] == v.method and x["criterion"] == v.criterion
                     and x["setting"] == v.setting and x["experiment"] in ("fig2", "fig3")), {})
-        items.append({"key": key, "png": base + ".png", "err": base + "_error.png", "wire": base + "_wire.png",
+        items.append({"key": key, "png": relative_name(name, file[".png"]),
+                      "err": relative_name(name, file["_error.png"]), "wire": relative_name(name, file["_wire.png"]),
                       "row": row})
     return items
 
@@ -144,7 +151,10 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     import jinja2
 
     from harness.experiments.claims import claims
+    from harness.paths import check_distinct, relative_name
 
+    check_distinct([(run.scene.name, run.scene.path or run.scene.name) for run in runs], what="scene name",
+                   reserved=REPORT_FILES)  # before anything is written
     os.makedirs(out_dir, exist_ok=True)
     all_rows = [r for run in runs for r in run.rows]
     all_claims = [c for run in runs for c in claims(run)]
@@ -153,7 +163,7 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     scenes = []
     for run in runs:
         ref, noise = run.reference()
-        scenes.append({"name": run.scene.name, "images": scene_images(run, out_dir, not run.cfg.no_exr), "plots": scene_plots(run, out_dir),
+        scenes.append({"name": run.scene.name, "dir": relative_name(run.scene.name), "images": scene_images(run, out_dir, not run.cfg.no_exr), "plots": scene_plots(run, out_dir),
                        "noise": noise, "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],

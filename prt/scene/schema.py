@@ -31,10 +31,11 @@ from __future__ import annotations
 import difflib
 import inspect
 import math
+import unicodedata
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from prt.lighting.envmap import procedural_sky
 
@@ -88,6 +89,49 @@ Radiance = Annotated[tuple[float, float, float], _vec3(0.0, math.inf, "finite nu
 Extents = Annotated[tuple[float, float, float], _vec3(0.0, math.inf, "finite numbers > 0", positive=True)]
 
 
+#: longest scene, object or environment name accepted (characters)
+MAX_NAME_LENGTH = 200
+
+
+#: Unicode categories refused in names: control (C0, DEL, C1), format (bidi overrides, zero-width),
+#: line and paragraph separators
+_BAD_CATEGORIES = ("Cc", "Cf", "Zl", "Zp")
+
+
+def name_problem(text: str) -> str | None:
+    """Why ``text`` cannot be a scene, object or environment name, or None.
+
+    Names become file and folder names of the outputs (through :func:`harness.paths.safe_name`), so
+    a name may not be empty, contain a path separator (``/``, ``\\``) or ``..``, be ``.``, contain a
+    control or format character (NUL, newline, a bidi override, ...), or exceed
+    :data:`MAX_NAME_LENGTH` characters. Any other text is fine (spaces, brackets, ``=``, non-ASCII).
+    """
+    if not text.strip():
+        return "must not be empty"
+    if "/" in text or "\\" in text:
+        return f"must not contain a path separator ('/' or '\\'): names become output file names, got {_short(text)}"
+    if ".." in text or text == ".":
+        return f"must not contain '..' or be '.': names become output file names, got {_short(text)}"
+    bad = next((c for c in text if unicodedata.category(c) in _BAD_CATEGORIES), None)
+    if bad is not None:
+        return (f"must not contain control characters (found U+{ord(bad):04X}): names become output file "
+                f"names, got {_short(text)}")
+    if len(text) > MAX_NAME_LENGTH:
+        return f"must be at most {MAX_NAME_LENGTH} characters, got {len(text)}"
+    return None
+
+
+def _check_name(text: str) -> str:
+    why = name_problem(text)
+    if why is not None:
+        raise ValueError(why)
+    return text
+
+
+#: a scene, object or environment name (see :func:`name_problem`)
+Name = Annotated[str, AfterValidator(_check_name)]
+
+
 def _finite(**kw):
     return Field(allow_inf_nan=False, **kw)
 
@@ -137,7 +181,7 @@ class EnvSourceSpec(_Model):
     file: str | None = None
     sky: SkySpec | None = None
     rotate_y: float = _finite(default=0.0)
-    name: str | None = None
+    name: Name | None = None
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -209,7 +253,7 @@ _TRANSFORM_KEYS = ("scale", "rotate_y", "translate", "place")
 
 
 class ObjectSpec(_Model):
-    name: str | None = None
+    name: Name | None = None
     grid: GridSpec | None = None
     file: str | None = None
     icosphere: IcosphereSpec | None = None
@@ -244,7 +288,7 @@ class ObjectSpec(_Model):
 
 
 class SceneSpec(_Model):
-    name: str | None = None
+    name: Name | None = None
     description: str | None = None
     assets: str | None = None
     environment: EnvironmentSpec

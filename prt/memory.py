@@ -1,0 +1,450 @@
+"""Memory estimates made before any work (issue 15), and the memory there is to spend.
+
+A run's peak memory is dominated by the sparse transfer: ``vertices x non-zeros per vertex x 8 bytes``
+(a float32 value and an int32 column index per non-zero, :attr:`prt.transfer.Transfer.nbytes`). The
+non-zeros per vertex depend on the scene (a shadowed vertex needs more wavelets than a lit one), so
+they are measured: :func:`sample_nnz` runs the real precompute on :data:`SAMPLE_VERTICES` evenly
+spaced vertices of the object itself (a few milliseconds at R = 32). Around it, every other buffer
+of size proportional to a user's flag is counted from its closed form, with constants measured by
+tracemalloc (``prt-harness bench --scale`` prints the estimate beside the measured peak):
+
+==========================  ==========================================================  =========
+part                        bytes                                                       constant
+==========================  ==========================================================  =========
+transfer, held              vertices x (nnz x 8 + 4)                                    exact
+transfer, at peak           x :data:`TRANSFER_PEAK_FACTOR` (csr + its csc copy +        3 (2.77
+                            the relight column layout being built)                      measured)
+precompute scratch          threads x chunk x 6R^2 x :data:`PRECOMPUTE_BYTES`           64
+render                      width x height x spp_side^2 x :data:`RENDER_BYTES_PER_SAMPLE`  256 (196)
+cube projection             24 x (R sub + 1)^2, sub = ceil(supersample W / 4R)          24 (24.0)
+                            (:func:`projection_bytes`: three float64 sub-texel arrays)
+procedural sky              :func:`sky_bytes`                                           see there
+==========================  ==========================================================  =========
+
+:func:`available_memory` is the smaller of the cgroup limit and ``MemAvailable``; :func:`check`
+refuses, with one line giving the estimate, the memory available and the flag to change, an
+estimate above the limit (``--max-memory`` on the command line, default: the available memory).
+
+Everything here is arithmetic on sizes except :func:`sample_nnz` (a precompute of a few vertices)
+and :func:`available_memory` (reads /proc and /sys).
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from prt.errors import InputError
+
+#: vertices of an object whose transfer :func:`sample_nnz` computes to measure non-zeros per vertex
+SAMPLE_VERTICES = 64
+
+
+#: bytes per non-zero of a transfer: float32 value + int32 column index
+BYTES_PER_NONZERO = 8
+
+
+#: bytes per row of a transfer: int32 row pointer
+BYTES_PER_ROW = 4
+
+
+#: peak / held bytes of a transfer through precompute and relight: the csr matrix, the csc copy the
+#: relight column layout (:class:`prt.transfer.ColumnLayout`) is built from and the layout itself
+#: (render_prt on the default scene at 101 x 101, R = 32, numba: 2.77, tracemalloc)
+TRANSFER_PEAK_FACTOR = 3.0
+
+
+#: held / transfer bytes of a transfer that has been relit: the csr matrix and its cached column
+#: layout (at most 8 bytes per non-zero more)
+TRANSFER_HELD_FACTOR = 2.0
+
+
+#: bytes per (vertex x texel) of a precompute chunk in flight: ray origins, directions and texel ids
+#: (28 B) or the numpy path's dense rows and temporaries (48 B), plus two chunks of CSR pieces per
+#: worker (2 x 8 B)
+PRECOMPUTE_BYTES = 64
+
+
+#: bytes per vertex of a mesh and its ray caster: float64 positions and normals, int64 faces (two
+#: per vertex), their float32 copies for Embree and its BVH
+MESH_BYTES_PER_VERTEX = 256
+
+
+#: bytes per renderer sample (primary rays in float64 and float32, hits, shading temporaries):
+#: 188 .. 196 measured by tracemalloc at 64..128 px, 4..16 samples per pixel
+RENDER_BYTES_PER_SAMPLE = 256
+
+
+#: bytes per pixel of a Mitsuba reference (film, AOVs, the image copies): 232 measured (max RSS)
+#: at 256 x 256; it does not grow with spp (Mitsuba loops over samples)
+REFERENCE_BYTES_PER_PIXEL = 256
+
+
+#: Unit suffixes of sizes (binary: 8G is 8 GiB)
+_UNITS = {"": 1, "B": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
+
+
+def parse_size(text, where: str = "--max-memory") -> int:
+    """``"8G"``, ``"512M"``, ``"1.5T"``, ``"8GiB"`` or a byte count -> bytes (binary units)."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([KMGT]?)(?:i?B)?\s*", str(text), flags=re.I)
+    value = float(m.group(1)) * _UNITS[m.group(2).upper()] if m else math.nan
+    if not (math.isfinite(value) and value >= 1):
+        raise InputError(f"{where}: expected a size such as 8G, 512M or a byte count, got {str(text)!r}")
+    return int(value)
+
+
+def format_size(n: float) -> str:
+    """Bytes as ``"1.5 GiB"`` (binary units, as :func:`parse_size` reads them)."""
+    n = float(n)
+    for unit, size in (("TiB", 1 << 40), ("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n:.0f} B"
+
+
+def _suggest(n: float) -> str:
+    """A ``--max-memory`` value just above ``n`` bytes (``"12G"``)."""
+    for unit, size in (("T", 1 << 40), ("G", 1 << 30), ("M", 1 << 20)):
+        if n >= size:
+            return f"{math.ceil(n / size * 1.1)}{unit}"
+    return "1M"
+
+
+# ---------------------------------------------------------------------------------------------- parts
+
+
+@dataclass(frozen=True)
+class Part:
+    """One buffer of an estimate: ``label``, ``bytes`` and how it was counted (``detail``)."""
+
+    label: str
+    bytes: int
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Peak memory of a run as a sum of parts; ``nnz``: the non-zeros per vertex of each object it
+    assumed (:func:`run_estimate`), None where it used none."""
+
+    parts: tuple = ()
+    nnz: tuple | None = None
+
+    @property
+    def total(self) -> int:
+        return int(sum(p.bytes for p in self.parts))
+
+    def __add__(self, other: "Estimate") -> "Estimate":
+        return Estimate(self.parts + other.parts, self.nnz if self.nnz is not None else other.nnz)
+
+    def describe(self, top: int = 3) -> str:
+        """The largest ``top`` parts, one line: ``"transfer 5.1 GiB (...) + render 1.0 MiB + ..."``."""
+        ps = sorted(self.parts, key=lambda p: -p.bytes)
+        text = " + ".join(f"{p.label} {format_size(p.bytes)}" + (f" ({p.detail})" if p.detail else "")
+                          for p in ps[:top])
+        rest = sum(p.bytes for p in ps[top:])
+        return text + (f" + {len(ps) - top} smaller parts {format_size(rest)}" if len(ps) > top else "")
+
+
+def transfer_bytes(vertices: int, nnz_per_vertex: float) -> int:
+    """Bytes of the transfer of ``vertices`` vertices with ``nnz_per_vertex`` non-zeros each
+    (:attr:`prt.transfer.Transfer.nbytes`: values, column indices, row pointers)."""
+    return int(math.ceil(vertices * (nnz_per_vertex * BYTES_PER_NONZERO + BYTES_PER_ROW)))
+
+
+def texels(R: int) -> int:
+    """``6 R^2``: the cube map's directions, the most non-zeros a vertex's transfer can have."""
+    return 6 * int(R) * int(R)
+
+
+def precompute_scratch_bytes(R: int, threads: int, chunk: int | None = None) -> int:
+    """Working set of :func:`prt.transfer.precompute.compute_transfer` besides its result:
+    ``threads`` workers, each with ``chunk`` vertices x 6 R^2 texels in flight."""
+    from prt.transfer.precompute import VERTEX_CHUNK
+
+    chunk = VERTEX_CHUNK if chunk is None else int(chunk)
+    return int(threads) * chunk * texels(R) * PRECOMPUTE_BYTES
+
+
+def render_bytes(width: int, height: int, spp_side: int) -> int:
+    """Buffers of :func:`prt.render.raster.render`: ``width x height x spp_side^2`` samples."""
+    return int(width) * int(height) * int(spp_side) ** 2 * RENDER_BYTES_PER_SAMPLE
+
+
+def reference_bytes(width: int, height: int) -> int:
+    """A Mitsuba reference render of ``width x height`` pixels (independent of spp)."""
+    return int(width) * int(height) * REFERENCE_BYTES_PER_PIXEL
+
+
+def projection_bytes(env_width: int, R: int, supersample: int) -> int:
+    """Peak of :func:`prt.lighting.projection.from_latlong` for a lat-long ``env_width`` pixels wide:
+    the sub-texel corner terms, solid angles and a temporary, ``(R sub + 1)^2`` float64 each, with
+    ``sub = ceil(supersample (pi/2/R) / (2 pi/W))`` as there (24.0 bytes per entry measured)."""
+    R = int(R)
+    sub = max(1, int(np.ceil(supersample * (np.pi / 2 / R) / (2 * np.pi / int(env_width)))))
+    return 24 * (R * sub + 1) ** 2
+
+
+def sky_bytes(width: int, supersample: int) -> int:
+    """Peak of :func:`prt.lighting.envmap.procedural_sky`: four float64 images (``112 H W``, 105 .. 130
+    B per pixel measured) and a sun row's sub-samples (``96 W s^2``: directions, weights, masks)."""
+    width, s = int(width), int(supersample)
+    return 112 * (width // 2) * width + 96 * width * s * s
+
+
+def latlong_bytes(height: int, width: int) -> int:
+    """A float32 RGB lat-long map held in memory."""
+    return 12 * int(height) * int(width)
+
+
+# ---------------------------------------------------------------------------------------------- sampling
+
+
+def sample_indices(n: int, sample: int = SAMPLE_VERTICES) -> np.ndarray:
+    """``min(n, sample)`` evenly spaced indices in ``[0, n)``, first and last included: ``(k,) int64``."""
+    if n <= 0:
+        return np.zeros(0, np.int64)
+    return np.unique(np.round(np.linspace(0, n - 1, min(int(n), int(sample)))).astype(np.int64))
+
+
+def sample_nnz(scene, index: int, R: int, rel_threshold: float, *, sample: int = SAMPLE_VERTICES,
+               caster=None) -> float:
+    """Mean non-zeros per vertex of object ``index``'s transfer, measured by the real precompute on
+    :func:`sample_indices` of its vertices (one thread, chunks of 8 vertices, so the sample's own
+    memory is ``8 x 6 R^2 x 64`` bytes). ``caster``: the scene's ray caster (built when None)."""
+    from prt.transfer.context import can_occlude, scene_caster
+    from prt.transfer.precompute import compute_transfer, ray_offset
+
+    obj = scene.objects[index]
+    idx = sample_indices(obj.n_vertices, sample)
+    if len(idx) == 0:
+        return 0.0
+    if caster is None and can_occlude(scene):
+        caster = scene_caster(scene)
+    T = compute_transfer(obj.positions[idx], obj.normals[idx], R=R, caster=caster,
+                         offset=ray_offset(scene.scale()), rel_threshold=rel_threshold, chunk=8, threads=1)
+    return T.nnz / len(idx)
+
+
+# ---------------------------------------------------------------------------------------------- a run
+
+
+def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads: int | None = None,
+                 store_index: int | None = None) -> Estimate:
+    """Peak memory that precomputing, relighting and rendering ``scene`` with ``cfg``
+    (:class:`prt.config.PRTConfig`) will allocate beyond what is held now (the scene is loaded).
+
+    nnz : ``[non-zeros per vertex]`` per object (:func:`sample_nnz`), or None for the dense bound
+        ``6 R^2`` (no work; an upper bound for a first, free check);
+    vertices : ``{object index: vertex count}`` for objects that will be re-meshed (a refinement
+        budget), default: each object's own count;
+    store_index : the object refined adaptively, whose rows grow in a
+        :class:`prt.transfer.store.RowStore` (doubling: up to twice its final size, once).
+    """
+    from prt.geometry.raytrace import default_threads
+
+    R = int(cfg.R)
+    vertices = dict(vertices or {})
+    threads = threads or default_threads()
+    parts, sizes, verts = [], [], 0
+    pers = tuple(float(texels(R)) if nnz is None else float(x) for x in (nnz or [None] * len(scene.objects)))
+    for i, o in enumerate(scene.objects):
+        sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), pers[i]))
+    big = int(np.argmax(sizes)) if sizes else -1
+    for i, o in enumerate(scene.objects):
+        # every transfer gets its column layout when relit; the largest also has its csc copy alive meanwhile
+        f = TRANSFER_PEAK_FACTOR if i == big else TRANSFER_HELD_FACTOR
+        n = int(vertices.get(i, o.n_vertices))
+        verts += n
+        parts.append(Part(f"transfer of {o.name!r}", int(f * sizes[i]),
+                          f"{n:,} vertices x {pers[i]:,.0f} non-zeros x {BYTES_PER_NONZERO} B = "
+                          f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:g} while relit"))
+    if store_index is not None:
+        parts.append(Part("refinement row store", sizes[store_index], "doubling buffers"))
+    parts.append(Part("meshes", verts * MESH_BYTES_PER_VERTEX, f"{verts:,} vertices"))
+    parts.append(Part("precompute scratch", precompute_scratch_bytes(R, threads), f"{threads} threads"))
+    cam = scene.camera
+    parts.append(Part("render", render_bytes(cam.width, cam.height, cfg.spp_side),
+                      f"{cam.width} x {cam.height} x {int(cfg.spp_side) ** 2} samples"))
+    W = scene.environment.latlong.shape[1]
+    parts.append(Part("cube projection", projection_bytes(W, R, cfg.env_supersample),
+                      f"{W}-wide map, R = {R}, supersample {cfg.env_supersample}"))
+    return Estimate(tuple(parts), pers)
+
+
+def sample_scene(scene, cfg) -> list:
+    """:func:`sample_nnz` of every object of ``scene`` at ``cfg.R``, ``cfg.rel_threshold`` (one caster)."""
+    from prt.transfer.context import can_occlude, scene_caster
+
+    caster = scene_caster(scene) if can_occlude(scene) else None
+    return [sample_nnz(scene, i, cfg.R, cfg.rel_threshold, caster=caster) for i in range(len(scene.objects))]
+
+
+def is_dense(estimate: Estimate, R: int) -> bool:
+    """Whether ``estimate`` assumed the dense bound (no sample was taken)."""
+    return estimate.nnz is not None and all(x == texels(R) for x in estimate.nnz)
+
+
+def check_run(scene, cfg, limit, *, what: str, change: str = "", vertices: dict | None = None,
+              store_index: int | None = None, extra: Estimate = Estimate()) -> Estimate:
+    """:func:`check` the peak of a run (:func:`run_estimate` plus ``extra``) against ``limit``, with
+    as little work as possible: the dense bound (``6 R^2`` non-zeros per vertex) first, free; when
+    it is above the limit, the run without any transfer (render, projection, scratch), free; only
+    then :func:`sample_nnz` of every object (a precompute of 64 vertices each). Returns the
+    estimate it decided on."""
+    kw = dict(vertices=vertices, store_index=store_index)
+    est = run_estimate(scene, cfg, **kw) + extra
+    if est.total <= limit[0]:
+        return est
+    check(run_estimate(scene, cfg, nnz=[0.0] * len(scene.objects), **kw) + extra, limit, what=what, change=change)
+    est = run_estimate(scene, cfg, nnz=sample_scene(scene, cfg), **kw) + extra
+    check(est, limit, what=what, change=change)
+    return est
+
+
+# ---------------------------------------------------------------------------------------------- a scene file
+
+
+def latlong_shape(path) -> tuple[int, int] | None:
+    """``(height, width)`` of an .exr or .hdr lat-long from its header alone, or None when it cannot
+    be read (the full reader then reports the problem)."""
+    path = os.fspath(path)
+    try:
+        if path.lower().endswith(".hdr"):
+            with open(path, "rb") as f:
+                head = f.read(4096)
+            m = re.search(rb"\n\n[-+]Y (\d+) [-+]X (\d+)\n", head)
+            return (int(m.group(1)), int(m.group(2))) if m else None
+        import OpenEXR
+
+        with OpenEXR.File(path, header_only=True) as f:
+            lo, hi = f.header()["dataWindow"]
+        return int(hi[1] - lo[1] + 1), int(hi[0] - lo[0] + 1)
+    except Exception:  # noqa: BLE001 - unreadable: the reader says why, with the field
+        return None
+
+
+def _shape_vertices(o) -> int:
+    """Vertices of a procedural object of a validated :class:`prt.scene.schema.ObjectSpec` (0 for a file)."""
+    if o.grid is not None:
+        return o.grid.vertices ** 2
+    if o.icosphere is not None:
+        return 10 * 4 ** o.icosphere.subdivisions + 2
+    if o.box is not None:
+        return 6 * (o.box.segments + 1) ** 2
+    if o.torus is not None:
+        return o.torus.major_sections * o.torus.minor_sections
+    return 0
+
+
+def scene_build_estimate(spec, env_files=()) -> Estimate:
+    """Memory that building a validated scene spec (:class:`prt.scene.schema.SceneSpec`) takes:
+    every environment held twice (the scene's and the loader's cache), the largest procedural
+    sky's transient peak, the procedural meshes. ``env_files``: ``[(field, path)]`` of the
+    environment files (sizes from their headers; a header that cannot be read counts nothing)."""
+    parts, skies = [], []
+    srcs = [("environment", spec.environment)] + [(f"environment.alternates[{i}]", a)
+                                                  for i, a in enumerate(spec.environment.alternates)]
+    for field, src in srcs:
+        if src.sky is not None:
+            w = src.sky.width
+            parts.append(Part(f"{field}.sky", 2 * latlong_bytes(w // 2, w), f"{w // 2} x {w}"))
+            skies.append(sky_bytes(w, src.sky.supersample))
+    for field, path in env_files:
+        hw = latlong_shape(path)
+        if hw is not None:
+            parts.append(Part(f"{field}", 2 * latlong_bytes(*hw), f"{hw[0]} x {hw[1]}"))
+    if skies:
+        parts.append(Part("procedural sky", max(skies), "the largest, while it is made"))
+    n = sum(_shape_vertices(o) for o in spec.object)
+    if n:
+        parts.append(Part("procedural meshes", n * MESH_BYTES_PER_VERTEX, f"{n:,} vertices"))
+    return Estimate(tuple(parts))
+
+
+# ---------------------------------------------------------------------------------------------- the limit
+
+
+#: cgroup files holding a memory limit (v2, v1), relative to a cgroup folder
+_CGROUP_FILES = ("memory.max", "memory.limit_in_bytes")
+
+
+def _cgroup_limits(root: str = "/sys/fs/cgroup", proc_cgroup: str = "/proc/self/cgroup") -> list:
+    """Memory limits (bytes) of this process's cgroup: the mount's own files and the process's own
+    group (v2 ``0::/path``, v1 ``N:memory:/path``); "max" and values >= 2^60 mean none."""
+    dirs = [root, os.path.join(root, "memory")]
+    try:
+        with open(proc_cgroup) as f:
+            for line in f:
+                _, ctrl, path = line.rstrip("\n").split(":", 2)
+                if ctrl == "":
+                    dirs.append(os.path.join(root, path.lstrip("/")))
+                elif "memory" in ctrl.split(","):
+                    dirs.append(os.path.join(root, "memory", path.lstrip("/")))
+    except (OSError, ValueError):
+        pass
+    out = []
+    for d in dirs:
+        for name in _CGROUP_FILES:
+            try:
+                with open(os.path.join(d, name)) as f:
+                    v = f.read().strip()
+            except OSError:
+                continue
+            if v.isdigit() and int(v) < 1 << 60:
+                out.append(int(v))
+    return out
+
+
+def _mem_available(meminfo: str = "/proc/meminfo") -> int | None:
+    try:
+        with open(meminfo) as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def available_memory() -> tuple[int, str]:
+    """``(bytes, where from)``: the smaller of this process's cgroup limit and the kernel's
+    ``MemAvailable`` (else the physical memory, where neither can be read)."""
+    cands = []
+    cg = _cgroup_limits()
+    if cg:
+        cands.append((min(cg), "the cgroup memory limit"))
+    ma = _mem_available()
+    if ma is not None:
+        cands.append((ma, "MemAvailable"))
+    if not cands:
+        try:
+            cands.append((os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "the physical memory"))
+        except (ValueError, OSError, AttributeError):
+            cands.append((1 << 62, "no limit found"))
+    return min(cands)
+
+
+def resolve_limit(max_memory=None) -> tuple[int, str]:
+    """``(bytes, description)`` of the limit: ``max_memory`` (bytes or a size string, from
+    ``--max-memory``) when given, else :func:`available_memory`."""
+    if max_memory is not None and max_memory != "":
+        b = max_memory if isinstance(max_memory, int) else parse_size(max_memory)
+        return int(b), f"--max-memory {format_size(b)}"
+    b, src = available_memory()
+    return b, f"{format_size(b)} available ({src})"
+
+
+def check(estimate: Estimate, limit: tuple[int, str], *, what: str, change: str = "") -> None:
+    """Raise :class:`InputError` (one line: the estimate, the limit and the flags to change) when
+    ``estimate.total`` exceeds ``limit = (bytes, description)`` (:func:`resolve_limit`)."""
+    b, desc = limit
+    if estimate.total <= b:
+        return
+    lower = f"lower {change} or " if change else ""
+    raise InputError(f"{what}: needs about {format_size(estimate.total)} of memory, more than {desc}: "
+                     f"{estimate.describe()}; {lower}raise --max-memory (e.g. --max-memory "
+                     f"{_suggest(estimate.total)}) if the machine has it")
