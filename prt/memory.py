@@ -17,7 +17,8 @@ transfer, at peak           x :data:`TRANSFER_PEAK_FACTOR` (csr + its csc copy +
 precompute scratch          threads x chunk x 6R^2 x :data:`PRECOMPUTE_BYTES`           64
 render                      width x height x spp_side^2 x :data:`RENDER_BYTES_PER_SAMPLE`  256 (196)
 cube projection             24 x (R sub + 1)^2, sub = ceil(supersample W / 4R)          24 (24.0)
-                            (:func:`projection_bytes`: three float64 sub-texel arrays)
+                            (:func:`projection_bytes`: three float64 sub-texel arrays;
+                            without numba also a slab of 2^21 samples x 256 B)
 procedural sky              :func:`sky_bytes`                                           see there
 ==========================  ==========================================================  =========
 
@@ -179,13 +180,28 @@ def reference_bytes(width: int, height: int) -> int:
     return int(width) * int(height) * REFERENCE_BYTES_PER_PIXEL
 
 
-def projection_bytes(env_width: int, R: int, supersample: int) -> int:
+#: bytes per sub-texel sample of the numpy projection's slab (directions, radiance, lookup
+#: temporaries; 164 .. 220 measured), at most :data:`PROJECTION_SLAB` samples at a time
+PROJECTION_SLAB_BYTES = 256
+
+
+#: sub-texel samples per slab of the numpy projection (``from_latlong``'s ``max_samples``)
+PROJECTION_SLAB = 1 << 21
+
+
+def projection_bytes(env_width: int, R: int, supersample: int, *, numba: bool | None = None) -> int:
     """Peak of :func:`prt.lighting.projection.from_latlong` for a lat-long ``env_width`` pixels wide:
     the sub-texel corner terms, solid angles and a temporary, ``(R sub + 1)^2`` float64 each, with
-    ``sub = ceil(supersample (pi/2/R) / (2 pi/W))`` as there (24.0 bytes per entry measured)."""
+    ``sub = ceil(supersample (pi/2/R) / (2 pi/W))`` as there (24.0 bytes per entry measured), plus,
+    without the numba kernel (``numba``: default whether the backend is enabled), one slab of samples."""
+    from prt import backends
+
     R = int(R)
     sub = max(1, int(np.ceil(supersample * (np.pi / 2 / R) / (2 * np.pi / int(env_width)))))
-    return 24 * (R * sub + 1) ** 2
+    n = R * sub
+    numba = backends.enabled("numba") if numba is None else numba
+    cube = 48 * texels(R)  # the float64 accumulator and its float32 result
+    return 24 * (n + 1) ** 2 + cube + (0 if numba else min(PROJECTION_SLAB, n * n) * PROJECTION_SLAB_BYTES)
 
 
 def sky_bytes(width: int, supersample: int) -> int:
