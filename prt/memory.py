@@ -3,8 +3,9 @@
 A run's peak memory is dominated by the sparse transfer: ``vertices x non-zeros per vertex x 8 bytes``
 (a float32 value and an int32 column index per non-zero, :attr:`prt.transfer.Transfer.nbytes`). The
 non-zeros per vertex depend on the scene (a shadowed vertex needs more wavelets than a lit one), so
-they are measured: :func:`sample_nnz` runs the real precompute on :data:`SAMPLE_VERTICES` evenly
-spaced vertices of the object itself (a few milliseconds at R = 32). Around it, every other buffer
+they are measured: :func:`sample_object` runs the real precompute on :data:`SAMPLE_VERTICES` evenly
+spaced vertices of the object itself (a few milliseconds at R = 32), which also gives the share of
+non-zeros in the sparse columns of the relight layout (whose construction costs the most). Around it, every other buffer
 of size proportional to a user's flag is counted from its closed form, with constants measured by
 tracemalloc (``prt-harness bench --scale`` prints the estimate beside the measured peak):
 
@@ -12,8 +13,9 @@ tracemalloc (``prt-harness bench --scale`` prints the estimate beside the measur
 part                        bytes                                                       constant
 ==========================  ==========================================================  =========
 transfer, held              vertices x (nnz x 8 + 4)                                    exact
-transfer, at peak           x :data:`TRANSFER_PEAK_FACTOR` (csr + its csc copy +        3 (2.77
-                            the relight column layout being built)                      measured)
+transfer, at peak           x :func:`relight_peak_factor` (csr, its csc copy, the      3 + 6.5 s
+                            relight column layout being built; s = the share of        (2.9 .. 6.5
+                            non-zeros in sparse columns)                               measured)
 precompute scratch          threads x chunk x 6R^2 x :data:`PRECOMPUTE_BYTES`           64
 render                      width x height x spp_side^2 x :data:`RENDER_BYTES_PER_SAMPLE`  256 (196)
 cube projection             24 x (R sub + 1)^2, sub = ceil(supersample W / 4R)          24 (24.0)
@@ -26,7 +28,7 @@ procedural sky              :func:`sky_bytes`                                   
 refuses, with one line giving the estimate, the memory available and the flag to change, an
 estimate above the limit (``--max-memory`` on the command line, default: the available memory).
 
-Everything here is arithmetic on sizes except :func:`sample_nnz` (a precompute of a few vertices)
+Everything here is arithmetic on sizes except :func:`sample_object` (a precompute of a few vertices)
 and :func:`available_memory` (reads /proc and /sys).
 """
 from __future__ import annotations
@@ -40,7 +42,7 @@ import numpy as np
 
 from prt.errors import InputError
 
-#: vertices of an object whose transfer :func:`sample_nnz` computes to measure non-zeros per vertex
+#: vertices of an object whose transfer :func:`sample_object` computes to measure non-zeros per vertex
 SAMPLE_VERTICES = 64
 
 
@@ -52,10 +54,17 @@ BYTES_PER_NONZERO = 8
 BYTES_PER_ROW = 4
 
 
-#: peak / held bytes of a transfer through precompute and relight: the csr matrix, the csc copy the
-#: relight column layout (:class:`prt.transfer.ColumnLayout`) is built from and the layout itself
-#: (render_prt on the default scene at 101 x 101, R = 32, numba: 2.77, tracemalloc)
+#: peak / held bytes of a transfer through precompute and relight when every column of its relight
+#: layout (:class:`prt.transfer.ColumnLayout`) is dense: the csr matrix, the csc copy the layout is
+#: built from and the layout itself (ground grids, 2 .. 5 % of non-zeros in sparse columns: 2.86 .. 3.10
+#: measured by tracemalloc at R = 16 and 32)
 TRANSFER_PEAK_FACTOR = 3.0
+
+
+#: more peak / held bytes per unit share of non-zeros in the layout's sparse columns: their build keeps
+#: a mask and five int64 arrays per non-zero (52 B, / 8 B held); measured: the paper's sphere (share
+#: 0.29 .. 0.32) 4.84 .. 5.01, a torus (0.44 .. 0.56) 5.73 .. 6.48
+LAYOUT_SPARSE_FACTOR = 6.5
 
 
 #: held / transfer bytes of a transfer that has been relit: the csr matrix and its cached column
@@ -128,18 +137,23 @@ class Part:
 
 @dataclass(frozen=True)
 class Estimate:
-    """Peak memory of a run as a sum of parts; ``nnz``: the non-zeros per vertex of each object it
+    """Peak memory of a run as a sum of parts; ``samples``: the :class:`Sample` of each object it
     assumed (:func:`run_estimate`), None where it used none."""
 
     parts: tuple = ()
-    nnz: tuple | None = None
+    samples: tuple | None = None
+
+    @property
+    def nnz(self) -> tuple | None:
+        """Non-zeros per vertex of each object assumed, or None."""
+        return None if self.samples is None else tuple(x.nnz for x in self.samples)
 
     @property
     def total(self) -> int:
         return int(sum(p.bytes for p in self.parts))
 
     def __add__(self, other: "Estimate") -> "Estimate":
-        return Estimate(self.parts + other.parts, self.nnz if self.nnz is not None else other.nnz)
+        return Estimate(self.parts + other.parts, self.samples if self.samples is not None else other.samples)
 
     def describe(self, top: int = 3) -> str:
         """The largest ``top`` parts, one line: ``"transfer 5.1 GiB (...) + render 1.0 MiB + ..."``."""
@@ -148,6 +162,13 @@ class Estimate:
                           for p in ps[:top])
         rest = sum(p.bytes for p in ps[top:])
         return text + (f" + {len(ps) - top} smaller parts {format_size(rest)}" if len(ps) > top else "")
+
+
+def relight_peak_factor(sparse_share: float) -> float:
+    """Peak / held bytes of a transfer while its relight layout is built, for a share ``sparse_share``
+    of its non-zeros in the layout's sparse columns (:data:`TRANSFER_PEAK_FACTOR`,
+    :data:`LAYOUT_SPARSE_FACTOR`)."""
+    return TRANSFER_PEAK_FACTOR + LAYOUT_SPARSE_FACTOR * float(sparse_share)
 
 
 def transfer_bytes(vertices: int, nnz_per_vertex: float) -> int:
@@ -226,23 +247,35 @@ def sample_indices(n: int, sample: int = SAMPLE_VERTICES) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n - 1, min(int(n), int(sample)))).astype(np.int64))
 
 
-def sample_nnz(scene, index: int, R: int, rel_threshold: float, *, sample: int = SAMPLE_VERTICES,
-               caster=None) -> float:
-    """Mean non-zeros per vertex of object ``index``'s transfer, measured by the real precompute on
+@dataclass(frozen=True)
+class Sample:
+    """What :func:`sample_object` measured: mean non-zeros per vertex and the share of them in the
+    relight layout's sparse columns (columns filled below :data:`prt.transfer.layout.DENSE_FILL`)."""
+
+    nnz: float
+    sparse: float = 1.0
+
+
+def sample_object(scene, index: int, R: int, rel_threshold: float, *, sample: int = SAMPLE_VERTICES,
+                  caster=None) -> Sample:
+    """:class:`Sample` of object ``index``'s transfer, measured by the real precompute on
     :func:`sample_indices` of its vertices (one thread, chunks of 8 vertices, so the sample's own
     memory is ``8 x 6 R^2 x 64`` bytes). ``caster``: the scene's ray caster (built when None)."""
     from prt.transfer.context import can_occlude, scene_caster
+    from prt.transfer.layout import DENSE_FILL
     from prt.transfer.precompute import compute_transfer, ray_offset
 
     obj = scene.objects[index]
     idx = sample_indices(obj.n_vertices, sample)
     if len(idx) == 0:
-        return 0.0
+        return Sample(0.0, 0.0)
     if caster is None and can_occlude(scene):
         caster = scene_caster(scene)
     T = compute_transfer(obj.positions[idx], obj.normals[idx], R=R, caster=caster,
                          offset=ray_offset(scene.scale()), rel_threshold=rel_threshold, chunk=8, threads=1)
-    return T.nnz / len(idx)
+    counts = np.bincount(T.matrix.indices, minlength=T.matrix.shape[1])
+    sparse = counts < DENSE_FILL * len(idx)
+    return Sample(T.nnz / len(idx), float(counts[sparse].sum() / max(T.nnz, 1)))
 
 
 # ---------------------------------------------------------------------------------------------- a run
@@ -253,8 +286,9 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
     """Peak memory that precomputing, relighting and rendering ``scene`` with ``cfg``
     (:class:`prt.config.PRTConfig`) will allocate beyond what is held now (the scene is loaded).
 
-    nnz : ``[non-zeros per vertex]`` per object (:func:`sample_nnz`), or None for the dense bound
-        ``6 R^2`` (no work; an upper bound for a first, free check);
+    nnz : a :class:`Sample` (or non-zeros per vertex, then every column counted sparse) per object
+        (:func:`sample_scene`), or None for the dense bound ``6 R^2`` non-zeros, all sparse (no
+        work; an upper bound for a first, free check);
     vertices : ``{object index: vertex count}`` for objects that will be re-meshed (a refinement
         budget), default: each object's own count;
     store_index : the object refined adaptively, whose rows grow in a
@@ -266,18 +300,20 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
     vertices = dict(vertices or {})
     threads = threads or default_threads()
     parts, sizes, verts = [], [], 0
-    pers = tuple(float(texels(R)) if nnz is None else float(x) for x in (nnz or [None] * len(scene.objects)))
+    samples = tuple(Sample(float(texels(R))) if nnz is None else (x if isinstance(x, Sample) else Sample(float(x)))
+                    for x in (nnz if nnz is not None else [None] * len(scene.objects)))
     for i, o in enumerate(scene.objects):
-        sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), pers[i]))
-    big = int(np.argmax(sizes)) if sizes else -1
+        sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), samples[i].nnz))
+    # every transfer gets its column layout when relit; the largest peak while one is being built counts
+    peak = [(relight_peak_factor(samples[i].sparse) - TRANSFER_HELD_FACTOR) * b for i, b in enumerate(sizes)]
+    big = int(np.argmax(peak)) if sizes else -1
     for i, o in enumerate(scene.objects):
-        # every transfer gets its column layout when relit; the largest also has its csc copy alive meanwhile
-        f = TRANSFER_PEAK_FACTOR if i == big else TRANSFER_HELD_FACTOR
+        f = TRANSFER_HELD_FACTOR + (peak[i] / sizes[i] if i == big and sizes[i] else 0.0)
         n = int(vertices.get(i, o.n_vertices))
         verts += n
         parts.append(Part(f"transfer of {o.name!r}", int(f * sizes[i]),
-                          f"{n:,} vertices x {pers[i]:,.0f} non-zeros x {BYTES_PER_NONZERO} B = "
-                          f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:g} while relit"))
+                          f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {BYTES_PER_NONZERO} B = "
+                          f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:.2g} while relit"))
     if store_index is not None:
         parts.append(Part("refinement row store", sizes[store_index], "doubling buffers"))
     parts.append(Part("meshes", verts * MESH_BYTES_PER_VERTEX, f"{verts:,} vertices"))
@@ -288,15 +324,15 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
     W = scene.environment.latlong.shape[1]
     parts.append(Part("cube projection", projection_bytes(W, R, cfg.env_supersample),
                       f"{W}-wide map, R = {R}, supersample {cfg.env_supersample}"))
-    return Estimate(tuple(parts), pers)
+    return Estimate(tuple(parts), samples)
 
 
 def sample_scene(scene, cfg) -> list:
-    """:func:`sample_nnz` of every object of ``scene`` at ``cfg.R``, ``cfg.rel_threshold`` (one caster)."""
+    """:func:`sample_object` of every object of ``scene`` at ``cfg.R``, ``cfg.rel_threshold`` (one caster)."""
     from prt.transfer.context import can_occlude, scene_caster
 
     caster = scene_caster(scene) if can_occlude(scene) else None
-    return [sample_nnz(scene, i, cfg.R, cfg.rel_threshold, caster=caster) for i in range(len(scene.objects))]
+    return [sample_object(scene, i, cfg.R, cfg.rel_threshold, caster=caster) for i in range(len(scene.objects))]
 
 
 def is_dense(estimate: Estimate, R: int) -> bool:
@@ -309,7 +345,7 @@ def check_run(scene, cfg, limit, *, what: str, change: str = "", vertices: dict 
     """:func:`check` the peak of a run (:func:`run_estimate` plus ``extra``) against ``limit``, with
     as little work as possible: the dense bound (``6 R^2`` non-zeros per vertex) first, free; when
     it is above the limit, the run without any transfer (render, projection, scratch), free; only
-    then :func:`sample_nnz` of every object (a precompute of 64 vertices each). Returns the
+    then :func:`sample_object` of every object (a precompute of 64 vertices each). Returns the
     estimate it decided on."""
     kw = dict(vertices=vertices, store_index=store_index)
     est = run_estimate(scene, cfg, **kw) + extra

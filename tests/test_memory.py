@@ -93,21 +93,28 @@ def test_run_estimate_adds_its_parts():
 
     s = default_scene(41, 64, 48)
     cfg = PRTConfig(R=16, spp_side=3, env_supersample=4)
-    e = memory.run_estimate(s, cfg, nnz=[100.0, 50.0], vertices={0: 10_000}, threads=3, store_index=0)
+    e = memory.run_estimate(s, cfg, nnz=[memory.Sample(100.0, 0.1), 50.0], vertices={0: 10_000}, threads=3,
+                            store_index=0)
     t0, t1 = memory.transfer_bytes(10_000, 100.0), memory.transfer_bytes(642, 50.0)
     parts = {p.label: p.bytes for p in e.parts}
-    assert parts["transfer of 'ground'"] == int(memory.TRANSFER_PEAK_FACTOR * t0)  # the largest: x3
+    # the largest peak: its layout being built (3 + 6.5 x 0.1 = 3.65); the other held with its layout (x2)
+    assert abs(parts["transfer of 'ground'"] - 3.65 * t0) <= 1
     assert parts["transfer of 'sphere'"] == int(memory.TRANSFER_HELD_FACTOR * t1)
     assert parts["refinement row store"] == t0
     assert parts["meshes"] == 10_642 * memory.MESH_BYTES_PER_VERTEX
     assert parts["precompute scratch"] == memory.precompute_scratch_bytes(16, 3)
     assert parts["render"] == memory.render_bytes(64, 48, 3)
     assert parts["cube projection"] == memory.projection_bytes(512, 16, 4)
-    assert e.total == sum(parts.values()) and e.nnz == (100.0, 50.0)
+    assert e.total == sum(parts.values()) and e.nnz == (100.0, 50.0) and e.samples[1] == memory.Sample(50.0, 1.0)
     dense = memory.run_estimate(s, cfg, vertices={0: 10_000}, threads=3)
     assert memory.is_dense(dense, 16) and not memory.is_dense(e, 16)
-    assert dict((p.label, p.bytes) for p in dense.parts)["transfer of 'ground'"] == int(
-        memory.TRANSFER_PEAK_FACTOR * memory.transfer_bytes(10_000, 1536))
+    assert abs(dict((p.label, p.bytes) for p in dense.parts)["transfer of 'ground'"]
+               - memory.relight_peak_factor(1.0) * memory.transfer_bytes(10_000, 1536)) <= 1
+
+
+def test_relight_peak_factor():
+    assert memory.relight_peak_factor(0.0) == memory.TRANSFER_PEAK_FACTOR == 3.0
+    assert memory.relight_peak_factor(1.0) == 3.0 + memory.LAYOUT_SPARSE_FACTOR == 9.5
 
 
 # ---------------------------------------------------------------------------------------------- constants
@@ -193,7 +200,7 @@ def test_sampled_transfer_size_within_the_stated_factor(name, scene):
     from prt.refine.uniform import uniform_object
 
     cfg = PRTConfig(R=16)
-    nnz = memory.sample_scene(scene, cfg)
+    nnz = [x.nnz for x in memory.sample_scene(scene, cfg)]
     for o, x, t in zip(scene.objects, nnz, scene_transfers(scene, cfg)):  # every object's own vertices
         r = memory.transfer_bytes(o.n_vertices, x) / t.nbytes
         assert OWN_FACTOR[0] <= r <= OWN_FACTOR[1], (name, o.name, r)
@@ -262,8 +269,8 @@ def test_check_run_samples_only_when_the_dense_bound_is_too_big(monkeypatch):
     s = default_scene(41, 16, 16)
     cfg = PRTConfig(R=16)
     calls = []
-    real = memory.sample_nnz
-    monkeypatch.setattr(memory, "sample_nnz", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
+    real = memory.sample_object
+    monkeypatch.setattr(memory, "sample_object", lambda *a, **k: calls.append(a[1]) or real(*a, **k))
     big = memory.check_run(s, cfg, (1 << 40, "1 TiB"), what="x")
     assert calls == [] and memory.is_dense(big, 16)
     dense = memory.run_estimate(s, cfg).total
@@ -272,3 +279,20 @@ def test_check_run_samples_only_when_the_dense_bound_is_too_big(monkeypatch):
     with pytest.raises(InputError, match="^x: needs about .* more than 1 KiB: "):
         memory.check_run(s, cfg, (1024, "1 KiB"), what="x")
     assert calls == [0, 1]  # refused on the parts that need no sample (render, projection, scratch)
+
+
+def test_sample_sparse_share_and_the_layout_peak():
+    """The sample's share of non-zeros in sparse layout columns is the full transfer's, and the peak
+    factor from it bounds tracemalloc's peak of building the layout (a grid: nearly all dense; the
+    paper's sphere: about a third sparse), within 1.25 x."""
+    from prt.pipeline import scene_transfers
+    from prt.scene.model import default_scene
+    from prt.transfer.layout import ColumnLayout
+
+    s = default_scene(41)
+    cfg = PRTConfig(R=16)
+    for o, x, t in zip(s.objects, memory.sample_scene(s, cfg), scene_transfers(s, cfg)):
+        held = t.nbytes
+        measured = (_peak(lambda: ColumnLayout(t.matrix)) + held) / held
+        est = memory.relight_peak_factor(x.sparse)
+        assert measured <= est <= 1.25 * measured, (o.name, x, measured, est)

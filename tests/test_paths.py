@@ -203,3 +203,17 @@ def test_mitsuba_export_mesh_files_stay_in_meshes(tmp_path):
     export_mitsuba_xml(s, tmp_path / "xml", 4)
     assert sorted(os.listdir(tmp_path)) == ["xml"]
     assert sorted(os.listdir(tmp_path / "xml" / "meshes")) == ["000_ground.ply", f"001_{safe_name(s.objects[1].name)}.ply"]
+
+
+def test_the_issue_case_writes_nothing_outside_out(tmp_path, monkeypatch, capsys):
+    """Issue 15's case: ``name = "../../ESCAPED_DIR"`` with ``reproduce-paper --quick --out t1/t2/out``
+    wrote its images into t1/ESCAPED_DIR; now one line, exit 2, nothing written at all."""
+    from harness.cli import main
+
+    (tmp_path / "esc.toml").write_text(_scene(scene="../../ESCAPED_DIR"))
+    monkeypatch.chdir(tmp_path)
+    rc = main(["reproduce-paper", "--quick", "--scene", "esc.toml", "--out", "t1/t2/out", "--experiments", "fig2",
+               "--criteria", "paper", "--width", "16", "--R", "4", "--spp", "4", "--cache-dir", "cache"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "esc.toml: name: must not contain a path separator" in err[0], err
+    assert sorted(os.listdir(tmp_path)) == ["esc.toml"]

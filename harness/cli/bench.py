@@ -10,10 +10,17 @@ HELP = ("Benchmark precompute rays/s vs raw embreex, relights/s vs memory bandwi
 
 def add_arguments(p):
     p.add_argument("--quick", action="store_true", help="smaller sizes, under a minute (default: full, a few minutes)")
+    p.add_argument("--scale", action="store_true",
+                   help="instead: the scale runs (a 50,000-face occluder, adaptive budgets to 200,000 vertices, an "
+                        "8192 x 4096 environment map, 32 alternate environments), peak memory against the estimate; "
+                        "about 8 minutes and 7 GiB")
 
 
 def run(args) -> int:
-    from harness.bench import run_bench
+    from harness.bench import bench_scale, run_bench
 
-    run_bench(quick=bool(args.quick))
+    if args.scale:
+        bench_scale()
+    else:
+        run_bench(quick=bool(args.quick))
     return 0

@@ -122,8 +122,9 @@ def check_compare_memory(scene, cfg, side: int, max_memory, *, decomposition: bo
 
     def with_decomposition(main):
         nnz2 = [min(4 * x, memory.texels(cfg2.R)) for x in main.nnz]
-        pix = memory.Part("per-pixel transfers", int(memory.TRANSFER_PEAK_FACTOR
-                                                     * memory.transfer_bytes(samples, max(main.nnz))), f"{samples:,} samples")
+        worst = max(main.samples, key=lambda x: x.nnz)
+        pix = memory.Part("per-pixel transfers", int(memory.relight_peak_factor(worst.sparse)
+                                                     * memory.transfer_bytes(samples, worst.nnz)), f"{samples:,} samples")
         return main + memory.run_estimate(scene, cfg2, nnz=nnz2, vertices=verts) + memory.Estimate((pix,))
 
     est = with_decomposition(main)

@@ -88,30 +88,30 @@ def receiver_variants(scene, cfg) -> dict:
 def scene_estimate(scene, cfg, nnz=None):
     """``(held, transient)`` :class:`prt.memory.Estimate` of one scene's run (camera at
     ``cfg.width`` square, as :class:`SceneRun` resizes it). ``nnz``: non-zeros per vertex of each
-    object (:func:`prt.memory.sample_scene`), None for the dense bound."""
+    object (:class:`prt.memory.Sample`, :func:`prt.memory.sample_scene`), None for the dense bound."""
     from prt import memory
     from prt.config import PRTConfig
     from prt.memory import Estimate, Part
 
     prt = PRTConfig(R=cfg.R, k=cfg.k, seed=cfg.seed)
     R, W = int(cfg.R), int(cfg.width)
-    per = [float(memory.texels(R))] * len(scene.objects) if nnz is None else [float(x) for x in nnz]
+    per = [memory.Sample(float(memory.texels(R)))] * len(scene.objects) if nnz is None else list(nnz)
     r = scene.receiver_index()
     variants = receiver_variants(scene, cfg)
     pixels = receiver_pixels(scene, W)
     verts = sum(variants.values())
     largest = max((n for k, n in variants.items() if k[0] != "search"), default=0)
-    held = [Part(f"{scene.name}: receiver meshes", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(verts, per[r])),
-                 f"{len(variants)} variants, {verts:,} vertices x {per[r]:,.0f} non-zeros, with layouts"),
+    held = [Part(f"{scene.name}: receiver meshes", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(verts, per[r].nnz)),
+                 f"{len(variants)} variants, {verts:,} vertices x {per[r].nnz:,.0f} non-zeros, with layouts"),
             Part(f"{scene.name}: other objects", int(memory.TRANSFER_HELD_FACTOR * sum(
-                memory.transfer_bytes(o.n_vertices, per[i]) for i, o in enumerate(scene.objects) if i != r))),
-            Part(f"{scene.name}: per-pixel truth", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(pixels, per[r])),
+                memory.transfer_bytes(o.n_vertices, per[i].nnz) for i, o in enumerate(scene.objects) if i != r))),
+            Part(f"{scene.name}: per-pixel truth", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(pixels, per[r].nnz)),
                  f"{pixels:,} pixels on the receiver"),
             Part(f"{scene.name}: meshes", (verts + sum(o.n_vertices for o in scene.objects)) * memory.MESH_BYTES_PER_VERTEX),
             Part(f"{scene.name}: references", 4 * memory.latlong_bytes(W, W) * (2 + len(scene.extra_environments or [])))]
     envs = [scene.environment, *(scene.extra_environments or [])]
-    transient = [Part("largest precompute", int((memory.TRANSFER_PEAK_FACTOR - memory.TRANSFER_HELD_FACTOR + 1)
-                                               * memory.transfer_bytes(largest, per[r])), f"{largest:,} vertices"),
+    transient = [Part("largest precompute", int((memory.relight_peak_factor(per[r].sparse) - memory.TRANSFER_HELD_FACTOR + 1)
+                                               * memory.transfer_bytes(largest, per[r].nnz)), f"{largest:,} vertices"),
                  Part("precompute scratch", memory.precompute_scratch_bytes(R, _threads())),
                  Part("render", memory.render_bytes(W, W, prt.spp_side)),
                  Part("Mitsuba reference", memory.reference_bytes(W, W)),
