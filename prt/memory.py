@@ -28,8 +28,8 @@ procedural sky              :func:`sky_bytes`                                   
 refuses, with one line giving the estimate, the memory available and the flag to change, an
 estimate above the limit (``--max-memory`` on the command line, default: the available memory).
 
-Everything here is arithmetic on sizes except :func:`sample_object` (a precompute of a few vertices)
-and :func:`available_memory` (reads /proc and /sys).
+Everything here is arithmetic on sizes except :func:`sample_object` (a precompute of a few vertices),
+:func:`latlong_shape` (reads an image header) and :func:`available_memory` (reads /proc and /sys).
 """
 from __future__ import annotations
 
