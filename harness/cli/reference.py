@@ -28,6 +28,9 @@ def add_arguments(p):
     p.add_argument("--height", type=int, default=None, help="image height (default: keeps the aspect)")
     p.add_argument("--cache", default=".cache/reference", help="reference cache directory ('' for none)")
     p.add_argument("--noise", action="store_true", help="(the noise is always measured now; kept for old scripts)")
+    from harness.cli.options import add_memory_option
+
+    add_memory_option(p)
 
 
 def run(args) -> int:
@@ -47,7 +50,14 @@ def run(args) -> int:
         raise InputError(f"--max-spp: must be >= --spp {args.spp}, got {args.max_spp}")
     if not (math.isfinite(args.max_noise) and args.max_noise > 0):
         raise InputError(f"--max-noise: must be a finite number > 0, got {args.max_noise}")
-    scene = load_scene(args.scene, args.width, args.height)
+    scene = load_scene(args.scene, args.width, args.height, max_memory=args.max_memory)
+    from prt import memory
+
+    cam = scene.camera
+    memory.check(memory.Estimate((memory.Part("Mitsuba reference", memory.reference_bytes(cam.width, cam.height),
+                                              f"{cam.width} x {cam.height} pixels"),)),
+                 memory.resolve_limit(args.max_memory), what=f"reference {scene.path or scene.name}",
+                 change="--width or --height")  # before the reference is rendered and cached
     conv = converged_reference(scene, spp=args.spp, seed=args.seed, cache_dir=args.cache or None,
                                max_rel_noise=args.max_noise, max_spp=args.max_spp)
     ref = conv.reference
