@@ -52,7 +52,7 @@ reproduce-paper           two scenes whose names map to one output folder     ``
 render                    --method uniform --vertices 4000000 (the issue's    ``needs about N GiB of memory,
                           case), --R 1024, 8192 x 8192 x 16^2 samples,        more than M GiB available
                           a sky too large for --max-memory, 33 skies          (...)``, the part, the flag
-compare                   --vertices 2000 (4 M), before the reference is      to lower and ``--max-memory``
+compare                   --side 2000 (4 M), before the reference is          to lower and ``--max-memory``
                           rendered and cached
 reference                 8192 x 8192 with --max-memory 1G
 reproduce-paper           --sweep-sides 2001, --max-memory 1M
@@ -266,8 +266,8 @@ CASES = {
                         "--max-memory", "8G", "--R", "4"], "render 4.0 TiB (8192 x 8192 x 256 samples)"),
     "render sky huge": (["render", "{tmp}/sky_huge.toml", "--max-memory", "4G", *R], "environment.sky"),
     "render 33 skies": (["render", "{tmp}/skies_33.toml", "--max-memory", "4G", *R], "skies_33.toml: needs about"),
-    "compare 4M vertices": (["compare", "default", "--vertices", "2000", "--max-memory", "8G", "--width", "8",
-                             "--R", "4"], "lower --vertices, --R or --width"),
+    "compare 4M vertices": (["compare", "default", "--side", "2000", "--max-memory", "8G", "--width", "8",
+                             "--R", "4"], "lower --side/--vertices, --R or --width"),
     "compare max memory text": (["compare", "default", "--max-memory", "8Q", "--width", "8", "--R", "4"],
                                 "--max-memory: expected a size"),
     "reference huge": (["reference", "default", "--width", "8192", "--height", "8192", "--max-memory", "1G"],

@@ -127,8 +127,8 @@ def test_render_bytes_bound_the_renderer():
     s = default_scene(11, 64, 64)
     cols = [np.ones((o.n_vertices, 3), np.float32) for o in s.objects]
     caster = RayCaster(s.meshes())
-    render(s, cols, 2, 0, caster)
-    measured = _peak(lambda: render(s, cols, 2, 0, caster))
+    render(s, cols, spp_side=2, seed=0, caster=caster)
+    measured = _peak(lambda: render(s, cols, spp_side=2, seed=0, caster=caster))
     est = memory.render_bytes(64, 64, 2)
     assert measured <= est <= 1.6 * measured, (measured, est)  # 196 B per sample measured, 256 estimated
 

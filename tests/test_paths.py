@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from harness.paths import HASH_DIGITS, MAX_SAFE, check_distinct, output_path, relative_name, safe_name
+from harness.report.report import REPORT_FILES
 from prt.errors import InputError
 from prt.scene.parse import parse_scene_text
 from prt.scene.schema import MAX_NAME_LENGTH, name_problem
@@ -179,7 +180,7 @@ def test_report_writes_every_scene_into_one_safe_folder_inside_out(tmp_path):
     names = ["../../ESCAPED_DIR", "x<script>alert(1)</script>"]
     path = write_report(out, [_run(n) for n in names], [], META)
     assert sorted(os.listdir(tmp_path)) == ["t1"] and sorted(os.listdir(tmp_path / "t1")) == ["t2"]
-    assert sorted(os.listdir(out)) == sorted(["claims.csv", "index.html", "metrics.csv", *map(safe_name, names)])
+    assert sorted(os.listdir(out)) == sorted([*REPORT_FILES, *map(safe_name, names)])
     html = open(path).read()
     for n in names:
         assert sorted(os.listdir(out / safe_name(n))) == ["reference.exr", "reference.png"]

@@ -109,7 +109,7 @@ def run(args) -> int:
     check_distinct([(s.name, s.path or s.name) for s in scenes], what="scene name", reserved=REPORT_FILES)
     for scene in scenes:
         check_camera_sees_geometry(scene, cfg.width)
-    from harness.experiments.budget import check_reproduce_memory
+    from harness.experiments.memory_estimate import check_reproduce_memory
 
     check_reproduce_memory(scenes, cfg, args.max_memory)  # before any work
     for s in skipped:

@@ -200,6 +200,31 @@ class SceneRun:
             self._refs[key] = ReferenceCheck(c.reference, float(c.rel_noise), bool(c.converged))
         return self._refs[key]
 
+    @property
+    def budget_note(self) -> str:
+        """Where the scene's budgets come from (for the report)."""
+        return self.budgets.note
+
+    @property
+    def regions_note(self) -> str:
+        """How Fig. 2's near and far regions are defined (for the report)."""
+        return f"Fig. 2 regions: {self.region.definition}"
+
+    def release(self) -> None:
+        """Drop what only the experiments needed once they are done: every mesh's transfer (the memo of
+        variants, the other objects' transfers), the floor's per-sample and the per-pixel transfers,
+        and the renders behind each row; keep what the claims and the report read (rows, the kept
+        images with their meshes, references, notes). :func:`run_scene` calls it, so a reproduction
+        holds one scene's transfers at a time (harness.experiments.memory_estimate)."""
+        self._variants.clear()
+        self._others = None
+        self._floor_T = None
+        self._pixel_T = None
+        for e in self._evals.values():
+            e.pop("rr", None)
+        self.images = {k: (rr, dataclasses.replace(v, transfers=[]), mask, ref)
+                       for k, (rr, v, mask, ref) in self.images.items()}
+
     def reference(self, environment=None):
         """``(ReferenceResult, rel_noise)`` of :meth:`reference_check` (what harness/report reads)."""
         ref, noise, _ = self.reference_check(environment)
@@ -548,6 +573,7 @@ def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
                 v = run.variant("adaptive", "lighting", n, lighting_env=env)
                 run.evaluate(_relabel(v, v.setting + " (refined under this environment)"), "robustness",
                              environment=env)
+    run.release()
     return run
 
 

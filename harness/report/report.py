@@ -56,7 +56,7 @@ def claims_matrix(claims) -> dict:
 
 
 #: the files :func:`write_report` writes at the top of the output folder, beside one folder per scene
-REPORT_FILES = ("metrics.csv", "claims.csv", "index.html")
+REPORT_FILES = ("metrics.csv", "claims.csv", "index.html", "run.json", "verdict.md")
 
 
 def write_csv(path, rows, columns) -> None:

@@ -1,34 +1,15 @@
-"""Memory of ``reproduce-paper`` before it starts (issue 15): every receiver mesh the experiments
-build is kept (:class:`harness.experiments.run.SceneRun` memoises its variants, and every scene's run
-is kept until the report is written), so the peak is the sum of their transfers plus the largest
-transient (one precompute, relight, render, cube projection). Arithmetic from :mod:`prt.memory`."""
+"""Memory of ``reproduce-paper`` before it starts (issue 15): while a scene runs, every receiver mesh
+its experiments build is kept (:class:`harness.experiments.run.SceneRun` memoises its variants), with
+the floor's per-sample transfer; when the scene is done :meth:`SceneRun.release` drops them, keeping
+what the report reads. So the peak is the largest scene's held memory plus the largest transient (one
+precompute, relight, render, cube projection), plus what earlier scenes keep for the report (their
+images: small). Arithmetic from :mod:`prt.memory`."""
 from __future__ import annotations
 
-import inspect
 import math
 
-from harness.experiments.claims import PAPER_EQUAL_COUNT_SIDE, PAPER_UNIFORM_HQ_SIDE
-
-
-def search_vertices(lo: int, hi: int, max_evals: int | None = None) -> int:
-    """Expected sum of the distinct vertex counts that the two Fig. 3 bisections of one criterion (on
-    ``rmse`` and on ``mesh_rmse``, :func:`harness.experiments.search._search_equal_quality`) evaluate
-    strictly between their ends ``lo`` and ``hi``: the mean over every outcome of their comparisons,
-    taken as equally likely (441 .. 10,201: 23,433; the worst outcome 43,193; the default scene at
-    R = 32 evaluated 15,341 and 6,000)."""
-    from harness.experiments.search import _search_equal_quality
-
-    if max_evals is None:
-        max_evals = inspect.signature(_search_equal_quality).parameters["max_evals"].default
-
-    def paths(lo, hi, k):
-        if k == 0 or hi - lo <= max(8, lo // 50):
-            return [()]
-        mid = int(round(math.sqrt(lo * hi)))
-        return [(mid, *p) for p in paths(lo, mid, k - 1) + paths(mid, hi, k - 1)]
-
-    ps = [set(p) for p in paths(int(lo), int(hi), int(max_evals))]
-    return int(round(sum(sum(a | b) for a in ps for b in ps) / len(ps) ** 2))
+#: bisection steps of the equal-quality search after its ladder (harness.experiments.search)
+SEARCH_BISECTION_STEPS = 5
 
 
 def receiver_pixels(scene, width: int) -> int:
@@ -47,41 +28,47 @@ def receiver_pixels(scene, width: int) -> int:
 
 def receiver_variants(scene, cfg) -> dict:
     """``{variant key: receiver vertices}`` of every mesh :func:`harness.experiments.run.run_scene`
-    builds for ``scene`` with the resolved ``cfg``, keyed as :meth:`SceneRun.variant` memoises them,
-    plus ``("search", criterion)`` entries for the Fig. 3 searches' meshes (:func:`search_vertices`)."""
+    builds for ``scene`` with the resolved ``cfg`` (:func:`harness.experiments.budgets.budgets_for`):
+    Fig. 2's equal count, Fig. 3's high-quality uniform and its search ladder (plus
+    :data:`SEARCH_BISECTION_STEPS` meshes between two rungs, counted at the upper rung's size as a
+    bound), the sweeps, the robustness meshes refined under other environments, the alpha meshes."""
+    from harness.experiments.budgets import budgets_for
+    from harness.experiments.run import is_curved
     from prt.refine.config import RefineConfig
 
     exps = set(cfg.list("experiments"))
     crits = cfg.list("criteria")
     rec = scene.objects[scene.receiver_index()]
-    base = RefineConfig().base_vertices ** 2 if rec.grid is not None else rec.n_vertices
-    n41, n101 = PAPER_EQUAL_COUNT_SIDE ** 2, PAPER_UNIFORM_HQ_SIDE ** 2
+    b = budgets_for(rec, sweep_sides=cfg.list("sweep_sides"), base_side=RefineConfig().base_vertices)
     out = {}
 
     def add(method, n, c="-", env=None):
         out[(method, c, int(n), env)] = int(n)
 
     if "fig2" in exps or "robustness" in exps:
-        add("uniform", n41)
+        add("uniform", b.equal_count)
         for c in crits:
-            add("adaptive", n41, c)
+            add("adaptive", b.equal_count, c)
     if "fig3" in exps:
-        add("uniform", n101)
+        add("uniform", b.high_quality)
         for c in crits:
-            add("adaptive", n101, c)
-            add("adaptive", base, c)
-            out[("search", c)] = search_vertices(base, n101)
+            for n in b.search:
+                add("adaptive", n, c)
+            out[("search", c)] = SEARCH_BISECTION_STEPS * int(b.high_quality)
     if "sweep" in exps:
-        for s in (int(x) for x in cfg.list("sweep_sides")):
-            add("uniform", s * s)
+        for n in b.sweep:
+            add("uniform", n)
             for c in crits:
-                add("adaptive", s * s, c)
+                add("adaptive", n, c)
     if "robustness" in exps and "lighting" in crits:
         envs = list(scene.extra_environments or []) or [None, None]  # two rotations of its own
         for i, env in enumerate(envs):
             key = env.key() if env is not None else f"rotated {i}"
             if key != scene.environment.key():
-                add("adaptive", n41, "lighting", key)
+                add("adaptive", b.equal_count, "lighting", key)
+    if ("alpha" in exps or "fig2" in exps) and is_curved(rec):
+        for a in (0.0, 1.0, 4.0):
+            add("adaptive", b.equal_count, f"paper alpha={a:g}")
     return out
 
 
@@ -98,15 +85,15 @@ def scene_estimate(scene, cfg, nnz=None):
     per = [memory.Sample(float(memory.texels(R)))] * len(scene.objects) if nnz is None else list(nnz)
     r = scene.receiver_index()
     variants = receiver_variants(scene, cfg)
-    pixels = receiver_pixels(scene, W)
+    pixels = receiver_pixels(scene, W) * int(prt.spp_side) ** 2  # the floor: every renderer sample
     verts = sum(variants.values())
     largest = max((n for k, n in variants.items() if k[0] != "search"), default=0)
     held = [Part(f"{scene.name}: receiver meshes", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(verts, per[r].nnz)),
                  f"{len(variants)} variants, {verts:,} vertices x {per[r].nnz:,.0f} non-zeros, with layouts"),
             Part(f"{scene.name}: other objects", int(memory.TRANSFER_HELD_FACTOR * sum(
                 memory.transfer_bytes(o.n_vertices, per[i].nnz) for i, o in enumerate(scene.objects) if i != r))),
-            Part(f"{scene.name}: per-pixel truth", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(pixels, per[r].nnz)),
-                 f"{pixels:,} pixels on the receiver"),
+            Part(f"{scene.name}: per-sample floor", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(pixels, per[r].nnz)),
+                 f"{pixels:,} renderer samples on the receiver"),
             Part(f"{scene.name}: meshes", (verts + sum(o.n_vertices for o in scene.objects)) * memory.MESH_BYTES_PER_VERTEX),
             Part(f"{scene.name}: references", 4 * memory.latlong_bytes(W, W) * (2 + len(scene.extra_environments or [])))]
     envs = [scene.environment, *(scene.extra_environments or [])]
@@ -138,7 +125,9 @@ def check_reproduce_memory(scenes, cfg, max_memory=None):
     what, change = "reproduce-paper", "--sweep-sides, --width or --R (or run fewer --scene / --experiments)"
 
     def total(ests):
-        held = memory.Estimate(tuple(p for h, _ in ests for p in h.parts))
+        # a scene's meshes are released when it is done (SceneRun.release): the largest scene's held
+        # memory plus the largest transient
+        held = max((h for h, _ in ests), key=lambda h: h.total, default=memory.Estimate())
         worst = max((t for _, t in ests), key=lambda t: t.total, default=memory.Estimate())
         return held + worst
 
