@@ -115,3 +115,14 @@ def test_script_writes_the_readme_and_the_repository_readme_has_the_markers(tmp_
     assert "stale" not in text and "Of the 5 claim rows" in text and text.endswith(f"{V.END}\n\ntail\n")
     real = (REPO / "README.md").read_text()
     assert real.count(V.BEGIN) == 1 and real.count(V.END) == 1 and real.index(V.BEGIN) < real.index(V.END)
+
+
+def test_slack_reads_the_judging_window():
+    """"Matches the paper's figure" means within [1 - s, 1 + s] x the paper's ratio
+    (CLAIM_RATIO_SLACK = s): the verdict says +-25 % for s = 0.25 (it printed "+--75 %")."""
+    from harness.experiments.claims import CLAIM_RATIO_SLACK
+    from harness.report.verdict import _slack
+
+    assert _slack() == f"+-{100 * CLAIM_RATIO_SLACK:.3g} %"
+    if CLAIM_RATIO_SLACK == 0.25:
+        assert _slack() == "+-25 %"

@@ -171,12 +171,11 @@ def by_claim(claims) -> list:
 
 def _slack() -> str:
     """The tolerance of "matches the paper's figure", from the judging's own constant
-    (``harness.experiments.claims.CLAIM_RATIO_SLACK``, a factor such as 1.25)."""
-    try:
-        from harness.experiments.claims import CLAIM_RATIO_SLACK
-    except ImportError:
-        return "the stated tolerance"
-    return f"+-{100 * (float(CLAIM_RATIO_SLACK) - 1):.3g} %"
+    (``harness.experiments.claims.CLAIM_RATIO_SLACK``: the fraction s of the window ``[1 - s, 1 + s]``
+    x the paper's ratio)."""
+    from harness.experiments.claims import CLAIM_RATIO_SLACK
+
+    return f"+-{100 * float(CLAIM_RATIO_SLACK):.3g} %"
 
 
 def _where(r, rows) -> str:
