@@ -93,3 +93,16 @@ def test_index_html_opens_with_the_matrix_and_a_legend(tmp_path, monkeypatch):
     verdict = (tmp_path / "out" / "verdict.md").read_text()
     assert "Of the 4 claim rows" in verdict and "1.5 min on 2 cores" in verdict
     assert (tmp_path / "out" / "run.json").exists()
+
+
+def test_matrix_cells_show_the_head_of_the_value():
+    """A matrix cell shows the measured value's first clause (the whole value is its tooltip and is in
+    the claims table), so the matrix reads at a glance."""
+    from harness.report.report import MATRIX_VALUE_CHARS, claims_matrix, short_value
+
+    v = "RMSE 0.1001 vs 0.0959; SSIM 0.928 vs 0.9382 (receiver RMSE 0.1053 vs 0.1006)"
+    assert short_value(v) == "RMSE 0.1001 vs 0.0959"
+    assert short_value("x" * 200) == "x" * (MATRIX_VALUE_CHARS - 1) + "\u2026"
+    m = claims_matrix([{"scene": "s", "claim": "c", "criterion": "paper", "holds": "yes", "measured_value": v}])
+    cell = m["rows"][0]["cells"][0]
+    assert cell["short"] == "RMSE 0.1001 vs 0.0959" and v in cell["title"] and cell["value"] == v

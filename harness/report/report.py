@@ -22,6 +22,20 @@ HOLDS_CLASSES = {"yes": ("yes", "holds"), "no": ("no", "does not hold"),
                                                       "no verdict")}
 
 
+#: characters of a measured value shown in a matrix cell (the whole value is the cell's tooltip and
+#: is in the claims table below the matrix)
+MATRIX_VALUE_CHARS = 48
+
+
+def short_value(value: str, limit: int = MATRIX_VALUE_CHARS) -> str:
+    """The head of a measured value for a matrix cell: its first clause (up to "; " or " ("), cut at
+    ``limit`` characters with an ellipsis."""
+    head = str(value)
+    for sep in ("; ", " ("):
+        head = head.split(sep, 1)[0]
+    return head if len(head) <= limit else head[:limit - 1].rstrip() + "\u2026"
+
+
 def claims_matrix(claims) -> dict:
     """The report's top matrix from claims rows: scenes (rows) x claims (column groups: claim, region,
     judged by, in order of appearance) x criteria (columns within a group). Each cell is None (no such
@@ -48,8 +62,9 @@ def claims_matrix(claims) -> dict:
                 h = str(c.get("holds", ""))
                 title = f"{sc} / {g[0]} / {cr}: {h}" + (f" (decided by {c['decided_by']})"
                                                          if c.get("decided_by") not in (None, "", "-") else "")
+                value = str(c.get("measured_value", ""))
                 cells.append({"holds": h, "cls": HOLDS_CLASSES.get(h, ("other", ""))[0],
-                              "value": c.get("measured_value", ""), "title": title})
+                              "value": value, "short": short_value(value), "title": f"{title}: {value}"})
         rows.append({"scene": sc, "cells": cells})
     return {"criteria": criteria, "rows": rows,
             "groups": [{"claim": g[0], "region": g[1], "judged_by": g[2]} for g in groups]}
