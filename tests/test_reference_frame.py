@@ -3,7 +3,7 @@ brightest part sits near a pole of its map, and what the frame's resampled map h
 import numpy as np
 import pytest
 
-from harness.mitsuba import reference as R
+from harness.mitsuba import frame as R
 from prt.lighting.envmap import latlong_flux, lookup, procedural_sky
 from prt.scene.model import Environment, default_scene
 

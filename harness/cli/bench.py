@@ -17,7 +17,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from harness.bench import bench_scale, run_bench
+    from harness.bench import run_bench
+    from harness.bench_scale import bench_scale
 
     if args.scale:
         bench_scale()
