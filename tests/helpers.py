@@ -1,4 +1,4 @@
-"""Shared test helpers: where the assets are, diagnostic images on failure."""
+"""Shared test helpers: where the assets are, diagnostic images on failure, a fake finished run."""
 from __future__ import annotations
 
 import os
@@ -37,3 +37,19 @@ def save_failure_image(name, img) -> Path:
     else:
         write_png(p, img / (img.max() or 1.0))
     return p
+
+
+def report_run(name):
+    """A finished reproduction run without Mitsuba, as :func:`harness.report.report.write_report` reads
+    it: the built-in scene (3 x 3 ground, 8 x 8 pixels) named ``name`` (set in code, so it never passed
+    the schema), a flat reference image, no experiment rows."""
+    from types import SimpleNamespace
+
+    from prt.scene.model import default_scene
+
+    scene = default_scene(grid_vertices=3, width=8, height=8)
+    scene.name = name
+    ref = SimpleNamespace(image=np.full((8, 8, 3), 0.5, np.float32), mask=np.ones((8, 8), bool), spp=4,
+                          variant="scalar_rgb", seconds=0.5)
+    return SimpleNamespace(scene=scene, rows=[], images={}, cfg=SimpleNamespace(no_exr=True), skipped=[],
+                           work={"rays": 0, "variants": 0, "references": 0}, reference=lambda: (ref, 0.01))

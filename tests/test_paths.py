@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import os
 import re
-from types import SimpleNamespace
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -20,7 +18,7 @@ from harness.report.report import REPORT_FILES
 from prt.errors import InputError
 from prt.scene.parse import parse_scene_text
 from prt.scene.schema import MAX_NAME_LENGTH, name_problem
-from tests.helpers import REPO
+from tests.helpers import REPO, report_run
 
 PAPER_TEXT = (REPO / "scenes" / "paper.toml").read_text()
 SKY = "sky = { sun_elevation = 30.0, sun_azimuth = 60.0 }"
@@ -155,18 +153,6 @@ def test_check_distinct():
         assert expected in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
-def _run(name):
-    """A finished run without Mitsuba whose scene name never passed the schema (set in code)."""
-    from prt.scene.model import default_scene
-
-    scene = default_scene(grid_vertices=3, width=8, height=8)
-    scene.name = name
-    ref = SimpleNamespace(image=np.full((8, 8, 3), 0.5, np.float32), mask=np.ones((8, 8), bool), spp=4,
-                          variant="scalar_rgb", seconds=0.5)
-    return SimpleNamespace(scene=scene, rows=[], images={}, cfg=SimpleNamespace(no_exr=True), skipped=[],
-                           work={"rays": 0, "variants": 0, "references": 0}, reference=lambda: (ref, 0.01))
-
-
 META = {"date": "today", "commit": "c", "machine": "m", "python": "3", "seconds": 1.0, "versions": {},
         "variant": "scalar_rgb", "config": {}}
 
@@ -178,7 +164,7 @@ def test_report_writes_every_scene_into_one_safe_folder_inside_out(tmp_path):
 
     out = tmp_path / "t1" / "t2" / "out"
     names = ["../../ESCAPED_DIR", "x<script>alert(1)</script>"]
-    path = write_report(out, [_run(n) for n in names], [], META)
+    path = write_report(out, [report_run(n) for n in names], [], META)
     assert sorted(os.listdir(tmp_path)) == ["t1"] and sorted(os.listdir(tmp_path / "t1")) == ["t2"]
     assert sorted(os.listdir(out)) == sorted([*REPORT_FILES, *map(safe_name, names)])
     html = open(path).read()
@@ -191,7 +177,7 @@ def test_report_refuses_two_scenes_with_one_folder_before_writing(tmp_path):
     from harness.report.report import write_report
 
     with pytest.raises(InputError, match="map to the same output file 'default'"):
-        write_report(tmp_path / "out", [_run("default"), _run("default")], [], META)
+        write_report(tmp_path / "out", [report_run("default"), report_run("default")], [], META)
     assert not (tmp_path / "out").exists()
 
 

@@ -18,7 +18,7 @@ Columns (metrics.csv, :data:`harness.experiments.config.CSV_COLUMNS`):
   re-sparsified at :data:`harness.experiments.datasize.LOSSY_REL_THRESHOLD` (same meshes);
   ``precompute_s``: the receiver's transfer precompute (refinement included); ``relight_ms``: the relight
   of every object (best of 3).
-* Against Mitsuba, over :func:`comparison mask <_comparison_mask>` pixels: ``rmse``, ``rel_rmse``,
+* Against Mitsuba, over :func:`comparison mask <harness.evaluation.metrics.comparison_mask>` pixels: ``rmse``, ``rel_rmse``,
   ``ssim``, ``flip``; ``receiver_rmse`` on the receiver's pixels (of those, the ones whose every renderer
   sample hits the receiver and whose centre hits it in Mitsuba); ``near_rmse`` / ``far_rmse`` on the
   receiver pixels near / far from the occluders (:mod:`harness.evaluation.regions`).
@@ -85,17 +85,6 @@ class ReferenceCheck(NamedTuple):
     """relative RMSE of its own Monte Carlo noise"""
     converged: bool
     """rel_noise within the stated bound"""
-
-
-def _comparison_mask(rr, ref) -> np.ndarray:
-    """The one mask of every comparison against Mitsuba: the PRT render's full-coverage pixels eroded
-    by one pixel (:func:`harness.evaluation.metrics.coverage_mask`, its documented default) and covered
-    in the reference (its AOV mask). ``(H, W) bool``.
-
-    (:func:`harness.evaluation.metrics.comparison_mask`.)"""
-    from harness.evaluation import metrics
-
-    return metrics.comparison_mask(rr, ref)
 
 
 def is_curved(obj) -> bool:
@@ -435,7 +424,7 @@ class SceneRun:
         t0 = time.perf_counter()
         rr = render(scene, colors, spp_side=self.prt.spp_side, seed=self.cfg.seed)
         render_s = time.perf_counter() - t0
-        mask = _comparison_mask(rr, ref)
+        mask = metrics.comparison_mask(rr, ref)
         m = metrics.all_metrics(rr.image, ref.image, mask, metrics.exposure_from(ref.image, mask))
         mb = metrics.all_metrics(rr.image, ref_b, mask, metrics.exposure_from(ref_b, mask))
         nan = float("nan")
