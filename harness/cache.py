@@ -76,13 +76,16 @@ def transfer_key(scene, index: int, prt_cfg) -> str:
 
 def refined_key(scene, index: int, refine_cfg, prt_cfg, environment=None) -> str:
     """Key of ``refine_scene(scene, refine_cfg, prt_cfg, index)``; ``environment`` matters only for the
-    adaptive ``lighting`` criterion (its content hash, with R and env_supersample)."""
+    adaptive ``lighting``, ``family`` and ``midpoint`` criteria (its content hash, with R and env_supersample;
+    a family's members are made from it and from the settings in ``refine_cfg``)."""
     rc = dataclasses.asdict(refine_cfg)
     light = None
-    if refine_cfg.method == "adaptive" and refine_cfg.criterion == "lighting":
+    if refine_cfg.method == "adaptive" and refine_cfg.criterion in ("lighting", "family", "midpoint"):
         if environment is None:
             environment = scene.environment
         light = (environment.key(), int(prt_cfg.R), int(prt_cfg.env_supersample))
+        if refine_cfg.criterion in ("family", "midpoint") and refine_cfg.family.alternates:
+            light += tuple(e.key() for e in scene.extra_environments)
     parts = ("refined", geometry_key(scene), int(index), sorted(rc.items()), _prt_fields(prt_cfg), light,
              code_version())
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]

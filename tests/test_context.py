@@ -112,7 +112,7 @@ def test_literal_fields_one_list_of_values():
         check_config(PRTConfig(weighting="foo"))
     with pytest.raises(InputError, match="^method: unknown 'foo', choose one of uniform, adaptive$"):
         _check(RefineConfig(method="foo"))
-    with pytest.raises(InputError, match="^criterion: unknown 'foo', choose one of paper, lighting$"):
+    with pytest.raises(InputError, match="^criterion: unknown 'foo', choose one of paper, lighting, family, midpoint$"):
         _check(RefineConfig(criterion="foo"))
     with pytest.raises(InputError, match="^weighting: unknown"):
         truncate(np.ones((24, 3)), 3, "foo")
@@ -122,11 +122,18 @@ def test_command_line_offers_the_literal_choices():
     from harness.cli.options import add_dataclass_args, dataclass_from_args, literal_choices
 
     assert literal_choices(PRTConfig) == {"weighting": ("area", "magnitude")}
-    assert literal_choices(RefineConfig) == {"method": ("uniform", "adaptive"), "criterion": ("paper", "lighting")}
+    assert literal_choices(RefineConfig) == {"method": ("uniform", "adaptive"),
+                                             "criterion": ("paper", "lighting", "family", "midpoint"),
+                                             "priority": ("auto", "eps", "sqrt_area", "area_rms")}
     p = argparse.ArgumentParser(exit_on_error=False)
     add_dataclass_args(p, RefineConfig)
-    assert "{uniform,adaptive}" in p.format_help() and "{paper,lighting}" in p.format_help()
+    assert "{uniform,adaptive}" in p.format_help() and "{paper,lighting,family,midpoint}" in p.format_help()
     rc = dataclass_from_args(RefineConfig, p.parse_args(["--method", "uniform", "--criterion", "lighting"]))
     assert (rc.method, rc.criterion) == ("uniform", "lighting")
+    # the nested family config: --family.<field>, a tuple as a comma-separated list
+    rc = dataclass_from_args(RefineConfig, p.parse_args(["--family.rotations", "7", "--family.window-deg", "30",
+                                                         "--family.sun-elevations-deg", "10,20"]))
+    assert (rc.family.rotations, rc.family.window_deg, rc.family.sun_elevations_deg) == (7, 30.0, (10.0, 20.0))
+    assert rc.family.alternates is False and "--family.alternates" in p.format_help()
     with pytest.raises(argparse.ArgumentError, match="invalid choice"):
         p.parse_args(["--criterion", "foo"])

@@ -26,6 +26,11 @@ def field_docs(cls) -> dict:
     return docs
 
 
+def _floats(s) -> tuple:
+    """``"10,20.5"`` -> ``(10.0, 20.5)`` (argparse reports a bad number as an invalid value)."""
+    return tuple(float(x) for x in str(s).split(",") if x.strip())
+
+
 def _parse_k(s):
     return s if s == "all" else int(s)
 
@@ -49,6 +54,14 @@ def add_dataclass_args(parser, cls, prefix="", skip=()):
         if f.name in skip:
             continue
         default = f.default if f.default is not dataclasses.MISSING else None
+        if dataclasses.is_dataclass(default):  # a nested config: --<field>.<its field> (as nerfstudio)
+            add_dataclass_args(parser, type(default), prefix=f"{prefix}{f.name}.")
+            continue
+        if isinstance(default, tuple):  # a list of numbers: comma-separated
+            parser.add_argument("--" + prefix + f.name.replace("_", "-"), dest=prefix + f.name, type=_floats,
+                                default=None, metavar="X,Y,...",
+                                help=f"{docs.get(f.name, '')} (default: none)".replace("%", "%%"))
+            continue
         name = "--" + prefix + f.name.replace("_", "-")
         typ = f.type if not isinstance(f.type, str) else f.type
         help_ = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")  # argparse %-formats help
@@ -72,6 +85,10 @@ def dataclass_from_args(cls, args, prefix="", base=None):
     base = base if base is not None else cls()
     changes = {}
     for f in dataclasses.fields(cls):
+        sub = getattr(base, f.name)
+        if dataclasses.is_dataclass(sub):
+            changes[f.name] = dataclass_from_args(type(sub), args, prefix=f"{prefix}{f.name}.", base=sub)
+            continue
         v = getattr(args, prefix + f.name, None)
         if v is not None:
             changes[f.name] = v

@@ -231,22 +231,28 @@ class SceneRun:
                                     os.path.join(self.cfg.cache_dir, "reference"), frame=ref.frame)
         return img
 
-    def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None) -> Variant:
+    def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None, family=None,
+                priority="auto") -> Variant:
         """The receiver meshed uniformly (``vertices`` = N^2 for a grid, a midpoint level's count
         otherwise) or adaptively with ``criterion`` to exactly ``vertices`` (memoised); ``alpha``: Eq. 4's
-        constant (default ``cfg.alpha``; adaptive only)."""
+        constant (default ``cfg.alpha``; adaptive only); ``family``: the lighting family
+        (:class:`prt.refine.config.Family`, default its defaults) of the family and midpoint criteria,
+        over ``lighting_env`` (default the scene's environment); ``priority``: the face ranking."""
         from prt.refine.adaptive import refine_scene
-        from prt.refine.config import RefineConfig
+        from prt.refine.config import Family, RefineConfig
 
         env = lighting_env or self.scene.environment
         a = float(self.cfg.alpha if alpha is None else alpha)
-        key = (method, criterion, int(vertices), env.key() if criterion == "lighting" else None,
-               a if method == "adaptive" else None)
+        prior = criterion in ("lighting", "family", "midpoint")
+        fam = (family or Family()) if criterion in ("family", "midpoint") else Family()
+        key = (method, criterion, int(vertices), env.key() if prior else None,
+               a if method == "adaptive" else None,
+               (fam, priority) if method == "adaptive" else None)
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
         rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
-                          vertices=int(vertices), alpha=a)
+                          vertices=int(vertices), alpha=a, family=fam, priority=priority)
         from harness.cache import refined_key
 
         cache = self._transfer_cache()
@@ -266,7 +272,8 @@ class SceneRun:
             self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
         else:
             light = self.ctx.lighting(env)
-            res = refine_scene(self.scene, rc, self.prt, index=self.index, lighting=light)
+            base = dataclasses.replace(self.scene, environment=env)
+            res = refine_scene(base, rc, self.prt, index=self.index, lighting=light)
             T, new_scene, stats = res.transfer, res.scene, dict(res.stats)
             stats.setdefault("total_s", res.transfer.seconds)
             r = res.scene.objects[self.index]

@@ -44,8 +44,8 @@ import numpy as np
 from prt.config import PRTConfig
 from prt.errors import InputError
 from prt.refine import criteria as _crit
-from prt.refine.config import RefineConfig, RefineResult, _check
-from prt.refine.subdivide import RedGreenMesh, face_edge_keys, key_ends, min_angle
+from prt.refine.config import RefineConfig, RefineResult, _check, resolved_priority
+from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_ends, midpoints, min_angle
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
@@ -105,6 +105,15 @@ def mesh_eps(faces, normals, alpha: float, cache: EdgeTermCache, evaluate):
     terms = cache.terms(uk, evaluate)
     eps = _crit.combine(terms[inv].reshape(-1, 3).sum(axis=1), faces, normals, alpha)
     return eps, uk, inv
+
+
+def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str) -> np.ndarray:
+    """The ranking of the faces (:func:`prt.refine.criteria.priority`) from :func:`mesh_eps`'s ``eps (m,)``
+    and ``inv (3m,)``, the edge terms ``cache`` holds (its last call's) and the faces' areas."""
+    if name == "eps":
+        return np.asarray(eps, np.float64)
+    terms = cache.values[np.asarray(inv, np.int64)].reshape(-1, 3)
+    return _crit.priority(eps, terms, _crit.face_areas(positions, faces), name)
 
 
 # ----------------------------------------------------------------------------- what a pass refines
@@ -213,46 +222,126 @@ def _timed_transfer(positions, normals, ctx: PrecomputeContext, *, caster, store
     return T, time.perf_counter() - t
 
 
+def _radiance(matrix, L) -> np.ndarray:
+    """``T @ L`` as float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for ``L (M, K)``."""
+    r = np.asarray(matrix @ L, np.float64)
+    return r.ravel() if np.ndim(L) == 1 else r
+
+
 class _RefinedRows:
     """The refined mesh's transfer as it grows (rows in a :class:`RowStore`, the vertex order) and what
-    the criterion's edge terms read: squared row norms (paper) or luminance radiance ``T @ L_Y``
-    (lighting, ``L_Y (M,)`` given)."""
+    the criterion's edge terms read: squared row norms (paper) or the relit radiance ``T @ L``
+    (``L (M,)`` luminance of one lighting, ``(M, K)`` of a family)."""
 
-    def __init__(self, T0: Transfer, criterion: str, L_Y, rows_hint):
-        self.criterion, self.L_Y = criterion, L_Y
+    def __init__(self, T0: Transfer, criterion: str, L, rows_hint):
+        self.criterion, self.L = criterion, L
         self.store = RowStore(T0.matrix, rows_hint=rows_hint)
         self.mat = self.store.view()
-        self.sq = _sqnorms(T0) if L_Y is None else None
-        self.rad = np.asarray(T0.matrix @ L_Y, np.float64).ravel() if L_Y is not None else None
+        self.sq = _sqnorms(T0) if criterion == "paper" else None
+        self.rad = _radiance(T0.matrix, L) if L is not None else None
 
-    def appended(self, Tn: Transfer) -> None:
-        """Take in the rows ``Tn`` that :func:`compute_transfer` appended to :attr:`store`."""
+    def appended(self, Tn: Transfer, rad=None) -> None:
+        """Take in the rows ``Tn`` appended to :attr:`store` (``rad``: their ``T @ L`` when known)."""
         self.mat = self.store.view()
         if self.sq is not None:
             self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
         if self.rad is not None:
-            self.rad = np.concatenate([self.rad, np.asarray(Tn.matrix @ self.L_Y, np.float64).ravel()])
+            self.rad = np.concatenate([self.rad, _radiance(Tn.matrix, self.L) if rad is None else rad])
 
     def edge_terms(self, a, b) -> np.ndarray:
-        """The criterion's term of the edges ``(a, b)`` on the rows so far: ``(k,) float64``."""
+        """The criterion's term of the edges ``(a, b)`` on the rows so far: ``(k,) float64``
+        (not midpoint: :class:`_Probes` gives its terms)."""
         if self.criterion == "paper":
             return _crit.paper_edge_terms(self.mat, a, b, sqnorms=self.sq)
-        return _crit.lighting_edge_terms(self.mat, a, b, radiance=self.rad)
+        if self.criterion == "lighting":
+            return _crit.lighting_edge_terms(self.mat, a, b, radiance=self.rad)
+        return _crit.family_edge_terms(self.mat, a, b, radiance=self.rad)
+
+
+class _Probes:
+    """Transfer rows probed at edge midpoints, keyed by edge (the ``midpoint`` criterion).
+
+    A probe is exactly the vertex a split of its edge adds (:func:`prt.refine.subdivide.midpoints`), so
+    when the edge is split its row is taken from here (:meth:`take`), never traced again. ``rays`` counts
+    every probe's rays; :meth:`unused_rays` those of probes whose edge was not split."""
+
+    def __init__(self, ctx: PrecomputeContext, caster, L):
+        self.ctx, self.caster, self.L = ctx, caster, L
+        self.keys = np.zeros(0, np.int64)  # sorted
+        self.row = np.zeros(0, np.int64)  # row in the store of each key
+        self.store = None
+        self.rad = np.zeros((0, L.shape[1]))
+        self.used = np.zeros(0, bool)
+        self.rays = 0
+        self.seconds = 0.0
+
+    def _find(self, keys):
+        i = np.searchsorted(self.keys, keys).clip(0, max(len(self.keys) - 1, 0))
+        have = (self.keys[i] == keys) if len(self.keys) else np.zeros(len(keys), bool)
+        return i, have
+
+    def terms(self, rows: _RefinedRows, positions, normals, a, b) -> np.ndarray:
+        """Midpoint terms of the edges ``(a, b) (E,) int64`` (probing the midpoints not probed yet, in one
+        batch): ``(E,) float64``."""
+        keys = edge_keys(a, b)
+        i, have = self._find(keys)
+        new = ~have
+        if new.any():
+            p, n = midpoints(positions, normals, a[new], b[new])
+            t = time.perf_counter()
+            first = self.store is None
+            Tp = compute_transfer(p, n, self.ctx, caster=self.caster, store=None if first else self.store)
+            if first:
+                self.store = RowStore(Tp.matrix)
+            self.seconds += time.perf_counter() - t
+            self.rays += Tp.rays
+            base = len(self.rad)
+            self.rad = np.concatenate([self.rad, _radiance(Tp.matrix, self.L)])
+            k_new = keys[new]
+            allk = np.concatenate([self.keys, k_new])
+            allr = np.concatenate([self.row, base + np.arange(len(k_new))])
+            o = np.argsort(allk, kind="stable")
+            self.keys, self.row = allk[o], allr[o]
+            self.used = np.concatenate([self.used, np.zeros(len(k_new), bool)])
+            i, have = self._find(keys)
+        r = self.row[i]
+        return _crit.midpoint_edge_terms(rows.rad[a], rows.rad[b], self.rad[r])
+
+    def take(self, keys):
+        """The probed rows of the edges ``keys (E,) int64`` being split (every one probed), in order:
+        ``(Transfer of the E rows, their radiance (E, K))``; marks them used."""
+        i, have = self._find(keys)
+        if not have.all():
+            raise RuntimeError("midpoint: an edge to split was never probed")
+        r = self.row[i]
+        self.used[r] = True
+        M = self.store.csr()[r]
+        return Transfer(M, self.ctx.R, self.ctx.rel_threshold, 0, 0.0), self.rad[r]
+
+    def unused_rays(self) -> int:
+        """Rays of the probes whose edge was never split (their share of :attr:`rays`, rows alike)."""
+        n = len(self.used)
+        return int(round(self.rays * (n - int(self.used.sum())) / n)) if n else 0
 
 
 # ----------------------------------------------------------------------------- the driver
 def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig(), *, index=None, caster=None,
-                 lighting=None, progress=False) -> RefineResult:
+                 lighting=None, lightings=None, progress=False) -> RefineResult:
     """Subdivide object ``index`` (default: the scene's receiver) and compute its transfer.
 
     caster : RayCaster over the input scene (built when None and something can occlude);
-    lighting : ``prt.pipeline.Lighting`` or ``(M, 3)`` coefficients, needed by ``criterion="lighting"``
-        (computed from the scene's environment when None).
+    lighting : ``prt.lighting.Lighting`` or ``(M, 3)`` coefficients, needed by ``criterion="lighting"``
+        (computed from the scene's environment when None);
+    lightings : the lighting family of ``criterion="family"`` / ``"midpoint"``: a list of ``Lighting`` or
+        ``(M, 3)`` coefficients, or ``(M, K)`` luminance (computed from ``cfg.family`` over the scene's
+        environment and its alternates when None).
     """
     _check(cfg)
     ctx = PrecomputeContext.for_scene(scene, prt_cfg)
     if cfg.method == "adaptive" and cfg.criterion == "lighting" and lighting is None:
         lighting = ctx.lighting(scene.environment, k="all")
+    if cfg.method == "adaptive" and cfg.criterion in ("family", "midpoint") and lightings is None:
+        lightings = family_lightings(scene, cfg, ctx)
     t_start = time.perf_counter()
     index = scene.receiver_index() if index is None else int(index)
     if not 0 <= index < len(scene.objects):
@@ -268,11 +357,24 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         stats = uniform_stats(new.positions, new.faces, rays=T.rays, transfer_s=dt + bvh_s,
                               total_s=time.perf_counter() - t_start)
         return RefineResult(scene.replace_object(index, new), index, T, stats)
-    return _refine_adaptive(scene, index, cfg, ctx, caster=caster, lighting=lighting, progress=progress,
+    if cfg.criterion == "paper":
+        L = None
+    elif cfg.criterion == "lighting":
+        L = _crit.luminance_lighting(lighting)
+    else:
+        L = _crit.family_lighting(lightings)
+    return _refine_adaptive(scene, index, cfg, ctx, caster=caster, L=L, progress=progress,
                             t_start=t_start, bvh_s=bvh_s)
 
 
-def _refine_adaptive(scene, index, cfg, ctx, *, caster, lighting, progress, t_start, bvh_s) -> RefineResult:
+def family_lightings(scene: Scene, cfg: RefineConfig, ctx: PrecomputeContext) -> list:
+    """All-terms :class:`~prt.lighting.Lighting` of every member of ``cfg.family`` over the scene's
+    environment (and its alternates when the family asks for them)."""
+    envs = cfg.family.members(scene.environment, scene.extra_environments)
+    return [ctx.lighting(e, k="all") for e in envs]
+
+
+def _refine_adaptive(scene, index, cfg, ctx, *, caster, L, progress, t_start, bvh_s) -> RefineResult:
     obj = scene.objects[index]
     rays0 = caster.rays_cast if caster is not None else 0
     base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
@@ -283,13 +385,19 @@ def _refine_adaptive(scene, index, cfg, ctx, *, caster, lighting, progress, t_st
         raise InputError(f"vertices: {cfg.vertices} is below the base mesh's {nb} vertices; raise --vertices "
                          f"or lower --base-vertices (grid objects)")
     cap_total = int(cfg.vertices) if cfg.vertices is not None else int(cfg.max_vertices)
-    L_Y = _crit.luminance_lighting(lighting) if cfg.criterion == "lighting" else None
+    prio = resolved_priority(cfg)
 
     rg = RedGreenMesh(base.positions, base.normals, base.faces)
     T0, transfer_s = _timed_transfer(rg.positions, rg.normals, ctx, caster=caster)
     transfer_s += bvh_s
     rays_total = T0.rays
-    rows = _RefinedRows(T0, cfg.criterion, L_Y, int(cfg.vertices) if cfg.vertices is not None else None)
+    rows = _RefinedRows(T0, cfg.criterion, L, int(cfg.vertices) if cfg.vertices is not None else None)
+    probes = _Probes(ctx, caster, L) if cfg.criterion == "midpoint" else None
+    if probes is None:
+        evaluate = rows.edge_terms
+    else:
+        def evaluate(a, b):
+            return probes.terms(rows, rg.positions, rg.normals, a, b)
     cache = EdgeTermCache()
     added, stop = [], "max_passes"
     bar = None
@@ -300,38 +408,52 @@ def _refine_adaptive(scene, index, cfg, ctx, *, caster, lighting, progress, t_st
                    desc=progress if isinstance(progress, str) else "refine", leave=False)
     while len(added) < cfg.max_passes:
         faces, parent = rg.conforming()
-        eps, uk, inv = mesh_eps(faces, rg.normals, cfg.alpha, cache, rows.edge_terms)
+        eps, uk, inv = mesh_eps(faces, rg.normals, cfg.alpha, cache, evaluate)
         remaining = cap_total - rg.n_vertices
         if remaining <= 0:
             stop = "budget" if cfg.vertices is not None else "max_vertices"
             break
-        cand = candidates(eps, cfg.threshold)
+        pri = mesh_priority(eps, cache, inv, rg.positions, faces, prio)
+        cand = candidates(pri, cfg.threshold)
         if not cand.any():
             stop = "threshold"
             break
         cap = pass_cap(rg.n_vertices, remaining, cfg)
-        plan = fit_prefix(rg, leaf_order(eps, cand, parent), cap)
+        plan = fit_prefix(rg, leaf_order(pri, cand, parent), cap)
         if plan is None:
-            plan = fill_single_edges(rg, eps, cand, uk, inv, cap)
+            plan = fill_single_edges(rg, pri, cand, uk, inv, cap)
         if plan is None:
             stop = "stalled"
             break
+        new_keys = np.asarray(plan[1], np.int64)
         ids = rg.apply(*plan)
-        Tn, dt = _timed_transfer(rg.positions[ids], rg.normals[ids], ctx, caster=caster, store=rows.store)
-        rows.appended(Tn)
-        rays_total += Tn.rays
-        transfer_s += dt
+        if probes is None:
+            Tn, dt = _timed_transfer(rg.positions[ids], rg.normals[ids], ctx, caster=caster, store=rows.store)
+            rows.appended(Tn)
+            rays_total += Tn.rays
+            transfer_s += dt
+        else:  # every split edge was probed: its row is the new vertex's (keys in id order)
+            Tn, rad = probes.take(new_keys)
+            rows.store.append(Tn.matrix)
+            rows.appended(Tn, rad=rad)
         added.append(len(ids))
         if bar is not None:
             bar.update(len(ids))
     if bar is not None:
         bar.close()
     faces, _ = rg.conforming()
-    eps, _, _ = mesh_eps(faces, rg.normals, cfg.alpha, cache, rows.edge_terms)
+    eps, _, _ = mesh_eps(faces, rg.normals, cfg.alpha, cache, evaluate)
+    extra = {}
+    if probes is not None:
+        rays_total += probes.rays
+        transfer_s += probes.seconds
+        extra = dict(probe_rays=probes.rays, probes=len(probes.used), probes_split=int(probes.used.sum()),
+                     probe_rays_unused=probes.unused_rays())
     new_obj = dataclasses.replace(obj, positions=rg.positions, faces=faces, normals=rg.normals, grid=None)
     T = Transfer(rows.store.final(), ctx.R, ctx.rel_threshold, rays_total, transfer_s, rows.sq)
     total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
     stats = adaptive_stats(rg.positions, faces, eps, criterion=cfg.criterion, added=added, base_vertices=nb,
                            rays=T.rays, caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
                            transfer_s=transfer_s, total_s=total, edges_evaluated=cache.evaluated, stop=stop)
+    stats.update(priority=prio, **extra)
     return RefineResult(scene.replace_object(index, new_obj), index, T, stats)

@@ -16,6 +16,75 @@ from prt.transfer.matrix import Transfer
 #: the subdivision methods: the one list of their names
 Method = Literal["uniform", "adaptive"]
 
+#: how a pass ranks the triangles (:func:`prt.refine.criteria.priority`): the one list of their names
+Priority = Literal["auto", "eps", "sqrt_area", "area_rms"]
+
+#: the priority "auto" resolves to, per criterion. Measured on the quick suite (README, "Lighting
+#: priors"): for the prior criteria area weighting is the better ranking; Eq. 4 (``paper``) stays exactly
+#: the paper's unless asked.
+AUTO_PRIORITY = {"paper": "eps", "lighting": "eps", "family": "sqrt_area", "midpoint": "sqrt_area"}
+
+
+@dataclass(frozen=True)
+class Family:
+    """A family of lightings a mesh is refined for (the prior of the ``family`` and ``midpoint``
+    criteria): the scene's environment rotated about the up axis (+y) by ``rotations`` angles evenly
+    spaced over ``[-window_deg, +window_deg]`` (endpoints included; one rotation is the environment
+    itself), optionally with the sun's elevation varied (procedural skies only) and the scene's
+    alternate environments added.
+
+    A rotation family cannot move a sun up or down, or change its colour or size: a day's arc needs
+    ``sun_elevations_deg`` on a procedural sky; a captured map has no sun to move."""
+
+    rotations: int = 19
+    """count of rotations about the up axis in the window (1: the environment alone)"""
+    window_deg: float = 45.0
+    """half-width of the rotation window in degrees (rotations cover -window..+window)"""
+    alternates: bool = False
+    """also refine for the scene's alternate environments ([[environment.alternates]])"""
+    sun_elevations_deg: tuple = ()
+    """procedural sky only: sun elevations in degrees to combine with every rotation (empty: the sky's own)"""
+
+    def angles(self) -> np.ndarray:
+        """``(rotations,) float64`` rotation angles in degrees (evenly over the window)."""
+        if self.rotations == 1:
+            return np.zeros(1)
+        return np.linspace(-float(self.window_deg), float(self.window_deg), int(self.rotations))
+
+    def label(self) -> str:
+        """Short name, e.g. ``"±45°/19"`` (``+alt`` with alternates, ``+sun`` with elevations)."""
+        s = f"±{float(self.window_deg):g}°/{int(self.rotations)}"
+        if self.sun_elevations_deg:
+            s += "x" + ",".join(f"{float(e):g}" for e in self.sun_elevations_deg) + "°up"
+        return s + ("+alt" if self.alternates else "")
+
+    def members(self, environment, alternates=()) -> list:
+        """The family's environments: ``environment`` (a :class:`prt.scene.model.Environment`) rotated by
+        each of :meth:`angles` (``rotate_y`` added; with ``sun_elevations_deg``, the procedural sky
+        re-made at each elevation first), then ``alternates`` when :attr:`alternates` is set."""
+        from prt.scene.model import rotated, with_sun_elevation
+
+        check_family(self)
+        bases = [environment]
+        if self.sun_elevations_deg:
+            bases = [with_sun_elevation(environment, float(e)) for e in self.sun_elevations_deg]
+        out = [rotated(b, float(a)) for b in bases for a in self.angles()]
+        if self.alternates:
+            out += list(alternates)
+        return out
+
+
+def check_family(f: Family) -> Family:
+    """``f`` if valid, else an InputError naming the field."""
+    if isinstance(f.rotations, bool) or int(f.rotations) != f.rotations or int(f.rotations) < 1:
+        raise InputError(f"family.rotations: must be a whole count >= 1, got {f.rotations!r}")
+    if not (np.isfinite(f.window_deg) and 0 <= f.window_deg <= 180):
+        raise InputError(f"family.window_deg: must be in [0, 180] degrees, got {f.window_deg!r}")
+    for e in f.sun_elevations_deg:
+        if not (np.isfinite(e) and -90 <= e <= 90):
+            raise InputError(f"family.sun_elevations_deg: each must be in [-90, 90] degrees, got {e!r}")
+    return f
+
 
 @dataclass
 class RefineConfig:
@@ -24,7 +93,14 @@ class RefineConfig:
     method: Method = "adaptive"
     """"uniform" (N x N grid / midpoint levels) or "adaptive" (Eq. 4 red-green refinement)"""
     criterion: Criterion = "paper"
-    """adaptive eps: "paper" (Eq. 4, ||T_A - T_B||) or "lighting" (|(T_A - T_B) . L| radiance difference)"""
+    """adaptive edge term: "paper" (Eq. 4, ||T_A - T_B||), "lighting" (|(T_A - T_B) . L| under the scene's
+    lighting), "family" (RMS of (T_A - T_B) . L over the lighting family), "midpoint" (RMS over the family of
+    (T_mid - (T_A + T_B) / 2) . L, transfer probed at the edge midpoints)"""
+    priority: Priority = "auto"
+    """how triangles are ranked: "eps" (Eq. 4's sum), "sqrt_area" (sqrt(area) x eps), "area_rms"
+    (sqrt(area x mean squared edge term)); "auto": eps for paper and lighting, sqrt_area for family and midpoint"""
+    family: Family = Family()
+    """the lighting family of the family and midpoint criteria"""
     vertices: int | None = None
     """budget: exact vertex count of the refined object (uniform: a square N^2 for a grid)"""
     threshold: float | None = None
@@ -57,9 +133,17 @@ class RefineResult:
     """passes, vertices, triangles, rays, transfer_s (its rays included), bookkeeping_s, total_s, min_angle_deg, eps_max, ..."""
 
 
+def resolved_priority(cfg: RefineConfig) -> str:
+    """The priority ``cfg`` ranks by ("auto" resolved per criterion, :data:`AUTO_PRIORITY`)."""
+    p = check_choice("priority", cfg.priority, Priority)
+    return AUTO_PRIORITY[cfg.criterion] if p == "auto" else p
+
+
 def _check(cfg: RefineConfig):
     check_choice("method", cfg.method, Method)
     check_choice("criterion", cfg.criterion, Criterion)
+    check_choice("priority", cfg.priority, Priority)
+    check_family(cfg.family)
     if cfg.vertices is not None and int(cfg.vertices) < 1:
         raise InputError(f"vertices: must be a positive count, got {cfg.vertices}")
     if cfg.threshold is not None and not (cfg.threshold >= 0 and np.isfinite(cfg.threshold)):

@@ -18,6 +18,18 @@ and differs only in the edge term ``e``:
     (the trade-off of any lighting-aware refinement): pass all coefficients (``Lighting.coeffs``),
     not the truncated ones, so the mesh follows the true radiance, not the k-term approximation.
 
+``family``
+    ``e = sqrt(mean_k ((T_A - T_B) . L_k)^2)`` over a family of K lightings (luminance): the RMS of the
+    relit radiance difference under a lighting prior. The three criteria are one view: under white-noise
+    lighting (unit-variance, independent coefficients) the RMS of ``(T_A - T_B) . L`` is
+    ``||T_A - T_B||`` (Parseval), so ``paper`` is the white prior; one known lighting is ``lighting``.
+``midpoint``
+    An a-posteriori term in the spirit of Křivánek et al. 2004's ideal error (the deviation of the
+    interpolated from the true radiance over the triangle): the transfer is probed at the edge's midpoint,
+    exactly the vertex a split adds, and ``e = sqrt(mean_k ((T_mid - (T_A + T_B) / 2) . L_k)^2)`` over the
+    family. Its probed rows are kept and become the new vertices' rows when the edge is split (never traced
+    twice); the rays of probes whose edges are never split are its extra cost (``probe_rays``).
+
 A Křivánek et al. 2004 (SCCG, "Adaptive mesh subdivision for PRT") criterion is not offered: the
 public material we could read states only its "ideal" estimate (maximum relative deviation of the
 interpolated exit radiance over unit-power lighting), not the practical estimate the paper uses,
@@ -40,7 +52,7 @@ from prt.errors import InputError, check_choice
 from prt.transfer.store import CSRView
 
 #: the criteria (:data:`CRITERIA`): the one list of their names
-Criterion = Literal["paper", "lighting"]
+Criterion = Literal["paper", "lighting", "family", "midpoint"]
 
 #: Rec. 709 luminance weights for RGB lighting coefficients
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -227,7 +239,37 @@ def lighting_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
     return np.abs(s[np.asarray(a, np.int64)] - s[np.asarray(b, np.int64)])
 
 
-EDGE_TERMS = {"paper": paper_edge_terms, "lighting": lighting_edge_terms}
+def family_lighting(lightings) -> np.ndarray:
+    """``(M, K) float64`` luminance coefficients of K lightings (each a ``Lighting``, ``(M, 3)`` or ``(M,)``;
+    or one ``(M, K)`` array, taken as luminance already)."""
+    if lightings is None:
+        raise InputError("criterion family: needs the lighting family's coefficients (got None)")
+    if isinstance(lightings, np.ndarray) and lightings.ndim == 2 and lightings.shape[1] not in (3,):
+        return np.asarray(lightings, np.float64)
+    cols = [luminance_lighting(x) for x in lightings]
+    if not cols:
+        raise InputError("criterion family: the lighting family is empty")
+    return np.stack(cols, axis=1)
+
+
+def family_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
+    """``sqrt(mean_k ((T_a - T_b) . L_k)^2)`` per edge, ``(E,) float64``; ``lighting``: the family
+    (:func:`family_lighting`), or ``radiance (n, K)`` = ``T @ L`` precomputed."""
+    if radiance is None:
+        radiance = np.asarray(_csr(T).tocsr() @ family_lighting(lighting), np.float64)
+    d = radiance[np.asarray(a, np.int64)] - radiance[np.asarray(b, np.int64)]
+    return np.sqrt(np.mean(d * d, axis=1))
+
+
+def midpoint_edge_terms(rad_a, rad_b, rad_mid) -> np.ndarray:
+    """``sqrt(mean_k (r_mid - (r_a + r_b) / 2)^2)``: ``rad_* (E, K) float64`` relit radiance of the edges'
+    ends and probed midpoints under the family -> ``(E,) float64``."""
+    d = np.asarray(rad_mid, np.float64) - 0.5 * (np.asarray(rad_a, np.float64) + np.asarray(rad_b, np.float64))
+    return np.sqrt(np.mean(d * d, axis=1))
+
+
+EDGE_TERMS = {"paper": paper_edge_terms, "lighting": lighting_edge_terms, "family": family_edge_terms,
+              "midpoint": None}
 
 
 def normal_angle(faces, normals) -> np.ndarray:
@@ -248,6 +290,37 @@ def combine(edge_sum, faces, normals, alpha: float) -> np.ndarray:
     if alpha == 0:
         return edge_sum
     return edge_sum / (1.0 + alpha * normal_angle(faces, normals))
+
+
+def face_areas(positions, faces) -> np.ndarray:
+    """``(m,) float64`` triangle areas."""
+    p = np.asarray(positions, np.float64)
+    f = np.asarray(faces, np.int64)
+    return 0.5 * np.linalg.norm(np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]), axis=1)
+
+
+def priority(eps, edge_terms, areas, name: str) -> np.ndarray:
+    """How a pass ranks the faces: ``(m,) float64`` from Eq. 4's ``eps (m,)``, the faces' three edge terms
+    ``edge_terms (m, 3)`` and ``areas (m,)``.
+
+    ``eps``: Eq. 4's sum (the paper's ranking). ``sqrt_area``: ``sqrt(area) x eps``. ``area_rms``:
+    ``sqrt(area x mean of the squared edge terms)`` scaled as eps is by Eq. 4's normal-angle denominator.
+    Both estimate a triangle's share of the L2 image error: the interpolation error inside a triangle
+    scales with its edge differences, and its pixels with its area, so the squared error it contributes
+    scales with ``area x e^2``. An edge across a hard shadow keeps a large difference however short it
+    is; ``eps`` alone pours a budget into that boundary."""
+    eps = np.asarray(eps, np.float64)
+    if name == "eps":
+        return eps
+    areas = np.asarray(areas, np.float64)
+    if name == "sqrt_area":
+        return np.sqrt(areas) * eps
+    if name == "area_rms":
+        e = np.asarray(edge_terms, np.float64)
+        s = e.sum(axis=1)
+        scale = np.divide(eps, s, out=np.ones_like(eps), where=s > 0)  # Eq. 4's 1 / (1 + alpha angle)
+        return np.sqrt(areas * np.mean(e * e, axis=1)) * scale
+    raise InputError(f"priority: unknown {name!r}")
 
 
 def face_eps(edge_fn, T, faces, normals, alpha=0.0, lighting=None) -> np.ndarray:
@@ -272,7 +345,18 @@ def lighting(T, faces, normals, alpha=0.0, lighting=None) -> np.ndarray:
     return face_eps(lighting_edge_terms, T, faces, normals, alpha, lighting)
 
 
-CRITERIA = {"paper": paper, "lighting": lighting}
+def family(T, faces, normals, alpha=0.0, lighting=None) -> np.ndarray:
+    """Family Eq. 4 (edge term: RMS over the family of ``(T_A - T_B) . L_k``); ``lighting``: the family
+    (:func:`family_lighting`)."""
+    L = family_lighting(lighting)
+    return face_eps(family_edge_terms, T, faces, normals, alpha, L)
+
+
+def _midpoint_needs_probes(*args, **kwargs):
+    raise InputError("criterion midpoint: needs probed midpoint transfer; it runs inside refine_scene only")
+
+
+CRITERIA = {"paper": paper, "lighting": lighting, "family": family, "midpoint": _midpoint_needs_probes}
 
 
 def get(name: Criterion):

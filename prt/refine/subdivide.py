@@ -59,6 +59,17 @@ def unique_edges(faces) -> np.ndarray:
     return np.stack([a, b], 1)
 
 
+def midpoints(positions, normals, a, b):
+    """The vertices a split of the edges ``(a, b) (E,) int64`` adds: ``(E, 3)`` positions (the edge's
+    midpoint on the flat triangle) and ``(E, 3)`` unit normals (the normalised sum of the ends'; where
+    the ends' normals are opposite, the first end's). ``positions, normals : (n, 3) float64``."""
+    p = 0.5 * (positions[a] + positions[b])
+    nn = normalize(normals[a] + normals[b], fallback=(0.0, 0.0, 0.0))
+    bad = np.linalg.norm(nn, axis=1) < 0.5  # opposite normals: keep the first end's
+    nn[bad] = normals[a[bad]]
+    return p, nn
+
+
 class _SortedMap:
     """int64 keys -> int64 values, sorted arrays with vectorised lookup."""
 
@@ -169,11 +180,7 @@ class RedGreenMesh:
         n0 = self.n_vertices
         ids = np.arange(n0, n0 + len(new_edge_keys), dtype=np.int64)
         if len(ids):
-            p = 0.5 * (self.positions[a] + self.positions[b])
-            nsum = self.normals[a] + self.normals[b]
-            nn = normalize(nsum, fallback=(0.0, 0.0, 0.0))
-            bad = np.linalg.norm(nn, axis=1) < 0.5  # opposite normals: keep the first end's
-            nn[bad] = self.normals[a[bad]]
+            p, nn = midpoints(self.positions, self.normals, a, b)
             self.positions = np.concatenate([self.positions, p])
             self.normals = np.concatenate([self.normals, nn])
             self.mids.insert(new_edge_keys, ids)

@@ -41,9 +41,11 @@ def _sky_cached(params: tuple) -> np.ndarray:
 def _build_env(src: EnvSourceSpec, spec, base, where, field):
     from prt.scene.model import Environment
 
+    sky = None
     if src.sky is not None:
         given = src.sky.model_dump(exclude_unset=True)
-        img = _sky_cached(tuple(sorted(src.sky.model_dump().items())))
+        sky = tuple(sorted(src.sky.model_dump().items()))
+        img = _sky_cached(sky)
         name = "sky(" + ", ".join(f"{k}={_fmt(v)}" for k, v in given.items()) + ")"
     else:
         p, uses = _resolve(src.file, spec, base, where, f"{field}.file")
@@ -58,7 +60,7 @@ def _build_env(src: EnvSourceSpec, spec, base, where, field):
         name = src.name
     elif src.rotate_y:
         name = f"{name} rotate_y={src.rotate_y:g}"
-    return Environment(img, float(src.rotate_y), name)
+    return Environment(img, float(src.rotate_y), name, sky=sky)
 
 
 def _fmt(v):

@@ -77,12 +77,41 @@ class Environment:
     rotate_y: float = 0.0
     """degrees about +y (the emitter's to_world)"""
     name: str = "environment"
+    sky: tuple | None = None
+    """for a procedural sky, the sorted ``(name, value)`` parameters of
+    :func:`prt.lighting.envmap.procedural_sky` that made ``latlong`` (so a lighting family can move its
+    sun); None for a map read from a file"""
 
     def key(self) -> str:
         """Content hash (pixels and rotation) for caches."""
         h = hashlib.sha256(np.ascontiguousarray(self.latlong, np.float32).tobytes())
         h.update(repr((self.latlong.shape, float(self.rotate_y))).encode())
         return h.hexdigest()[:16]
+
+
+def rotated(env: Environment, degrees: float) -> Environment:
+    """``env`` turned by ``degrees`` more about +y (a new Environment; ``env`` itself for 0, so the
+    unrotated member of a family is the scene's own lighting, same key)."""
+    d = float(degrees)
+    if d == 0.0:
+        return env
+    return dataclasses.replace(env, rotate_y=float(env.rotate_y) + d, name=f"{env.name} rotated {d:+g}°")
+
+
+def with_sun_elevation(env: Environment, elevation_deg: float) -> Environment:
+    """The procedural sky ``env`` re-made with its sun at ``elevation_deg`` (InputError for a map)."""
+    from prt.errors import InputError
+    from prt.lighting.envmap import procedural_sky
+
+    if env.sky is None:
+        raise InputError(f"family.sun_elevations_deg: environment {env.name!r} is a map, not a procedural sky "
+                         f"(only a sky's sun can be moved)")
+    params = dict(env.sky)
+    if float(params.get("sun_elevation", 0.0)) == float(elevation_deg):
+        return env
+    params["sun_elevation"] = float(elevation_deg)
+    return dataclasses.replace(env, latlong=procedural_sky(**params), sky=tuple(sorted(params.items())),
+                               name=f"{env.name} sun {float(elevation_deg):g}° up")
 
 
 @dataclass
@@ -158,5 +187,6 @@ def default_scene(grid_vertices: int = 41, width: int = 256, height: int = 256) 
     ground = make_grid_object("ground", 2.0, grid_vertices, (0.8, 0.8, 0.8), refine=True)
     sphere = make_icosphere_object("sphere", 0.3, 3, (0.0, 0.32, 0.0), (0.6, 0.6, 0.6))
     cam = Camera((0.0, 2.2, 2.6), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, width, height)
-    env = Environment(procedural_sky(512, **DEFAULT_SUN), 0.0, "sky(sun_elevation=30, sun_azimuth=60)")
+    env = Environment(procedural_sky(512, **DEFAULT_SUN), 0.0, "sky(sun_elevation=30, sun_azimuth=60)",
+                      sky=tuple(sorted(dict(width=512, **DEFAULT_SUN).items())))
     return Scene("default", [ground, sphere], cam, env)

@@ -1,0 +1,143 @@
+"""Issue 13's criteria: the lighting-prior view (Parseval: white noise is Eq. 4), the lighting family,
+the area-aware priority, and the midpoint (a-posteriori) term with its probed rows reused as vertices."""
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from prt.config import PRTConfig
+from prt.errors import InputError
+from prt.refine import criteria
+from prt.refine.adaptive import refine_scene
+from prt.refine.config import Family, RefineConfig, _check, resolved_priority
+from prt.scene.model import Environment, default_scene, rotated, with_sun_elevation
+from prt.transfer.context import PrecomputeContext, occluders
+from prt.transfer.precompute import compute_transfer
+
+#: small cube maps keep the ray casting cheap (6 x 8 x 8 = 384 directions)
+PRT = PRTConfig(R=8)
+#: float32 rows, float64 sums: the two forms of one quantity agree to this relative tolerance
+TERM_RTOL = 1e-6
+
+
+def _T(rows):
+    return sp.csr_matrix(np.asarray(rows, np.float32))
+
+
+def _scene():
+    return default_scene(grid_vertices=11, width=24, height=24)
+
+
+def test_white_noise_prior_is_eq4_parseval():
+    # the RMS of (T_a - T_b) . L over the orthonormal lightings sqrt(M) e_k (unit variance per
+    # coefficient) is exactly ||T_a - T_b||: Eq. 4's term is the white-noise prior's
+    rng = np.random.default_rng(0)
+    M = 24
+    T = _T(rng.normal(size=(4, M)) * (rng.random((4, M)) < 0.5))
+    a, b = np.array([0, 1, 2]), np.array([1, 2, 3])
+    white = np.sqrt(M) * np.eye(M)
+    np.testing.assert_allclose(criteria.family_edge_terms(T, a, b, white), criteria.paper_edge_terms(T, a, b),
+                               rtol=TERM_RTOL)
+
+
+def test_one_member_family_is_the_lighting_criterion():
+    rng = np.random.default_rng(1)
+    T = _T(rng.normal(size=(3, 12)))
+    L = rng.normal(size=(12, 3))
+    faces, normals = np.array([[0, 1, 2]]), np.tile([0.0, 1.0, 0.0], (3, 1))
+    np.testing.assert_allclose(criteria.family(T, faces, normals, 0.0, [L]),
+                               criteria.lighting(T, faces, normals, 0.0, L), rtol=TERM_RTOL)
+    # two members: the RMS of the two lightings' radiance differences, by hand
+    L2 = rng.normal(size=(12, 3))
+    d = np.asarray(T.toarray(), np.float64)
+    y1, y2 = d @ (L @ criteria.LUMINANCE), d @ (L2 @ criteria.LUMINANCE)
+    want = sum(np.sqrt(((y1[i] - y1[j]) ** 2 + (y2[i] - y2[j]) ** 2) / 2) for i, j in ((0, 1), (1, 2), (2, 0)))
+    assert criteria.family(T, faces, normals, 0.0, [L, L2])[0] == pytest.approx(want, rel=TERM_RTOL)
+
+
+def test_family_members_angles_and_alternates():
+    env = Environment(np.ones((4, 8, 3), np.float32), 10.0, "sky")
+    alt = Environment(np.zeros((4, 8, 3), np.float32), 0.0, "alt")
+    f = Family(rotations=5, window_deg=30.0)
+    np.testing.assert_array_equal(f.angles(), [-30.0, -15.0, 0.0, 15.0, 30.0])
+    m = f.members(env, [alt])
+    assert [e.rotate_y for e in m] == [-20.0, -5.0, 10.0, 25.0, 40.0]
+    assert m[2] is env  # the unrotated member is the scene's own lighting (same cache key)
+    assert len(dataclasses.replace(f, alternates=True).members(env, [alt])) == 6
+    assert Family(rotations=1).members(env) == [env]
+    assert f.label() == "±30°/5" and Family(alternates=True).label() == "±45°/19+alt"
+    for bad, msg in ((Family(rotations=0), "family.rotations"), (Family(window_deg=200.0), "family.window_deg"),
+                     (Family(sun_elevations_deg=(95.0,)), "family.sun_elevations_deg")):
+        with pytest.raises(InputError, match=msg):
+            _check(RefineConfig(family=bad))
+
+
+def test_sun_elevation_family_moves_a_procedural_sun_only():
+    env = default_scene(5, 8, 8).environment
+    low = with_sun_elevation(env, 10.0)
+    assert dict(low.sky)["sun_elevation"] == 10.0 and low.key() != env.key()
+    # the sun's pixel row moves down the lat-long (towards the horizon, the middle row)
+    row = lambda e: np.unravel_index(np.argmax(e.latlong.sum(axis=2)), e.latlong.shape[:2])[0]
+    h = env.latlong.shape[0]
+    assert abs(row(low) - h / 2) < abs(row(env) - h / 2)
+    assert with_sun_elevation(env, 30.0) is env  # its own elevation
+    with pytest.raises(InputError, match="is a map, not a procedural sky"):
+        with_sun_elevation(Environment(np.ones((4, 8, 3), np.float32)), 10.0)
+    fam = Family(rotations=3, window_deg=20.0, sun_elevations_deg=(20.0, 40.0))
+    assert len(fam.members(env)) == 6 and rotated(env, 0.0) is env
+
+
+def test_priority_forms_by_hand():
+    eps = np.array([3.0, 3.0])
+    terms = np.array([[1.0, 1.0, 1.0], [3.0, 0.0, 0.0]])
+    areas = np.array([4.0, 1.0])
+    np.testing.assert_array_equal(criteria.priority(eps, terms, areas, "eps"), eps)
+    np.testing.assert_allclose(criteria.priority(eps, terms, areas, "sqrt_area"), [6.0, 3.0])
+    np.testing.assert_allclose(criteria.priority(eps, terms, areas, "area_rms"), [2.0, np.sqrt(3.0)])
+    # Eq. 4's normal-angle denominator scales area_rms as it scales eps
+    np.testing.assert_allclose(criteria.priority(eps / 2, terms, areas, "area_rms"), [1.0, np.sqrt(3.0) / 2])
+    assert resolved_priority(RefineConfig(criterion="paper")) == "eps"
+    assert resolved_priority(RefineConfig(criterion="family")) == "sqrt_area"
+    assert resolved_priority(RefineConfig(criterion="paper", priority="area_rms")) == "area_rms"
+    with pytest.raises(InputError, match="^priority: unknown 'foo'"):
+        _check(RefineConfig(priority="foo"))
+
+
+def test_midpoint_term_by_hand():
+    ra, rb = np.array([[1.0, 2.0]]), np.array([[3.0, 2.0]])
+    np.testing.assert_allclose(criteria.midpoint_edge_terms(ra, rb, np.array([[2.0, 2.0]])), [0.0])  # linear
+    np.testing.assert_allclose(criteria.midpoint_edge_terms(ra, rb, np.array([[0.0, 4.0]])), [2.0])
+
+
+@pytest.mark.parametrize("criterion", ["family", "midpoint"])
+def test_prior_refinement_rows_are_the_vertices_transfer(criterion, backend):
+    s = _scene()
+    cfg = RefineConfig(criterion=criterion, vertices=40, base_vertices=5, family=Family(rotations=3))
+    r = refine_scene(s, cfg, PRT)
+    obj = r.scene.objects[r.index]
+    assert obj.n_vertices == 40 and r.transfer.n == 40
+    fresh = compute_transfer(obj.positions, obj.normals, PrecomputeContext.for_scene(s, PRT),
+                             caster=occluders(s))
+    # every row, traced for the vertex or probed at the edge it split, is that vertex's transfer
+    np.testing.assert_array_equal(r.transfer.matrix.toarray(), fresh.matrix.toarray())
+    st = r.stats
+    if criterion == "midpoint":
+        assert st["probes_split"] == 40 - 25  # every new vertex is a probe: none traced twice
+        base_rays = compute_transfer(obj.positions[:25], obj.normals[:25], PrecomputeContext.for_scene(s, PRT),
+                                     caster=occluders(s)).rays
+        assert st["rays"] == base_rays + st["probe_rays"]
+        assert 0 < st["probe_rays_unused"] < st["probe_rays"]
+    assert st["priority"] == "sqrt_area"
+
+
+def test_refine_scene_family_from_the_scene_and_given_lightings_agree():
+    s = _scene()
+    cfg = RefineConfig(criterion="family", vertices=40, base_vertices=5, family=Family(rotations=3, window_deg=20))
+    ctx = PrecomputeContext.for_scene(s, PRT)
+    given = [ctx.lighting(e, k="all") for e in cfg.family.members(s.environment)]
+    a = refine_scene(s, cfg, PRT)
+    b = refine_scene(s, cfg, PRT, lightings=given)
+    np.testing.assert_array_equal(a.scene.objects[a.index].faces, b.scene.objects[b.index].faces)
+    with pytest.raises(InputError, match="lighting family is empty"):
+        refine_scene(s, cfg, PRT, lightings=[])
