@@ -86,7 +86,8 @@ def refined_key(scene, index: int, refine_cfg, prt_cfg, environment=None) -> str
         light = (environment.key(), int(prt_cfg.R), int(prt_cfg.env_supersample))
         if refine_cfg.criterion in ("family", "midpoint") and refine_cfg.family.alternates:
             light += tuple(e.key() for e in scene.extra_environments)
-    parts = ("refined", geometry_key(scene), int(index), sorted(rc.items()), _prt_fields(prt_cfg), light,
+    together = tuple(scene.refined_indices()) if refine_cfg.method == "adaptive" else None  # one budget
+    parts = ("refined", geometry_key(scene), int(index), together, sorted(rc.items()), _prt_fields(prt_cfg), light,
              code_version())
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
 

@@ -141,3 +141,39 @@ def test_refine_scene_family_from_the_scene_and_given_lightings_agree():
     np.testing.assert_array_equal(a.scene.objects[a.index].faces, b.scene.objects[b.index].faces)
     with pytest.raises(InputError, match="lighting family is empty"):
         refine_scene(s, cfg, PRT, lightings=[])
+
+
+def _two_refined():
+    s = _scene()
+    objs = [dataclasses.replace(o, refine=True) for o in s.objects]  # the ground and the sphere
+    return dataclasses.replace(s, objects=objs)
+
+
+def test_refined_objects_share_one_budget():
+    from prt.refine.subdivide import hanging_vertices
+
+    s = _two_refined()
+    assert s.refined_indices() == [0, 1]
+    base = 25 + s.objects[1].n_vertices  # ground's 5 x 5 base grid, the sphere as given
+    cfg = RefineConfig(criterion="paper", vertices=base + 60, base_vertices=5)
+    r = refine_scene(s, cfg, PRT)
+    assert r.indices == (0, 1) and len(r.transfers) == 2
+    n = [r.scene.objects[i].n_vertices for i in r.indices]
+    assert sum(n) == base + 60 and r.stats["vertices"] == base + 60 and r.stats["object_vertices"] == n
+    ctx = PrecomputeContext.for_scene(s, PRT)
+    for i, T in zip(r.indices, r.transfers):
+        o = r.scene.objects[i]
+        assert T.n == o.n_vertices and len(hanging_vertices(o.positions, o.faces)) == 0
+        fresh = compute_transfer(o.positions, o.normals, ctx, caster=occluders(s))
+        np.testing.assert_array_equal(T.matrix.toarray(), fresh.matrix.toarray())
+    # one priority order: the budget goes where eps is largest, whichever object holds it; on its own the
+    # ground takes all 60
+    alone = refine_scene(s, cfg.__class__(criterion="paper", vertices=25 + 60, base_vertices=5), PRT, index=0)
+    assert alone.indices == (0,) and alone.scene.objects[0].n_vertices == 85
+    assert r.scene.objects[1].n_vertices > s.objects[1].n_vertices  # the sphere's edges competed and won some
+
+
+def test_shared_budget_below_the_bases_is_one_line():
+    s = _two_refined()
+    with pytest.raises(InputError, match="^vertices: 30 is below the 2 refined objects' base meshes'"):
+        refine_scene(s, RefineConfig(vertices=30, base_vertices=5), PRT)

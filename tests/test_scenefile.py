@@ -280,8 +280,16 @@ BAD_TEXT = {
     "place": (_sub("translate = [0.0, 0.32, 0.0]", 'place = "floor"'),
               "object[1].place: expected 'none', 'on_ground' or 'center', got 'floor'"),
     "refine string": (_sub("refine = true", 'refine = "yes"'), "object[0].refine: expected true or false"),
-    "two receivers": (_sub("translate = [0.0, 0.32, 0.0]", "refine = true"),
-                      "object: only one object may have refine = true"),
+    "refine criterion": (lambda t, x='\n[refine]\ncriterion = "best"\n': t + x,
+                         "refine.criterion: expected 'paper', 'lighting', 'family' or 'midpoint', got 'best'"),
+    "refine unknown key": (lambda t, x='\n[refine]\ncriteria = "family"\n': t + x,
+                           "refine: unknown key 'criteria' (did you mean 'criterion'?"),
+    "family rotations": (lambda t, x='\n[refine]\nfamily = { rotations = 0 }\n': t + x,
+                         "refine.family.rotations: must be greater than or equal to 1, got 0"),
+    "family window": (lambda t, x='\n[refine]\nfamily = { window_deg = 270.0 }\n': t + x,
+                      "refine.family.window_deg: must be less than or equal to 180"),
+    "family elevation": (lambda t, x='\n[refine]\nfamily = { sun_elevations_deg = [10.0, 95.0] }\n': t + x,
+                         "refine.family.sun_elevations_deg[1]: must be less than or equal to 90"),
     "duplicate names": (_sub('name = "sphere"', 'name = "ground"'), "object: names must be unique, 'ground'"),
     "name int": (_sub('name = "paper"', "name = 3"), "name: expected a string, got 3"),
     "weld without file": (_sub("translate = [0.0, 0.32, 0.0]", "weld = false"), "object[1].weld: only applies"),
@@ -555,3 +563,21 @@ def test_fuzz_mutated_paper_scene(edits):
             build.build_scene(spec, REPO / "scenes", "f.toml")
     except InputError as exc:
         assert "\n" not in str(exc) and str(exc).startswith("f.toml: ")
+
+
+def test_refine_table_and_several_refined_objects(tmp_path):
+    from prt.refine.config import Family, RefineConfig
+
+    text = PAPER_TEXT.replace("translate = [0.0, 0.32, 0.0]", "translate = [0.0, 0.32, 0.0]\nrefine = true")
+    text += '\n[refine]\ncriterion = "family"\nfamily = { rotations = 7, sun_elevations_deg = [20.0, 40.0] }\n'
+    s = load_scene_text(text, where="two.toml")
+    assert s.refined_indices() == [0, 1] and s.receiver_index() == 0
+    rc = RefineConfig.for_scene(s)
+    assert rc.criterion == "family" and rc.priority == "auto"
+    assert rc.family == Family(rotations=7, window_deg=45.0, sun_elevations_deg=(20.0, 40.0))
+    assert len(rc.family.members(s.environment)) == 14
+    assert RefineConfig.for_scene(default_scene()) == RefineConfig()
+    # a map's sun cannot be moved: said at load time, naming the field
+    bunny = (REPO / "scenes" / "bunny_rooitou.toml").read_text() + "\n[refine]\nfamily = { sun_elevations_deg = [20.0] }\n"
+    with pytest.raises(InputError, match="refine.family.sun_elevations_deg: the environment is a map"):
+        load_scene_text(bunny, base_dir=REPO / "scenes", where="b.toml")

@@ -57,7 +57,7 @@ def run(args) -> int:
     refining = any(getattr(args, k, None) is not None for k in _REFINE_TRIGGERS)
     rr = None
     if refining:
-        rcfg = dataclass_from_args(RefineConfig, args)
+        rcfg = dataclass_from_args(RefineConfig, args, base=RefineConfig.for_scene(scene))  # options over [refine]
         from prt.errors import InputError
 
         if args.side is not None:
@@ -82,7 +82,8 @@ def run(args) -> int:
         rr = refine_scene(scene, rcfg, cfg, lighting=light, progress=True)
         scene = rr.scene
         caster = occluders(scene)
-        transfers = [rr.transfer if i == rr.index else
+        done = dict(zip(rr.indices, rr.transfers))  # every refined object (one budget)
+        transfers = [done[i] if i in done else
                      object_transfer(scene, i, cfg, caster=caster, progress=f"transfer {o.name}")
                      for i, o in enumerate(scene.objects)]
         t_pre = time.perf_counter() - t0

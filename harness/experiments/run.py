@@ -70,6 +70,9 @@ class Variant:
     """the memo key of :meth:`SceneRun.variant` (what the mesh depends on): relabelled copies share it"""
     alpha: float | None = None
     """Eq. 4's alpha of an adaptive mesh (None for uniform)"""
+    refined: tuple = ()
+    """the objects this mesh refined (one budget; the receiver alone for uniform): what ``vertices`` and
+    ``data_bytes`` count"""
 
     @property
     def receiver(self):
@@ -251,39 +254,47 @@ class SceneRun:
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
+        refined = tuple(self.scene.refined_indices()) if method == "adaptive" else (self.index,)
         rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
                           vertices=int(vertices), alpha=a, family=fam, priority=priority)
         from harness.cache import refined_key
 
         cache = self._transfer_cache()
         ckey = refined_key(self.scene, self.index, rc, self.prt, env)
-        hit = cache.get_refined(ckey)
-        if hit is not None:  # same mesh, transfer and stats as the run that stored it
-            pos, faces, normals, T, stats = hit
-            new_scene = self.scene.replace_object(
-                self.index, self.scene.objects[self.index].with_mesh(pos, faces, normals))
-            if rc.method == "uniform" and self.scene.objects[self.index].grid is not None:
-                obj = dataclasses.replace(new_scene.objects[self.index],
-                                          grid=(self.scene.objects[self.index].grid[0], math.isqrt(len(pos))))
-                new_scene = new_scene.replace_object(self.index, obj)
-            else:
-                new_scene = new_scene.replace_object(
-                    self.index, dataclasses.replace(new_scene.objects[self.index], grid=None))
+        ckeys = [ckey] + [f"{ckey}-{j}" for j in range(1, len(refined))]  # one entry per refined object
+        hits = [cache.get_refined(k) for k in ckeys]
+        got = {}
+        if all(h is not None for h in hits):  # same meshes, transfers and stats as the run that stored them
+            new_scene = self.scene
+            for i, (pos, faces, normals, T, st) in zip(refined, hits):
+                obj = self.scene.objects[i].with_mesh(pos, faces, normals)
+                if rc.method == "uniform" and obj.grid is not None:
+                    obj = dataclasses.replace(obj, grid=(obj.grid[0], math.isqrt(len(pos))))
+                else:
+                    obj = dataclasses.replace(obj, grid=None)
+                new_scene = new_scene.replace_object(i, obj)
+                got[i] = T
+            stats = hits[0][4]
             self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
         else:
             light = self.ctx.lighting(env)
             base = dataclasses.replace(self.scene, environment=env)
-            res = refine_scene(base, rc, self.prt, index=self.index, lighting=light)
-            T, new_scene, stats = res.transfer, res.scene, dict(res.stats)
+            res = refine_scene(base, rc, self.prt, index=None if method == "adaptive" else self.index,
+                               lighting=light)
+            new_scene, stats = res.scene, dict(res.stats)
             stats.setdefault("total_s", res.transfer.seconds)
-            r = res.scene.objects[self.index]
-            cache.put_refined(ckey, positions=r.positions, faces=r.faces, normals=r.normals, transfer=T, stats=stats)
+            for j, (i, T) in enumerate(zip(res.indices, res.transfers)):
+                r = res.scene.objects[i]
+                cache.put_refined(ckeys[j], positions=r.positions, faces=r.faces, normals=r.normals, transfer=T,
+                                  stats=stats)
+                got[i] = T
+            new_scene = dataclasses.replace(new_scene, environment=self.scene.environment)
             self.work["rays"] += int(stats.get("rays", res.transfer.rays))
             self.work["variants"] += 1
-        transfers = [others[i] if i != self.index else T for i in range(len(self.scene.objects))]
+        transfers = [got[i] if i in got else others[i] for i in range(len(self.scene.objects))]
         setting = f"{int(vertices)} vertices"
         v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats,
-                    key=key, alpha=a if method == "adaptive" else None)
+                    key=key, alpha=a if method == "adaptive" else None, refined=refined)
         self._variants[key] = v
         return v
 
@@ -396,17 +407,18 @@ class SceneRun:
         return out
 
     def lossy_bytes(self, v: Variant) -> tuple:
-        """``(receiver bytes, every object's bytes)`` of ``v``'s transfers re-sparsified at
+        """``(refined objects' bytes, every object's bytes)`` of ``v``'s transfers re-sparsified at
         :data:`harness.experiments.datasize.LOSSY_REL_THRESHOLD` (memoised per transfer)."""
         from harness.experiments.datasize import lossy_nbytes
 
         sizes = []
+        counted = v.refined or (self.index,)
         for i, t in enumerate(v.transfers):
-            k = ("other", i) if i != self.index else ("receiver", v.key)
+            k = ("other", i) if i not in counted else ("refined", i, v.key)
             if k not in self._lossy:
                 self._lossy[k] = lossy_nbytes(t)
             sizes.append(self._lossy[k])
-        return sizes[self.index], int(sum(sizes))
+        return int(sum(sizes[i] for i in counted)), int(sum(sizes))
 
     def _measure(self, v: Variant, env) -> dict:
         """Everything measured of ``v`` under ``env`` (no labels), memoised by (variant, environment):
@@ -447,11 +459,12 @@ class SceneRun:
             x[pre + "rmse"], x[pre + "tol"] = a, noise_tolerance(a, b)
             x[pre + "floor"] = metrics.rmse(floor_img, ref.image, pm) if pm.any() else nan
         me = self.mesh_error(v, colors, env, base_image=rr.image)
-        rec = v.receiver
-        T = v.transfers[self.index]
         lossy, scene_lossy = self.lossy_bytes(v)
         ref_mean = float(np.asarray(ref.image, np.float64)[ref.mask].mean()) if ref.mask.any() else nan
-        out = {"vertices": rec.n_vertices, "triangles": len(rec.faces), "data_bytes": T.nbytes,
+        counted = v.refined or (self.index,)  # every refined object (the suite scenes: the receiver alone)
+        n_vert = sum(v.scene.objects[i].n_vertices for i in counted)
+        out = {"vertices": n_vert, "triangles": sum(len(v.scene.objects[i].faces) for i in counted),
+               "data_bytes": sum(v.transfers[i].nbytes for i in counted),
                "rmse": m["rmse"], "rel_rmse": m["rel_rmse"], "ssim": m["ssim"], "flip": m["flip"],
                "mesh_rmse": me["mesh_rmse"], "mesh_rel_rmse": me["mesh_rel_rmse"],
                "receiver_rmse": x["receiver_rmse"],
@@ -460,9 +473,9 @@ class SceneRun:
                "passes": v.stats.get("passes", ""), "min_angle_deg": v.stats.get("min_angle_deg", ""),
                "alpha": "" if v.alpha is None else v.alpha,
                "mesh_ssim": me["mesh_ssim"], "mesh_flip": me["mesh_flip"],
-               "kb_per_vertex": T.nbytes / rec.n_vertices / 1e3,
+               "kb_per_vertex": sum(v.transfers[i].nbytes for i in counted) / n_vert / 1e3,
                "scene_data_bytes": int(sum(t.nbytes for t in v.transfers)),
-               "data_bytes_lossy": lossy, "kb_per_vertex_lossy": lossy / rec.n_vertices / 1e3,
+               "data_bytes_lossy": lossy, "kb_per_vertex_lossy": lossy / n_vert / 1e3,
                "scene_data_bytes_lossy": scene_lossy,
                "floor_rmse": x["receiver_floor"], "reference_rel_noise": noise,
                "reference_noise": noise * ref_mean, "reference_converged": "yes" if converged else "no",

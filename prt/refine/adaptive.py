@@ -127,12 +127,19 @@ def leaf_order(eps, cand, parent) -> np.ndarray:
     """The red leaves of the candidate faces, each once, in descending eps of its best candidate face
     (ties: face order): ``(L,) int64``. ``eps (m,)``, ``cand (m,) bool``, ``parent (m,) int64`` the
     leaf of each face (:meth:`RedGreenMesh.conforming`)."""
+    return leaf_priorities(eps, cand, parent)[0]
+
+
+def leaf_priorities(eps, cand, parent):
+    """:func:`leaf_order`'s leaves ``(L,) int64`` and the eps of each one's best candidate face ``(L,) float64``
+    (what orders the leaves of several objects together)."""
     eps = np.asarray(eps, np.float64)
     cf = np.flatnonzero(cand)
     order = cf[np.argsort(-eps[cf], kind="stable")]
     lo = np.asarray(parent, np.int64)[order]
     _, first = np.unique(lo, return_index=True)
-    return lo[np.sort(first)]
+    first = np.sort(first)
+    return lo[first], eps[order][first]
 
 
 def pass_cap(n_vertices: int, remaining: int, cfg: RefineConfig) -> int:
@@ -150,21 +157,55 @@ def fit_prefix(rg: RedGreenMesh, leaves, cap: int):
     The prefix is first the one whose leaves' own unsplit edges fit ``cap``; it then shrinks while
     the edges the closure forces overshoot (at most 32 plans; after them the last plan is taken)."""
     leaves = np.asarray(leaves, np.int64)
-    E = face_edge_keys(rg.leaves[leaves])
-    miss = rg.mids.get(E) < 0
-    owner = np.repeat(np.arange(len(leaves)), 3).reshape(-1, 3)[miss]
-    _, fi = np.unique(E[miss], return_index=True)
-    cum = np.cumsum(np.bincount(owner[fi], minlength=len(leaves)))
+    plans = fit_prefix_shared([rg], [leaves], [np.zeros(len(leaves))], cap)
+    return None if plans is None else plans[0]
+
+
+def _merge_order(prios) -> tuple:
+    """Entries of several objects' lists in one descending order of ``prios`` (a list of ``(L_i,)``
+    arrays, each already in its own order; ties: object order, then own order): ``(obj (N,), pos (N,))``."""
+    obj = np.concatenate([np.full(len(p), i, np.int64) for i, p in enumerate(prios)]) if prios else np.zeros(0, np.int64)
+    pos = np.concatenate([np.arange(len(p)) for p in prios]) if prios else np.zeros(0, np.int64)
+    if len(prios) == 1:  # one object: its own order (bit-identical to the single-object refinement)
+        return obj, pos
+    pri = np.concatenate([np.asarray(p, np.float64) for p in prios])
+    o = np.lexsort((pos, obj, -pri))
+    return obj[o], pos[o]
+
+
+def fit_prefix_shared(rgs, leaves, prios, cap: int):
+    """:func:`fit_prefix` over several objects sharing one budget: the longest prefix of all objects'
+    ``leaves`` (each a :func:`leaf_order` list, ``prios`` their :func:`leaf_priorities`) in one descending
+    priority order that adds at most ``cap`` vertices in total. Returns one plan per object (None where
+    it refines nothing), or None when not even the first leaf fits."""
+    leaves = [np.asarray(lv, np.int64) for lv in leaves]
+    est = []
+    for rg, lv in zip(rgs, leaves):  # each leaf's own unsplit edges, each edge counted once per object
+        E = face_edge_keys(rg.leaves[lv])
+        miss = rg.mids.get(E) < 0
+        owner = np.repeat(np.arange(len(lv)), 3).reshape(-1, 3)[miss]
+        _, fi = np.unique(E[miss], return_index=True)
+        est.append(np.bincount(owner[fi], minlength=len(lv)))
+    obj, pos = _merge_order(prios)
+    cum = np.cumsum(np.concatenate(est)[_flat_index(obj, pos, [len(x) for x in est])])
     K = int(np.searchsorted(cum, cap, side="right"))
-    plan = None
+    plans = None
     for _ in range(32):
         if K <= 0:
             break
-        plan = rg.plan(leaves[:K])
-        if len(plan[1]) <= cap:
+        counts = np.bincount(obj[:K], minlength=len(rgs))
+        plans = [rg.plan(lv[:k]) if k else None for rg, lv, k in zip(rgs, leaves, counts)]
+        total = sum(len(p[1]) for p in plans if p is not None)
+        if total <= cap:
             break
-        K = min(K - 1, int(K * cap / len(plan[1])))
-    return plan if K > 0 else None
+        K = min(K - 1, int(K * cap / total))
+    return plans if K > 0 else None
+
+
+def _flat_index(obj, pos, lengths) -> np.ndarray:
+    """Index into the concatenation of lists of ``lengths`` of entry ``pos`` of list ``obj``."""
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    return starts[obj] + pos
 
 
 def fill_single_edges(rg: RedGreenMesh, eps, cand, uk, inv, cap: int):
@@ -173,6 +214,13 @@ def fill_single_edges(rg: RedGreenMesh, eps, cand, uk, inv, cap: int):
     vertex, so a budget is met exactly. None when no safe edge borders a candidate face.
 
     ``eps, cand (m,)`` of the conforming faces; ``uk, inv`` their edges as :func:`mesh_eps` gives them."""
+    plans = fill_single_edges_shared([rg], [(eps, cand, uk, inv)], cap)
+    return None if plans is None else plans[0]
+
+
+def _safe_edge_priorities(rg: RedGreenMesh, eps, cand, uk, inv):
+    """The edges that can be split alone and border a candidate face, in descending adjacent eps:
+    ``(keys (S,) int64, their eps (S,) float64)``."""
     safe = rg.safe_edges()
     pri = np.full(len(uk), -np.inf)
     sel = np.repeat(cand, 3)
@@ -181,10 +229,24 @@ def fill_single_edges(rg: RedGreenMesh, eps, cand, uk, inv, cap: int):
     ok = uk[j] == safe
     sp_ = np.where(ok, pri[j], -np.inf)
     good = np.flatnonzero(np.isfinite(sp_))
-    if len(good) == 0:
+    o = good[np.argsort(-sp_[good], kind="stable")]
+    return safe[o], sp_[o]
+
+
+def fill_single_edges_shared(rgs, views, cap: int):
+    """:func:`fill_single_edges` over several objects sharing one budget (``views``: each object's
+    ``(eps, cand, uk, inv)``): up to ``cap`` safe edges of all objects, the highest adjacent eps first.
+    One plan per object (None where it splits nothing), or None when no object has a safe edge."""
+    picks = [_safe_edge_priorities(rg, *v) for rg, v in zip(rgs, views)]
+    obj, pos = _merge_order([p[1] for p in picks])
+    if len(obj) == 0:
         return None
-    take = good[np.argsort(-sp_[good], kind="stable")[:cap]]
-    return rg.plan(np.zeros(0, np.int64), np.sort(safe[take]))
+    obj, pos = obj[:cap], pos[:cap]
+    plans = []
+    for i, (rg, (keys, _)) in enumerate(zip(rgs, picks)):
+        take = pos[obj == i]
+        plans.append(rg.plan(np.zeros(0, np.int64), np.sort(keys[take])) if len(take) else None)
+    return plans
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -325,9 +387,70 @@ class _Probes:
 
 
 # ----------------------------------------------------------------------------- the driver
+class _ObjectState:
+    """One refined object during an adaptive refinement: its red-green mesh, its transfer as it grows,
+    its edge-term cache (and probes, midpoint criterion) and its rays and seconds."""
+
+    def __init__(self, obj, cfg: RefineConfig, ctx: PrecomputeContext, *, caster, L, rows_hint):
+        self.obj, self.ctx, self.caster = obj, ctx, caster
+        base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
+        self.nb = base.n_vertices
+        self.rg = RedGreenMesh(base.positions, base.normals, base.faces)
+        T0, self.transfer_s = _timed_transfer(self.rg.positions, self.rg.normals, ctx, caster=caster)
+        self.rays = T0.rays
+        self.rows = _RefinedRows(T0, cfg.criterion, L, rows_hint)
+        self.probes = _Probes(ctx, caster, L) if cfg.criterion == "midpoint" else None
+        self.cache = EdgeTermCache()
+
+    def evaluate(self, a, b) -> np.ndarray:
+        """The criterion's terms of the edges ``(a, b)`` (:meth:`EdgeTermCache.terms`'s ``evaluate``)."""
+        if self.probes is None:
+            return self.rows.edge_terms(a, b)
+        return self.probes.terms(self.rows, self.rg.positions, self.rg.normals, a, b)
+
+    def view(self, alpha: float, prio: str) -> tuple:
+        """The conforming mesh and what a pass reads of it: ``(faces, parent, eps, uk, inv, priority)``."""
+        faces, parent = self.rg.conforming()
+        eps, uk, inv = mesh_eps(faces, self.rg.normals, alpha, self.cache, self.evaluate)
+        return faces, parent, eps, uk, inv, mesh_priority(eps, self.cache, inv, self.rg.positions, faces, prio)
+
+    def apply(self, plan) -> int:
+        """Apply a pass's ``plan`` (:meth:`RedGreenMesh.plan`) and append the new vertices' rows (traced, or
+        the probes of the split edges); returns the vertices added."""
+        new_keys = np.asarray(plan[1], np.int64)
+        ids = self.rg.apply(*plan)
+        if self.probes is None:
+            Tn, dt = _timed_transfer(self.rg.positions[ids], self.rg.normals[ids], self.ctx, caster=self.caster,
+                                     store=self.rows.store)
+            self.rows.appended(Tn)
+            self.rays += Tn.rays
+            self.transfer_s += dt
+        else:  # every split edge was probed: its row is the new vertex's (keys in id order)
+            Tn, rad = self.probes.take(new_keys)
+            self.rows.store.append(Tn.matrix)
+            self.rows.appended(Tn, rad=rad)
+        return len(ids)
+
+    def finish(self):
+        """``(object, Transfer)`` of the refined mesh; probe rays and seconds counted in."""
+        if self.probes is not None:
+            self.rays += self.probes.rays
+            self.transfer_s += self.probes.seconds
+        faces, _ = self.rg.conforming()
+        obj = dataclasses.replace(self.obj, positions=self.rg.positions, faces=faces, normals=self.rg.normals,
+                                  grid=None)
+        T = Transfer(self.rows.store.final(), self.ctx.R, self.ctx.rel_threshold, self.rays, self.transfer_s,
+                     self.rows.sq)
+        return obj, T
+
+
 def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig(), *, index=None, caster=None,
                  lighting=None, lightings=None, progress=False) -> RefineResult:
-    """Subdivide object ``index`` (default: the scene's receiver) and compute its transfer.
+    """Subdivide the scene's refined objects (``refine = true``; the receiver when none is flagged), or
+    object ``index`` alone, and compute their transfer.
+
+    Adaptive: every refined object in one priority order under one budget (``cfg.vertices`` counts the
+    vertices of all of them). Uniform: the receiver (object ``index``) alone, to ``cfg.vertices``.
 
     caster : RayCaster over the input scene (built when None and something can occlude);
     lighting : ``prt.lighting.Lighting`` or ``(M, 3)`` coefficients, needed by ``criterion="lighting"``
@@ -343,8 +466,7 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
     if cfg.method == "adaptive" and cfg.criterion in ("family", "midpoint") and lightings is None:
         lightings = family_lightings(scene, cfg, ctx)
     t_start = time.perf_counter()
-    index = scene.receiver_index() if index is None else int(index)
-    if not 0 <= index < len(scene.objects):
+    if index is not None and not 0 <= int(index) < len(scene.objects):
         raise InputError(f"index: no object {index} in a scene of {len(scene.objects)}")
     bvh_s = 0.0  # building the ray caster is precompute work (uniform meshes need it too): counted as transfer
     if caster is None:
@@ -352,18 +474,20 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         caster = occluders(scene)
         bvh_s = time.perf_counter() - t_bvh
     if cfg.method == "uniform":
-        new = _uniform_for(scene.objects[index], cfg)
+        i = scene.receiver_index() if index is None else int(index)
+        new = _uniform_for(scene.objects[i], cfg)
         T, dt = _timed_transfer(new.positions, new.normals, ctx, caster=caster)
         stats = uniform_stats(new.positions, new.faces, rays=T.rays, transfer_s=dt + bvh_s,
                               total_s=time.perf_counter() - t_start)
-        return RefineResult(scene.replace_object(index, new), index, T, stats)
+        return RefineResult(scene.replace_object(i, new), i, T, stats, indices=(i,), transfers=(T,))
     if cfg.criterion == "paper":
         L = None
     elif cfg.criterion == "lighting":
         L = _crit.luminance_lighting(lighting)
     else:
         L = _crit.family_lighting(lightings)
-    return _refine_adaptive(scene, index, cfg, ctx, caster=caster, L=L, progress=progress,
+    indices = tuple(scene.refined_indices()) if index is None else (int(index),)
+    return _refine_adaptive(scene, indices, cfg, ctx, caster=caster, L=L, progress=progress,
                             t_start=t_start, bvh_s=bvh_s)
 
 
@@ -374,31 +498,22 @@ def family_lightings(scene: Scene, cfg: RefineConfig, ctx: PrecomputeContext) ->
     return [ctx.lighting(e, k="all") for e in envs]
 
 
-def _refine_adaptive(scene, index, cfg, ctx, *, caster, L, progress, t_start, bvh_s) -> RefineResult:
-    obj = scene.objects[index]
+def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, bvh_s) -> RefineResult:
     rays0 = caster.rays_cast if caster is not None else 0
-    base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
-    nb = base.n_vertices
     if cfg.vertices is None and cfg.threshold is None:
         raise InputError("adaptive: give a vertex budget (--vertices N) or a threshold (--threshold T)")
+    objs = [scene.objects[i] for i in indices]
+    nb = sum((uniform_object(o, cfg.base_vertices) if o.grid is not None else o).n_vertices for o in objs)
     if cfg.vertices is not None and int(cfg.vertices) < nb:
-        raise InputError(f"vertices: {cfg.vertices} is below the base mesh's {nb} vertices; raise --vertices "
+        what = "base mesh's" if len(objs) == 1 else f"{len(objs)} refined objects' base meshes'"
+        raise InputError(f"vertices: {cfg.vertices} is below the {what} {nb} vertices; raise --vertices "
                          f"or lower --base-vertices (grid objects)")
     cap_total = int(cfg.vertices) if cfg.vertices is not None else int(cfg.max_vertices)
     prio = resolved_priority(cfg)
-
-    rg = RedGreenMesh(base.positions, base.normals, base.faces)
-    T0, transfer_s = _timed_transfer(rg.positions, rg.normals, ctx, caster=caster)
-    transfer_s += bvh_s
-    rays_total = T0.rays
-    rows = _RefinedRows(T0, cfg.criterion, L, int(cfg.vertices) if cfg.vertices is not None else None)
-    probes = _Probes(ctx, caster, L) if cfg.criterion == "midpoint" else None
-    if probes is None:
-        evaluate = rows.edge_terms
-    else:
-        def evaluate(a, b):
-            return probes.terms(rows, rg.positions, rg.normals, a, b)
-    cache = EdgeTermCache()
+    hint = int(cfg.vertices) if cfg.vertices is not None and len(objs) == 1 else None
+    states = [_ObjectState(o, cfg, ctx, caster=caster, L=L, rows_hint=hint) for o in objs]
+    states[0].transfer_s += bvh_s
+    rgs = [st.rg for st in states]
     added, stop = [], "max_passes"
     bar = None
     if progress:
@@ -407,53 +522,54 @@ def _refine_adaptive(scene, index, cfg, ctx, *, caster, L, progress, t_start, bv
         bar = tqdm(total=cap_total if cfg.vertices is not None else None, initial=nb, unit="vertex",
                    desc=progress if isinstance(progress, str) else "refine", leave=False)
     while len(added) < cfg.max_passes:
-        faces, parent = rg.conforming()
-        eps, uk, inv = mesh_eps(faces, rg.normals, cfg.alpha, cache, evaluate)
-        remaining = cap_total - rg.n_vertices
+        views = [st.view(cfg.alpha, prio) for st in states]
+        n_now = sum(rg.n_vertices for rg in rgs)
+        remaining = cap_total - n_now
         if remaining <= 0:
             stop = "budget" if cfg.vertices is not None else "max_vertices"
             break
-        pri = mesh_priority(eps, cache, inv, rg.positions, faces, prio)
-        cand = candidates(pri, cfg.threshold)
-        if not cand.any():
+        cands = [candidates(v[5], cfg.threshold) for v in views]
+        if not any(c.any() for c in cands):
             stop = "threshold"
             break
-        cap = pass_cap(rg.n_vertices, remaining, cfg)
-        plan = fit_prefix(rg, leaf_order(pri, cand, parent), cap)
-        if plan is None:
-            plan = fill_single_edges(rg, pri, cand, uk, inv, cap)
-        if plan is None:
+        cap = pass_cap(n_now, remaining, cfg)
+        lp = [leaf_priorities(v[5], c, v[1]) for v, c in zip(views, cands)]
+        plans = fit_prefix_shared(rgs, [x[0] for x in lp], [x[1] for x in lp], cap)
+        if plans is None:
+            plans = fill_single_edges_shared(rgs, [(v[5], c, v[3], v[4]) for v, c in zip(views, cands)], cap)
+        if plans is None:
             stop = "stalled"
             break
-        new_keys = np.asarray(plan[1], np.int64)
-        ids = rg.apply(*plan)
-        if probes is None:
-            Tn, dt = _timed_transfer(rg.positions[ids], rg.normals[ids], ctx, caster=caster, store=rows.store)
-            rows.appended(Tn)
-            rays_total += Tn.rays
-            transfer_s += dt
-        else:  # every split edge was probed: its row is the new vertex's (keys in id order)
-            Tn, rad = probes.take(new_keys)
-            rows.store.append(Tn.matrix)
-            rows.appended(Tn, rad=rad)
-        added.append(len(ids))
+        n_added = sum(st.apply(pl) for st, pl in zip(states, plans) if pl is not None)
+        added.append(n_added)
         if bar is not None:
-            bar.update(len(ids))
+            bar.update(n_added)
     if bar is not None:
         bar.close()
-    faces, _ = rg.conforming()
-    eps, _, _ = mesh_eps(faces, rg.normals, cfg.alpha, cache, evaluate)
+    eps_all = np.concatenate([st.view(cfg.alpha, prio)[2] for st in states])
+    probes = [st.probes for st in states if st.probes is not None]
     extra = {}
-    if probes is not None:
-        rays_total += probes.rays
-        transfer_s += probes.seconds
-        extra = dict(probe_rays=probes.rays, probes=len(probes.used), probes_split=int(probes.used.sum()),
-                     probe_rays_unused=probes.unused_rays())
-    new_obj = dataclasses.replace(obj, positions=rg.positions, faces=faces, normals=rg.normals, grid=None)
-    T = Transfer(rows.store.final(), ctx.R, ctx.rel_threshold, rays_total, transfer_s, rows.sq)
+    if probes:
+        extra = dict(probe_rays=sum(p.rays for p in probes), probes=sum(len(p.used) for p in probes),
+                     probes_split=sum(int(p.used.sum()) for p in probes),
+                     probe_rays_unused=sum(p.unused_rays() for p in probes))
+    done = [st.finish() for st in states]
+    new_scene = scene
+    for i, (o, _) in zip(indices, done):
+        new_scene = new_scene.replace_object(i, o)
+    transfers = tuple(T for _, T in done)
+    rays = sum(T.rays for T in transfers)
+    transfer_s = sum(T.seconds for T in transfers)
     total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
-    stats = adaptive_stats(rg.positions, faces, eps, criterion=cfg.criterion, added=added, base_vertices=nb,
-                           rays=T.rays, caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
-                           transfer_s=transfer_s, total_s=total, edges_evaluated=cache.evaluated, stop=stop)
+    pos = np.concatenate([o.positions for o, _ in done])
+    offs = np.cumsum([0] + [o.n_vertices for o, _ in done])[:-1]
+    faces = np.concatenate([o.faces + k for (o, _), k in zip(done, offs)])
+    stats = adaptive_stats(pos, faces, eps_all, criterion=cfg.criterion, added=added, base_vertices=nb,
+                           rays=rays, caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
+                           transfer_s=transfer_s, total_s=total,
+                           edges_evaluated=sum(st.cache.evaluated for st in states), stop=stop)
     stats.update(priority=prio, **extra)
-    return RefineResult(scene.replace_object(index, new_obj), index, T, stats)
+    if len(indices) > 1:
+        stats.update(objects=[scene.objects[i].name for i in indices],
+                     object_vertices=[o.n_vertices for o, _ in done])
+    return RefineResult(new_scene, indices[0], transfers[0], stats, indices=tuple(indices), transfers=transfers)

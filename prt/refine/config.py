@@ -120,6 +120,17 @@ class RefineConfig:
     max_passes: int = 100
     """stop after this many passes"""
 
+    @classmethod
+    def for_scene(cls, scene, base: "RefineConfig | None" = None) -> "RefineConfig":
+        """``base`` (default: the defaults) with the scene file's ``[refine]`` table applied."""
+        import dataclasses
+
+        base = base if base is not None else cls()
+        given = dict(getattr(scene, "refine", None) or {})
+        if "family" in given:
+            given["family"] = dataclasses.replace(base.family, **given["family"])
+        return dataclasses.replace(base, **given)
+
 
 @dataclass
 class RefineResult:
@@ -130,7 +141,12 @@ class RefineResult:
     transfer: Transfer
     """transfer of the refined object's vertices (rows = its vertices, in order)"""
     stats: dict = field(default_factory=dict)
-    """passes, vertices, triangles, rays, transfer_s (its rays included), bookkeeping_s, total_s, min_angle_deg, eps_max, ..."""
+    """passes, vertices, triangles, rays, transfer_s (its rays included), bookkeeping_s, total_s, min_angle_deg, eps_max, ...
+    (of all refined objects together)"""
+    indices: tuple = ()
+    """every object refined (one budget): ``index`` is the first"""
+    transfers: tuple = ()
+    """the transfer of each object of ``indices``, in order (``transfer`` is the first)"""
 
 
 def resolved_priority(cfg: RefineConfig) -> str:

@@ -127,7 +127,15 @@ def build_scene(spec: SceneSpec, base_dir, where: str = "scene"):
     c = spec.camera
     cam = Camera(tuple(c.origin), tuple(c.target), tuple(c.up), float(c.fov), int(c.width), int(c.height))
     name = spec.name if spec.name is not None else (Path(where).stem if where else "scene")
-    return Scene(name, objects, cam, env, path=where, extra_environments=extra)
+    refine = {}
+    if spec.refine is not None:
+        refine = spec.refine.model_dump(exclude_none=True, exclude_unset=True)
+        if spec.refine.family is not None:
+            fam = spec.refine.family.model_dump(exclude_unset=True)
+            if "sun_elevations_deg" in fam:
+                fam["sun_elevations_deg"] = tuple(fam["sun_elevations_deg"])
+            refine["family"] = fam
+    return Scene(name, objects, cam, env, path=where, extra_environments=extra, refine=refine)
 
 
 def load_scene_file(path):

@@ -123,7 +123,10 @@ class Scene:
     path: str | None = None
     """the scene file it came from, if any"""
     extra_environments: list = field(default_factory=list)
-    """other Environments to test relighting robustness under"""
+    """other Environments to test relighting under (the alternates)"""
+    refine: dict = field(default_factory=dict)
+    """the scene file's ``[refine]`` defaults: RefineConfig field -> value (``family`` a dict of Family
+    fields); :meth:`prt.refine.config.RefineConfig.for_scene` applies them"""
 
     def meshes(self):
         """``[(positions, faces), ...]`` of every object, in order (geometry id = index)."""
@@ -140,6 +143,12 @@ class Scene:
             if o.refine:
                 return i
         return 0
+
+    def refined_indices(self) -> list:
+        """Indices of every object with ``refine`` (they share one refinement budget); the receiver
+        alone when none is flagged."""
+        out = [i for i, o in enumerate(self.objects) if o.refine]
+        return out or [self.receiver_index()]
 
     def replace_object(self, index: int, obj: SceneObject) -> "Scene":
         objs = list(self.objects)

@@ -16,7 +16,9 @@ The format is documented in ``scenes/README.md``. In short::
     name = "ground"
     grid = { size = 2.0, vertices = 41 }    # or file / icosphere / box / torus
     albedo = [0.8, 0.8, 0.8]
-    refine = true
+    refine = true                           # several objects may: they share one budget
+    [refine]                                # optional: the scene's refinement defaults
+    criterion = "family"  priority = "auto"  family = { rotations = 19, window_deg = 45 }
 
 Validation is a pydantic v2 schema (unknown keys forbidden, strict types, finite numbers). Every
 problem raises :class:`prt.errors.InputError` with one line ``"<file>: <field>: <what is wrong>"``,
@@ -287,6 +289,30 @@ class ObjectSpec(_Model):
         return next(s for s in SHAPES if getattr(self, s) is not None)
 
 
+#: most rotations a lighting family may have (one every half degree over a full turn)
+MAX_FAMILY_ROTATIONS = 720
+
+
+class FamilySpec(_Model):
+    """``[refine.family]``: :class:`prt.refine.config.Family` (keys left out take its defaults)."""
+
+    rotations: int = Field(19, ge=1, le=MAX_FAMILY_ROTATIONS)
+    window_deg: float = _finite(default=45.0, ge=0.0, le=180.0)
+    alternates: bool = False
+    sun_elevations_deg: list[Annotated[float, Field(allow_inf_nan=False, ge=-90.0, le=90.0)]] = \
+        Field(default_factory=list, max_length=32)
+
+
+class RefineSpec(_Model):
+    """``[refine]``: the scene's defaults for :class:`prt.refine.config.RefineConfig` (command-line
+    options override them)."""
+
+    criterion: Literal["paper", "lighting", "family", "midpoint"] | None = None
+    priority: Literal["auto", "eps", "sqrt_area", "area_rms"] | None = None
+    alpha: float | None = _finite(default=None, ge=0.0, le=1e6)
+    family: FamilySpec | None = None
+
+
 class SceneSpec(_Model):
     name: Name | None = None
     description: str | None = None
@@ -294,12 +320,14 @@ class SceneSpec(_Model):
     environment: EnvironmentSpec
     camera: CameraSpec = CameraSpec()
     object: list[ObjectSpec] = Field(min_length=1, max_length=1024)
+    refine: RefineSpec | None = None
 
     @model_validator(mode="after")
     def _objects(self):
-        refined = [i for i, o in enumerate(self.object) if o.refine]
-        if len(refined) > 1:
-            raise ValueError(f"object: only one object may have refine = true (the receiver), got objects {refined}")
+        fam = self.refine.family if self.refine is not None else None
+        if fam is not None and fam.sun_elevations_deg and self.environment.sky is None:
+            raise ValueError("refine.family.sun_elevations_deg: the environment is a map (file), not a procedural "
+                             "sky; only a sky's sun can be moved (leave it out, or use environment.sky)")
         names = [self.object_name(i) for i in range(len(self.object))]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
