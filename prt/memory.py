@@ -281,8 +281,14 @@ def sample_object(scene, index: int, R: int, rel_threshold: float, *, sample: in
 # ---------------------------------------------------------------------------------------------- a run
 
 
+#: probed rows per vertex of the ``midpoint`` criterion: a triangle mesh has about 3 edges per vertex, and
+#: the probes of all edges ever in the mesh are kept (measured on the default scene at 1,681 vertices, R = 16:
+#: 5,237 probes, 3.1 per vertex); 4 bounds it
+PROBES_PER_VERTEX = 4.0
+
+
 def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads: int | None = None,
-                 store_index: int | None = None) -> Estimate:
+                 store_index: int | None = None, probes: bool = False) -> Estimate:
     """Peak memory that precomputing, relighting and rendering ``scene`` with ``cfg``
     (:class:`prt.config.PRTConfig`) will allocate beyond what is held now (the scene is loaded).
 
@@ -292,7 +298,9 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
     vertices : ``{object index: vertex count}`` for objects that will be re-meshed (a refinement
         budget), default: each object's own count;
     store_index : the object refined adaptively, whose rows grow in a
-        :class:`prt.transfer.store.RowStore` (doubling: up to twice its final size, once).
+        :class:`prt.transfer.store.RowStore` (doubling: up to twice its final size, once);
+    probes : the ``midpoint`` criterion's side store of probed rows, one per edge of the mesh
+        (:data:`PROBES_PER_VERTEX` per vertex).
     """
     from prt.geometry.raytrace import default_threads
 
@@ -316,6 +324,9 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
                           f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:.2g} while relit"))
     if store_index is not None:
         parts.append(Part("refinement row store", sizes[store_index], "doubling buffers"))
+        if probes:
+            parts.append(Part("midpoint probes", int(PROBES_PER_VERTEX * sizes[store_index]),
+                              f"{PROBES_PER_VERTEX:g} probed rows per vertex (one per edge)"))
     parts.append(Part("meshes", verts * MESH_BYTES_PER_VERTEX, f"{verts:,} vertices"))
     parts.append(Part("precompute scratch", precompute_scratch_bytes(R, threads), f"{threads} threads"))
     cam = scene.camera
@@ -341,13 +352,13 @@ def is_dense(estimate: Estimate, R: int) -> bool:
 
 
 def check_run(scene, cfg, limit, *, what: str, change: str = "", vertices: dict | None = None,
-              store_index: int | None = None, extra: Estimate = Estimate()) -> Estimate:
+              store_index: int | None = None, probes: bool = False, extra: Estimate = Estimate()) -> Estimate:
     """:func:`check` the peak of a run (:func:`run_estimate` plus ``extra``) against ``limit``, with
     as little work as possible: the dense bound (``6 R^2`` non-zeros per vertex) first, free; when
     it is above the limit, the run without any transfer (render, projection, scratch), free; only
     then :func:`sample_object` of every object (a precompute of 64 vertices each). Returns the
     estimate it decided on."""
-    kw = dict(vertices=vertices, store_index=store_index)
+    kw = dict(vertices=vertices, store_index=store_index, probes=probes)
     est = run_estimate(scene, cfg, **kw) + extra
     if est.total <= limit[0]:
         return est

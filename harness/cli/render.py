@@ -140,7 +140,8 @@ def check_render_memory(scene, cfg, rcfg, max_memory) -> None:
             change = ("--vertices" if rcfg.vertices is not None else "--max-vertices") + ", --R or --width"
         store = scene.receiver_index() if rcfg.method == "adaptive" else None
     memory.check_run(scene, cfg, memory.resolve_limit(max_memory), what=f"render {scene.path or scene.name}",
-                     change=change, vertices=vertices, store_index=store)
+                     change=change, vertices=vertices, store_index=store,
+                     probes=rcfg is not None and rcfg.method == "adaptive" and rcfg.criterion == "midpoint")
 
 
 def auto_exposure(render_result) -> float:
