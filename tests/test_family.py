@@ -177,3 +177,27 @@ def test_shared_budget_below_the_bases_is_one_line():
     s = _two_refined()
     with pytest.raises(InputError, match="^vertices: 30 is below the 2 refined objects' base meshes'"):
         refine_scene(s, RefineConfig(vertices=30, base_vertices=5), PRT)
+
+
+def test_rotations_projected_together_have_the_bits_of_one_each(backend):
+    from prt.lighting import coefficients
+    from prt.lighting.projection import from_latlong, from_latlong_rotations
+
+    env = default_scene(5, 8, 8).environment
+    angles = [0.0, 37.0, -12.5]
+    many = from_latlong_rotations(env.latlong, 8, angles, supersample=2)
+    for a, cube in zip(angles, many):
+        np.testing.assert_array_equal(cube, from_latlong(env.latlong, 8, a, supersample=2))
+    # the memo holds a whole family: asked again, nothing is projected
+    fam = Family(rotations=19, window_deg=45.0).members(env)
+    got = coefficients.lightings(fam, 8, supersample=2)
+    calls = []
+    real = coefficients.from_latlong
+    coefficients.from_latlong = lambda *a, **k: calls.append(1) or real(*a, **k)
+    try:
+        again = [coefficients.lighting(e, 8, supersample=2) for e in fam]
+    finally:
+        coefficients.from_latlong = real
+    assert calls == []
+    for x, y in zip(got, again):
+        np.testing.assert_array_equal(x.coeffs, y.coeffs)

@@ -44,18 +44,52 @@ class Lighting:
 
 _LIGHTING_CACHE: dict = {}
 
+#: bytes the memo of projected lightings may hold (cube + coefficients: 221 KiB an entry at R = 32,
+#: 3.5 MiB at R = 128): a lighting family of 19 rotations plus its held-out set must fit, or every
+#: member would be projected again on each use (a count cap of 16 did exactly that)
+LIGHTING_CACHE_BYTES = 256 << 20
+
+
+def _key(environment, R: int, supersample: int) -> tuple:
+    return (environment.key(), R, supersample, backends.enabled("numba"))  # the projections differ in float32 rounding
+
+
+def _remember(key, cube) -> None:
+    _LIGHTING_CACHE[key] = (cube, lighting_coefficients(cube))
+    while len(_LIGHTING_CACHE) > 1 and sum(c.nbytes + x.nbytes for c, x in _LIGHTING_CACHE.values()) > \
+            LIGHTING_CACHE_BYTES:
+        _LIGHTING_CACHE.pop(next(iter(_LIGHTING_CACHE)))
+
 
 def lighting(environment, R: int, k="all", *, weighting: Weighting = "area", supersample: int = 8) -> Lighting:
     """Cube map and (truncated) wavelet lighting of an Environment (memoised on content)."""
-    key = (environment.key(), R, supersample, backends.enabled("numba"))  # the projections differ in float32 rounding
+    key = _key(environment, R, supersample)
     t0 = time.perf_counter()
     if key not in _LIGHTING_CACHE:
-        cube = from_latlong(environment.latlong, R, environment.rotate_y, supersample)
-        _LIGHTING_CACHE[key] = (cube, lighting_coefficients(cube))
-        if len(_LIGHTING_CACHE) > 16:
-            _LIGHTING_CACHE.pop(next(iter(_LIGHTING_CACHE)))
+        _remember(key, from_latlong(environment.latlong, R, environment.rotate_y, supersample))
     cube, coeffs = _LIGHTING_CACHE[key]
     return Lighting(cube, coeffs, truncate(coeffs, k, weighting), time.perf_counter() - t0)
+
+
+def lightings(environments, R: int, k="all", *, weighting: Weighting = "area", supersample: int = 8) -> list:
+    """:func:`lighting` of many environments, the rotations of one map projected together
+    (:func:`prt.lighting.projection.from_latlong_rotations`: one pass of the costly direction -> lat-long
+    mapping for all of them); the same bits as one :func:`lighting` call each."""
+    from prt.lighting.projection import from_latlong_rotations
+
+    envs = list(environments)
+    todo: dict = {}
+    for e in envs:
+        key = _key(e, R, supersample)
+        if key not in _LIGHTING_CACHE:
+            todo.setdefault(id(e.latlong), []).append((key, e))
+    for group in todo.values():
+        uniq = dict(group)  # one projection per key
+        keys, es = list(uniq), list(uniq.values())
+        cubes = from_latlong_rotations(es[0].latlong, R, [e.rotate_y for e in es], supersample)
+        for key, cube in zip(keys, cubes):
+            _remember(key, cube)
+    return [lighting(e, R, k, weighting=weighting, supersample=supersample) for e in envs]
 
 
 @functools.lru_cache(maxsize=8)

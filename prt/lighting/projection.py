@@ -34,6 +34,9 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
     -------
     cube : (6, R, R, 3) float32 average radiance of each texel
     """
+    kernel = _numba_project()
+    if kernel is not None:
+        return from_latlong_rotations(env, R, [rotate_y], supersample)[0]
     R = check_resolution(R)
     env = np.asarray(env, dtype=np.float32)
     H, W = env.shape[:2]
@@ -45,13 +48,6 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
     w_sub = A[1:, 1:] - A[:-1, 1:] - A[1:, :-1] + A[:-1, :-1]  # (n, n) exact sub-texel solid angles
     c = (np.arange(n) + 0.5) / n * 2 - 1
     out = np.zeros((6, R, R, 3), dtype=np.float64)
-    kernel = _numba_project()
-    if kernel is not None:
-        from prt.lighting.envmap import rotation_y
-
-        rot = rotation_y(rotate_y) if rotate_y else np.eye(3)
-        kernel(np.ascontiguousarray(env), FACE_FRAMES, c, w_sub, rot, sub, out)
-        return (out / solid_angles(R)[..., None]).astype(np.float32)
     rows_per = max(1, max_samples // n)
     for f in range(6):
         N, U, V = FACE_FRAMES[f]
@@ -63,6 +59,42 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
             # sum sub-texels into texels: rows r0..r1 are whole texel rows when rows_per % sub == 0
             out[f] += _block_sum(rad, r0, sub, R)
     return (out / solid_angles(R)[..., None]).astype(np.float32)
+
+
+def _quadrature(R: int, W: int, supersample: int):
+    """The sub-texel quadrature of :func:`from_latlong`: ``(sub, c (n,) centres in [-1, 1], w_sub (n, n)
+    exact solid angles)`` with ``n = R sub``."""
+    # texel angular width ~ (pi/2)/R ; lat-long pixel width 2 pi / W
+    sub = max(1, int(np.ceil(supersample * (np.pi / 2 / R) / (2 * np.pi / W))))
+    n = R * sub
+    e = np.arange(n + 1) / n * 2 - 1
+    A = _corner_term(e[None, :], e[:, None])
+    w_sub = A[1:, 1:] - A[:-1, 1:] - A[1:, :-1] + A[:-1, :-1]
+    c = (np.arange(n) + 0.5) / n * 2 - 1
+    return sub, c, w_sub
+
+
+def from_latlong_rotations(env, R: int, rotations, supersample: int = 8) -> np.ndarray:
+    """:func:`from_latlong` of one map under several rotations about +y: ``(K, 6, R, R, 3) float32``.
+
+    A rotation about +y moves only the azimuth, so each sub-texel's direction is mapped to lat-long
+    ``(u, v)`` once (the trigonometry, most of the cost) and looked up at ``u - degrees / 360`` for each
+    rotation. With numba (:mod:`prt.backends`) one kernel pass does all of them, and this is also what
+    :func:`from_latlong` runs for one rotation (so a rotation projected alone or with others has the same
+    bits); without it, :func:`from_latlong`'s numpy quadrature per rotation.
+
+    env : (H, W, 3) float32 lat-long radiance; rotations : (K,) degrees."""
+    rot = np.asarray(list(rotations), np.float64).reshape(-1)
+    kernel = _numba_project()
+    if kernel is None:
+        return np.stack([from_latlong(env, R, float(a), supersample) for a in rot]) if len(rot) else \
+            np.zeros((0, 6, R, R, 3), np.float32)
+    R = check_resolution(R)
+    env = np.ascontiguousarray(env, dtype=np.float32)
+    sub, c, w_sub = _quadrature(R, env.shape[1], supersample)
+    out = np.zeros((len(rot), 6, R, R, 3), dtype=np.float64)
+    kernel(env, FACE_FRAMES, c, w_sub, rot / 360.0, sub, out)
+    return (out / solid_angles(R)[None, ..., None]).astype(np.float32)
 
 
 def _numba_project():

@@ -495,7 +495,7 @@ def family_lightings(scene: Scene, cfg: RefineConfig, ctx: PrecomputeContext) ->
     """All-terms :class:`~prt.lighting.Lighting` of every member of ``cfg.family`` over the scene's
     environment (and its alternates when the family asks for them)."""
     envs = cfg.family.members(scene.environment, scene.extra_environments)
-    return [ctx.lighting(e, k="all") for e in envs]
+    return ctx.lightings(envs, k="all")  # the rotations of one map in one projection pass
 
 
 def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, bvh_s) -> RefineResult:

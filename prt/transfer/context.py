@@ -80,6 +80,14 @@ class PrecomputeContext:
         return lighting(environment, self.R, self.k if k is None else check_k(k), weighting=self.weighting,
                         supersample=self.env_supersample)
 
+    def lightings(self, environments, *, k=None) -> list:
+        """:meth:`lighting` of each of ``environments``, the rotations of one map projected in one pass
+        (:func:`prt.lighting.coefficients.lightings`; same bits as one call each)."""
+        from prt.lighting.coefficients import lightings
+
+        return lightings(environments, self.R, self.k if k is None else check_k(k), weighting=self.weighting,
+                         supersample=self.env_supersample)
+
 
 def scene_caster(scene) -> RayCaster:
     """A ray caster over every mesh of ``scene``."""
