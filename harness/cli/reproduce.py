@@ -30,6 +30,14 @@ def add_arguments(p):
                         "between its <!-- verdict:begin --> and <!-- verdict:end --> markers (e.g. README.md "
                         "with --out reports/published); every run writes it to DIR/verdict.md")
     add_memory_option(p)
+    add_scheduler_option(p)
+
+
+def add_scheduler_option(p) -> None:
+    """``--scheduler``: where the jobs run (:mod:`harness.sweep.scheduler`)."""
+    from harness.sweep.scheduler import IN_PROCESS, SCHEDULER_HELP
+
+    p.add_argument("--scheduler", default=IN_PROCESS, metavar="WHERE", help=SCHEDULER_HELP)
 
 
 def default_alpha() -> float:
@@ -75,7 +83,6 @@ def run(args) -> int:
     from tqdm.auto import tqdm
 
     from harness.cli.scenes import load_scene
-    from harness.experiments.run import run_scene
     from harness.report.report import run_metadata, write_report
     from prt.errors import InputError
 
@@ -83,6 +90,9 @@ def run(args) -> int:
     from prt.basis.cubemap import check_resolution
 
     check_resolution(cfg.R, "--R")
+    from harness.sweep.scheduler import parse_scheduler
+
+    parse_scheduler(args.scheduler)  # bad input before any work
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
     if args.readme:  # before anything runs: a README without the markers is bad input
         from harness.report.verdict import splice
@@ -112,14 +122,13 @@ def run(args) -> int:
     from harness.experiments.memory_estimate import check_reproduce_memory
 
     check_reproduce_memory(scenes, cfg, args.max_memory)  # before any work
+    from harness.sweep.drive import run_cells
+
     for s in skipped:
         print(f"skipped {s}", file=sys.stderr)
     t0 = time.perf_counter()
-    runs = []
-    bar = tqdm(scenes, desc="reproduce-paper", unit="scene")
-    for scene in bar:
-        bar.set_description(f"scene {scene.name}")
-        runs.append(run_scene(scene, cfg, progress=bar))
+    with tqdm(total=len(scenes), desc="reproduce-paper", unit="scene") as bar:
+        runs = run_cells([(scene, cfg) for scene in scenes], args.scheduler, progress=bar)
     seconds = time.perf_counter() - t0
     variant = runs[0].reference()[0].variant if runs else "none"
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))

@@ -235,9 +235,6 @@ class SceneRun:
         """The receiver meshed uniformly (``vertices`` = N^2 for a grid, a midpoint level's count
         otherwise) or adaptively with ``criterion`` to exactly ``vertices`` (memoised); ``alpha``: Eq. 4's
         constant (default ``cfg.alpha``; adaptive only)."""
-        from prt.refine.adaptive import refine_scene
-        from prt.refine.config import RefineConfig
-
         env = lighting_env or self.scene.environment
         a = float(self.cfg.alpha if alpha is None else alpha)
         key = (method, criterion, int(vertices), env.key() if criterion == "lighting" else None,
@@ -245,9 +242,27 @@ class SceneRun:
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
-        rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
-                          vertices=int(vertices), alpha=a)
+        new_scene, T, stats = self.refined_mesh(self.refine_config(method, criterion, vertices, a), env)
+        transfers = [others[i] if i != self.index else T for i in range(len(self.scene.objects))]
+        setting = f"{int(vertices)} vertices"
+        v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats,
+                    key=key, alpha=a if method == "adaptive" else None)
+        self._variants[key] = v
+        return v
+
+    def refine_config(self, method, criterion, vertices, alpha):
+        """The :class:`prt.refine.config.RefineConfig` of :meth:`variant`'s mesh (what its cache key hashes)."""
+        from prt.refine.config import RefineConfig
+
+        return RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
+                            vertices=int(vertices), alpha=float(alpha))
+
+    def refined_mesh(self, rc, env):
+        """The receiver refined by ``rc`` (lighting ``env`` for the ``lighting`` criterion), from the disk
+        cache (:func:`harness.cache.refined_key`) or computed and stored there: ``(scene, Transfer, stats)``.
+        Needs no other object's transfer (a sweep runs it as a task of its own: harness/sweep)."""
         from harness.cache import refined_key
+        from prt.refine.adaptive import refine_scene
 
         cache = self._transfer_cache()
         ckey = refined_key(self.scene, self.index, rc, self.prt, env)
@@ -273,12 +288,7 @@ class SceneRun:
             cache.put_refined(ckey, positions=r.positions, faces=r.faces, normals=r.normals, transfer=T, stats=stats)
             self.work["rays"] += int(stats.get("rays", res.transfer.rays))
             self.work["variants"] += 1
-        transfers = [others[i] if i != self.index else T for i in range(len(self.scene.objects))]
-        setting = f"{int(vertices)} vertices"
-        v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats,
-                    key=key, alpha=a if method == "adaptive" else None)
-        self._variants[key] = v
-        return v
+        return new_scene, T, stats
 
     def pixel_truth(self, environment=None):
         """PRT at each pixel-centre hit point on the receiver (the limit of an infinitely fine mesh):
