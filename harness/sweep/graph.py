@@ -68,9 +68,14 @@ def _scene_run(payload):
 def execute_job(payload, job, *deps) -> dict:
     """The task: ``job`` (:class:`harness.experiments.plan.Job`) of the cell ``payload`` =
     ``(cell key, scene, ReproduceConfig)``, with numba's threads set to the worker's count. ``deps``:
-    the summaries of the jobs it depends on (their results are in the cache)."""
+    the summaries of the jobs it depends on (their results are in the cache).
+
+    Bad input (:class:`prt.errors.InputError`) comes back as ``{"input_error": message}`` rather than
+    as a failed task, so that no worker logs a traceback for it; :func:`run_graph` raises it in the
+    client. Any other exception fails the task as usual (a bug: its traceback is wanted)."""
     from harness.experiments.plan import run_job
     from harness.sweep.scheduler import numba_threads
+    from prt.errors import InputError
 
     try:
         from distributed import get_worker
@@ -78,7 +83,10 @@ def execute_job(payload, job, *deps) -> dict:
         numba_threads(get_worker().state.nthreads)
     except (ImportError, ValueError):  # not in a worker (a test calls it directly)
         pass
-    return run_job(_scene_run(payload), job)
+    try:
+        return run_job(_scene_run(payload), job)
+    except InputError as exc:
+        return {"kind": job.kind, "key": job.key, "input_error": str(exc)}
 
 
 def cell_key(scene, cfg) -> str:
@@ -119,6 +127,7 @@ def run_graph(client, cells, variant, *, progress=True) -> GraphResult:
     from tqdm.auto import tqdm
 
     from harness.sweep.scheduler import has_gpu_workers
+    from prt.errors import InputError
 
     t0 = time.perf_counter()
     todo, planned, cached = plan_cells(cells, variant)
@@ -140,7 +149,10 @@ def run_graph(client, cells, variant, *, progress=True) -> GraphResult:
     try:
         bar.set_postfix_str(stage_of[order[0].key] if order else "nothing to run")
         for f in as_completed(order):
-            summaries.append(f.result())  # a task's exception (an InputError: one line) is raised here
+            s = f.result()  # a task's exception is raised here
+            if "input_error" in s:
+                raise InputError(s["input_error"])
+            summaries.append(s)
             done.add(f.key)
             bar.update(1)
             pending = next((g for g in order if g.key not in done), None)
