@@ -72,7 +72,7 @@ def _reference_job(run, env, variant, stage) -> Job:
     return Job("reference", key, stage, (env, variant))
 
 
-def _mesh_job(run, stage, method, criterion, vertices, lighting_env=None, alpha=None) -> Job:
+def mesh_job(run, stage, method, criterion, vertices, lighting_env=None, alpha=None) -> Job:
     from harness.cache import refined_key
 
     env = lighting_env or run.scene.environment
@@ -95,25 +95,25 @@ def planned_jobs(run, variant: str) -> list:
     jobs += [Job("transfer", transfer_key(run.scene, i, run.prt), "transfer", (i,))
              for i in range(len(run.scene.objects)) if i != run.index]
     if "fig2" in exps:
-        jobs.append(_mesh_job(run, "fig2", "uniform", "-", b.equal_count))
-        jobs += [_mesh_job(run, "fig2", "adaptive", c, b.equal_count) for c in criteria]
+        jobs.append(mesh_job(run, "fig2", "uniform", "-", b.equal_count))
+        jobs += [mesh_job(run, "fig2", "adaptive", c, b.equal_count) for c in criteria]
     if ("alpha" in exps or "fig2" in exps) and is_curved(run.scene.objects[run.index]):
-        jobs += [_mesh_job(run, "alpha", "adaptive", c, b.equal_count, alpha=a) for c in criteria for a in ALPHA_VALUES]
+        jobs += [mesh_job(run, "alpha", "adaptive", c, b.equal_count, alpha=a) for c in criteria for a in ALPHA_VALUES]
     if "fig3" in exps:
-        jobs.append(_mesh_job(run, "fig3", "uniform", "-", b.high_quality))
-        jobs += [_mesh_job(run, "fig3", "adaptive", c, n) for c in criteria for n in b.search]
+        jobs.append(mesh_job(run, "fig3", "uniform", "-", b.high_quality))
+        jobs += [mesh_job(run, "fig3", "adaptive", c, n) for c in criteria for n in b.search]
     if "sweep" in exps:
         for n in b.sweep:
-            jobs.append(_mesh_job(run, "sweep", "uniform", "-", n))
-            jobs += [_mesh_job(run, "sweep", "adaptive", c, n) for c in criteria if n >= b.base]
+            jobs.append(mesh_job(run, "sweep", "uniform", "-", n))
+            jobs += [mesh_job(run, "sweep", "adaptive", c, n) for c in criteria if n >= b.base]
     if "robustness" in exps:
         n = b.equal_count
         for env in robustness_environments(run.scene):
             jobs.append(_reference_job(run, env, variant, "robustness"))
-            jobs.append(_mesh_job(run, "robustness", "uniform", "-", n))
-            jobs += [_mesh_job(run, "robustness", "adaptive", c, n) for c in criteria]
+            jobs.append(mesh_job(run, "robustness", "uniform", "-", n))
+            jobs += [mesh_job(run, "robustness", "adaptive", c, n) for c in criteria]
             if "lighting" in criteria:
-                jobs.append(_mesh_job(run, "robustness", "adaptive", "lighting", n, lighting_env=env))
+                jobs.append(mesh_job(run, "robustness", "adaptive", "lighting", n, lighting_env=env))
     seen, out = set(), []
     for j in jobs:
         if (j.kind, j.key) not in seen:
