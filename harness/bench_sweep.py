@@ -31,6 +31,15 @@ def _noop(x):
     return x
 
 
+def _timed(payload, job) -> dict:
+    """:func:`harness.sweep.graph.execute_job` with the worker process's CPU seconds during it."""
+    from harness.sweep.graph import execute_job
+
+    c0 = time.process_time()
+    out = execute_job(payload, job)
+    return {**out, "cpu_s": time.process_time() - c0}
+
+
 def bench_jobs(cache_dir: str, n: int):
     """``(cells, jobs)``: ``n`` distinct mesh jobs of the built-in scene at R = :data:`BENCH_R`."""
     from harness.experiments.config import ReproduceConfig
@@ -47,19 +56,21 @@ def bench_jobs(cache_dir: str, n: int):
     return run, jobs[:n]
 
 
-def _time_graph(client, run, jobs) -> float:
+def _time_graph(client, run, jobs) -> tuple:
+    """``(wall seconds, CPU seconds of the tasks)`` of ``jobs`` submitted at once."""
     from distributed import wait
 
-    from harness.sweep.graph import cell_key, execute_job, task_key
+    from harness.sweep.graph import cell_key, task_key
 
     payload = client.scatter((cell_key(run.scene, run.cfg), run.scene, run.cfg), broadcast=True)
     t0 = time.perf_counter()
-    fs = [client.submit(execute_job, payload, j, key=task_key(j) + f"-{os.path.basename(run.cfg.cache_dir)}",
+    fs = [client.submit(_timed, payload, j, key=task_key(j) + f"-{os.path.basename(run.cfg.cache_dir)}",
                         pure=False) for j in jobs]
     wait(fs)
     dt = time.perf_counter() - t0
-    assert all(f.result()["computed"] for f in fs)
-    return dt
+    res = client.gather(fs)
+    assert all(r["computed"] for r in res)
+    return dt, sum(r["cpu_s"] for r in res)
 
 
 def _overhead(client) -> tuple:
@@ -110,14 +121,15 @@ def bench_sweep(n: int = 8, rounds: int = 2, log=print) -> dict:
                     start = time.perf_counter() - t0
                     warm = _warm(client, os.path.join(root, f"r{r}w{workers}"))
                     run, jobs = bench_jobs(os.path.join(root, f"r{r}w{workers}", "cache"), n)
-                    wall = _time_graph(client, run, jobs)
+                    wall, cpu = _time_graph(client, run, jobs)
                     per, rt = _overhead(client)
                 b = best[workers]
                 log(f"  round {r + 1} local:{workers}: start-up {start:.1f} s, warm-up {warm:.1f} s (printed apart); "
-                    f"{n} meshes in {wall:.2f} s ({n / wall:.2f} meshes/s); no-op tasks {1e3 * per:.1f} ms each, "
+                    f"{n} meshes in {wall:.2f} s ({n / wall:.2f} meshes/s; tasks' CPU {cpu:.1f} s, {cpu / wall:.2f} cores "
+                    f"busy); no-op tasks {1e3 * per:.1f} ms each, "
                     f"round trip {1e3 * rt:.1f} ms")
                 if wall < b["wall"]:
-                    b.update(wall=wall)
+                    b.update(wall=wall, cores=cpu / wall)
                 b["per_task_ms"] = min(b.get("per_task_ms", float("inf")), 1e3 * per)
                 b["round_trip_ms"] = min(b.get("round_trip_ms", float("inf")), 1e3 * rt)
                 b["startup_s"] = min(b.get("startup_s", float("inf")), start)
@@ -125,10 +137,14 @@ def bench_sweep(n: int = 8, rounds: int = 2, log=print) -> dict:
     over = max(best[1]["per_task_ms"], best[2]["per_task_ms"])
     log(f"throughput local:2 / local:1: {ratio:.2f} x (goal >= 1.7; {n / best[2]['wall']:.2f} vs "
         f"{n / best[1]['wall']:.2f} meshes/s)")
+    log(f"cores kept busy by the tasks (their CPU seconds / wall, in the best rounds): local:1 "
+        f"{best[1]['cores']:.2f}, local:2 {best[2]['cores']:.2f} (on a machine shared with other work the ratio "
+        f"above is bounded by the cores left to us; this one says whether the workers ran in parallel)")
     log(f"scheduler overhead per task: {over:.1f} ms (goal <= 50 ms; no-op tasks, the worse of the two clusters); "
         f"round trip {max(best[1]['round_trip_ms'], best[2]['round_trip_ms']):.1f} ms")
     out = {"sweep_throughput_ratio": round(ratio, 3), "sweep_overhead_ms": round(over, 2),
            "sweep_local1_s": round(best[1]["wall"], 3), "sweep_local2_s": round(best[2]["wall"], 3),
-           "sweep_startup1_s": round(best[1]["startup_s"], 2), "sweep_startup2_s": round(best[2]["startup_s"], 2)}
+           "sweep_startup1_s": round(best[1]["startup_s"], 2), "sweep_startup2_s": round(best[2]["startup_s"], 2),
+           "sweep_cores1": round(best[1]["cores"], 2), "sweep_cores2": round(best[2]["cores"], 2)}
     log(" ".join(f"{k}={v}" for k, v in out.items()))
     return out
