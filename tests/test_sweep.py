@@ -69,15 +69,36 @@ def test_planned_jobs_leave_run_scene_nothing_to_compute(tmp_path, mitsuba_varia
     assert {r["experiment"] for r in out.rows} == {"fig2", "sweep", "robustness"}
 
 
-@pytest.mark.parametrize("scheduler", ["local:1", "local:2"])
+@pytest.mark.parametrize("scheduler", ["local:1", "local:2", "tcp"])
 def test_metrics_identical_on_a_cluster(tmp_path, in_process, scheduler):
+    """local:1, local:2 and an existing scheduler (``tcp``: a cluster started apart, as ``dask scheduler``
+    and ``dask worker`` would, its address given) give metrics.csv of in-process, every column but timings."""
+    from contextlib import ExitStack
+
     from harness.sweep.drive import run_cells
 
     logs = []
-    runs = run_cells([(default_scene(), _cfg(tmp_path / "cache"))], scheduler, log=logs.append)
+    with ExitStack() as stack:
+        if scheduler == "tcp":
+            from distributed import LocalCluster
+
+            cluster = stack.enter_context(LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                                       dashboard_address=None, silence_logs=50))
+            scheduler = cluster.scheduler_address
+            assert scheduler.startswith("tcp://")
+        runs = run_cells([(default_scene(), _cfg(tmp_path / "cache"))], scheduler, log=logs.append)
     assert runs[0].work["variants"] == 0 and runs[0].work["references"] == 0  # the graph did the work
-    assert any(s.startswith("dask dashboard: http") for s in logs)
+    assert any(s.startswith("sweep graph: 4 jobs, 0 cached before, 4 run as tasks") for s in logs)
+    if scheduler.startswith("local"):
+        assert any(s.startswith("dask dashboard: http") for s in logs)
     assert _metrics(runs, tmp_path / "metrics.csv") == in_process
+
+
+def _counts_in_a_task():
+    from harness.sweep.scheduler import task_threads, thread_counts
+
+    task_threads()
+    return thread_counts()
 
 
 def test_killed_worker_loses_no_row(tmp_path, in_process):
@@ -92,6 +113,10 @@ def test_killed_worker_loses_no_row(tmp_path, in_process):
     variant = setup_mitsuba()[1]
     killed = {}
     with open_client(SchedulerSpec("local", workers=2), variant, threads_per_worker=1, dashboard=False) as client:
+        # each worker's ray caster, numba and drjit use its one thread, not the machine's cores
+        counts = client.run(_counts_in_a_task)
+        assert all(c == {"PRT_THREADS": "1", "default_threads": 1, "numba": 1, "drjit": 1} for c in counts.values())
+        assert client.submit(_counts_in_a_task, pure=False).result()["numba"] == 1
         pids = client.run(os.getpid)
         out = {}
         t = threading.Thread(target=lambda: out.update(g=run_graph(client, [(default_scene(), cfg)], variant,

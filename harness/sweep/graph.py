@@ -74,15 +74,10 @@ def execute_job(payload, job, *deps) -> dict:
     as a failed task, so that no worker logs a traceback for it; :func:`run_graph` raises it in the
     client. Any other exception fails the task as usual (a bug: its traceback is wanted)."""
     from harness.experiments.plan import run_job
-    from harness.sweep.scheduler import numba_threads
+    from harness.sweep.scheduler import task_threads
     from prt.errors import InputError
 
-    try:
-        from distributed import get_worker
-
-        numba_threads(get_worker().state.nthreads)
-    except (ImportError, ValueError):  # not in a worker (a test calls it directly)
-        pass
+    task_threads()
     try:
         return run_job(_scene_run(payload), job)
     except InputError as exc:

@@ -105,6 +105,35 @@ def threads_setup(threads: int, variant: str | None) -> None:
     numba_threads(threads)
 
 
+def task_threads() -> int:
+    """In a task: numba's thread count for this thread set to the worker's thread count (numba's
+    setting is per thread). Returns that count (0: not in a dask worker, nothing set)."""
+    try:
+        from distributed import get_worker
+
+        n = int(get_worker().state.nthreads)
+    except (ImportError, ValueError):
+        return 0
+    numba_threads(n)
+    return n
+
+
+def thread_counts() -> dict:
+    """What this process's PRT work would use: ``{"PRT_THREADS", "default_threads", "numba", "drjit"}``
+    (a diagnostic the tests run inside a task)."""
+    import numba
+
+    from prt.geometry.raytrace import default_threads
+
+    out = {"PRT_THREADS": os.environ.get("PRT_THREADS"), "default_threads": default_threads(),
+           "numba": numba.get_num_threads(), "drjit": None}
+    import sys
+
+    if "drjit" in sys.modules:
+        out["drjit"] = int(sys.modules["drjit"].thread_count())
+    return out
+
+
 def numba_threads(threads: int) -> None:
     """numba's thread count for the calling thread (numba's setting is per thread: each task sets it)."""
     try:
