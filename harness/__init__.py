@@ -1,1 +1,1 @@
-"""harness: Mitsuba 3 references, metrics, experiments, reports and the command line."""
+"""harness: Mitsuba 3 references, metrics, experiments, sweeps on dask.distributed, reports and the command line."""
