@@ -46,14 +46,16 @@ def in_process(tmp_path_factory, mitsuba_variant):
 
 
 def test_planned_jobs_leave_run_scene_nothing_to_compute(tmp_path, mitsuba_variant):
-    """After every planned job ran, run_scene renders no reference and computes no mesh or transfer: the
-    plan covers Fig. 2, the sweep and robustness (with the lighting criterion's own meshes)."""
+    """After every planned job ran, run_scene renders no reference and computes no transfer, and no mesh
+    but the equal-quality search's bisection steps (which budgets they are depends on the ladder's
+    evaluations: the client runs them): the plan covers Fig. 2, Fig. 3's ladder, the sweep and robustness
+    (with the lighting criterion's own meshes)."""
     from harness.experiments.plan import planned_jobs, run_job
     from harness.experiments.run import SceneRun, run_scene
     from harness.mitsuba import reference
 
-    cfg = _cfg(tmp_path, R=4, width=16, spp=4, experiments="fig2,sweep,robustness", criteria="paper,lighting",
-               sweep_sides="21,41")
+    cfg = _cfg(tmp_path, R=4, width=16, spp=4, experiments="fig2,fig3,sweep,robustness",
+               criteria="lighting", sweep_sides="21,41")
     run = SceneRun(default_scene(), cfg)
     jobs = planned_jobs(run, mitsuba_variant[1])
     assert {j.kind for j in jobs} == {"reference", "transfer", "mesh"}
@@ -64,9 +66,12 @@ def test_planned_jobs_leave_run_scene_nothing_to_compute(tmp_path, mitsuba_varia
     assert not any(d["computed"] or d["renders"] or d["rays"] for d in again)
     n0 = reference.render_count()
     out = run_scene(default_scene(), cfg)
-    assert out.work["variants"] == 0 and out.work["references"] == 0 and "transfers" not in out.work
+    ladder = len(out.fig3["ladder"])
+    bisection = {(c, n) for (c, _), res in out.fig3["search"].items() for n, _ in res.trail[ladder:]}
+    assert out.work["variants"] == len(bisection)
+    assert out.work["references"] == 0 and "transfers" not in out.work
     assert reference.render_count() == n0
-    assert {r["experiment"] for r in out.rows} == {"fig2", "sweep", "robustness"}
+    assert {r["experiment"] for r in out.rows} == {"fig2", "fig3", "fig3_search", "sweep", "robustness"}
 
 
 @pytest.mark.parametrize("scheduler", ["local:1", "local:2", "tcp"])
@@ -199,3 +204,19 @@ def test_scheduler_option_bad_input():
     for bad in ("local:0", "local:x", "tcp://host", "mpi://x:1", "local"):
         with pytest.raises(InputError, match="--scheduler"):
             parse_scheduler(bad)
+
+
+def test_reference_tasks_ask_for_a_gpu_only_where_a_worker_has_one():
+    from distributed import Client, LocalCluster
+
+    from harness.experiments.plan import Job
+    from harness.sweep.graph import task_resources
+    from harness.sweep.scheduler import has_gpu_workers
+
+    ref, mesh = Job("reference", "k", "reference", ()), Job("mesh", "k", "fig2", ())
+    assert task_resources(ref, gpu=True) == {"GPU": 1}
+    assert task_resources(ref, gpu=False) is None and task_resources(mesh, gpu=True) is None
+    for resources, expect in (({"GPU": 1}, True), ({}, False)):
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                          resources=resources, silence_logs=50) as cluster, Client(cluster) as client:
+            assert has_gpu_workers(client) is expect

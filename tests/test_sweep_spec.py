@@ -44,6 +44,11 @@ def test_missing_sweep_file_and_bad_scheduler(tmp_path, capsys):
     (tmp_path / "s.toml").write_text('scenes = ["default"]\n')
     assert main(["sweep", os.fspath(tmp_path / "s.toml"), "--scheduler", "local:0"]) == 2
     assert "--scheduler: local:N needs 1 <= N" in capsys.readouterr().err
+    out = tmp_path / "r"
+    assert main(["reproduce-paper", "--scene", "default", "--out", os.fspath(out), "--scheduler", "tcp:/x"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("prt-harness reproduce-paper: error: --scheduler: expected 'in-process', 'local:N' or "
+                   "'tcp://HOST:PORT', got 'tcp:/x'") and not out.exists()
 
 
 @pytest.mark.mitsuba

@@ -42,6 +42,12 @@ def task_key(job) -> str:
     return f"{TASK_PREFIX}-{job.kind}-{job.key}"
 
 
+def task_resources(job, *, gpu: bool):
+    """The dask resources of ``job``'s task: a Mitsuba reference asks for one ``GPU`` when some worker
+    advertises GPUs (``gpu``), else nothing (it runs on any worker, unannotated)."""
+    return {"GPU": 1} if gpu and job.kind == "reference" else None
+
+
 def worker_config(cfg):
     """``cfg`` as a worker needs it: the cache directory made absolute (a worker's working directory is
     not the client's)."""
@@ -132,8 +138,8 @@ def run_graph(client, cells, variant, *, progress=True) -> GraphResult:
         if payload[0] not in payloads:
             payloads[payload[0]] = client.scatter(payload, broadcast=False)
         deps = [futures[d] for d in job.deps if d in futures]
-        res = {"GPU": 1} if gpu and job.kind == "reference" else None
-        f = client.submit(execute_job, payloads[payload[0]], job, *deps, key=task_key(job), resources=res,
+        f = client.submit(execute_job, payloads[payload[0]], job, *deps, key=task_key(job),
+                          resources=task_resources(job, gpu=gpu),
                           pure=False)
         futures[task_key(job)] = f
         stage_of[f.key] = job.stage
