@@ -49,7 +49,7 @@ class Job(NamedTuple):
     """what :func:`run_job` needs beside the scene: (environment, Mitsuba variant) for a reference, (object index,) for a
     transfer, (RefineConfig, lighting environment) for a mesh"""
     deps: tuple = ()
-    """keys of jobs whose cached results this one reads (none today)"""
+    """``(kind, key)`` of the jobs whose cached results this one reads (none today)"""
 
 
 def robustness_environments(scene) -> list:
@@ -122,18 +122,21 @@ def planned_jobs(run, variant: str) -> list:
     return out
 
 
-def is_cached(run, job: Job) -> bool:
-    """True when ``job``'s result is complete in ``run.cfg.cache_dir`` (then it is not run). A reference
-    counts as cached when its first render, its second-seed render and its AOVs are there (a reference
-    whose noise then asks for more spp renders the rest in the client)."""
+def is_cached(run, job: Job, *, thorough: bool = True) -> bool:
+    """True when ``job``'s result is in ``run.cfg.cache_dir`` (then it is not run). ``thorough``: a transfer
+    or mesh entry is read back (a corrupt one counts as absent: what the task checks); otherwise only its
+    file is looked for (what the client checks before submitting: no entry is read). A reference counts
+    as cached when its first render, its second-seed render and its AOVs are there (a reference whose
+    noise then asks for more spp renders the rest in the client)."""
     from harness.experiments.run import SECOND_SEED_OFFSET
     from harness.mitsuba.frame import reference_frame
     from harness.mitsuba.reference import cache_key
 
+    cache = run._transfer_cache()
     if job.kind == "transfer":
-        return run._transfer_cache().get_transfer(job.key) is not None
+        return cache.get_transfer(job.key) is not None if thorough else cache._tpath(job.key).is_file()
     if job.kind == "mesh":
-        return run._transfer_cache().get_refined(job.key) is not None
+        return cache.get_refined(job.key) is not None if thorough else cache._rpath(job.key).is_file()
     env, variant = job.args
     sc = dataclasses.replace(run.scene, environment=env)
     root = os.path.join(run.cfg.cache_dir, "reference")

@@ -3,7 +3,8 @@
 :func:`run_graph` takes the sweep's cells (one ``(scene, ReproduceConfig)`` each, what
 :func:`harness.experiments.run.run_scene` would run), lists every cell's jobs
 (:func:`harness.experiments.plan.planned_jobs`), drops those whose key is already in the cache
-(checked here in the client, and again in the task, since another worker may have written it since),
+(the client looks for the entry's file; the task checks again, reading it back, since another worker
+may have written it since),
 merges the ones that share a key across cells (the cache is the single source of truth: one key, one
 task) and runs the rest on the client's cluster, with their dependencies. Tasks return a small summary
 (kind, key, computed, rays, renders): every result lives in the cache directory, which the client's
@@ -113,7 +114,7 @@ def plan_cells(cells, variant):
             if k in seen:
                 continue
             seen.add(k)
-            if is_cached(run, job):
+            if is_cached(run, job, thorough=False):  # the task reads the entry back
                 cached += 1
             else:
                 todo.append((payload, job))
@@ -137,7 +138,7 @@ def run_graph(client, cells, variant, *, progress=True) -> GraphResult:
     for payload, job in todo:
         if payload[0] not in payloads:
             payloads[payload[0]] = client.scatter(payload, broadcast=False)
-        deps = [futures[d] for d in job.deps if d in futures]
+        deps = [futures[k] for k in (f"{TASK_PREFIX}-{kind}-{key}" for kind, key in job.deps) if k in futures]
         f = client.submit(execute_job, payloads[payload[0]], job, *deps, key=task_key(job),
                           resources=task_resources(job, gpu=gpu),
                           pure=False)
@@ -146,7 +147,7 @@ def run_graph(client, cells, variant, *, progress=True) -> GraphResult:
     summaries = []
     order = list(futures.values())
     bar = tqdm(total=len(order), desc="sweep graph", unit="task", disable=not progress)
-    done = set()
+    done, first = set(), 0  # order[first] is the first task not done (its stage is the bar's)
     try:
         bar.set_postfix_str(stage_of[order[0].key] if order else "nothing to run")
         for f in as_completed(order):
@@ -156,8 +157,9 @@ def run_graph(client, cells, variant, *, progress=True) -> GraphResult:
             summaries.append(s)
             done.add(f.key)
             bar.update(1)
-            pending = next((g for g in order if g.key not in done), None)
-            bar.set_postfix_str(stage_of[pending.key] if pending is not None else "done")
+            while first < len(order) and order[first].key in done:
+                first += 1
+            bar.set_postfix_str(stage_of[order[first].key] if first < len(order) else "done")
     except BaseException:
         client.cancel(order)
         raise
