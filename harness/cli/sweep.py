@@ -14,14 +14,15 @@ HELP = ("Run a grid of scenes x environments x criteria x budgets x R from a swe
 
 
 def add_arguments(p):
-    from harness.cli.options import add_memory_option
+    from harness.cli.options import add_memory_option, field_docs
     from harness.cli.reproduce import add_scheduler_option
+    from harness.experiments.config import ReproduceConfig
 
     p.add_argument("spec", metavar="SPEC.toml", help="the sweep file (schema: docs/sweep.md)")
     p.add_argument("--out", default="reports/sweep", help="output directory (default: reports/sweep)")
-    p.add_argument("--cache-dir", default=".cache",
-                   help="where references, transfers and meshes are cached (on a cluster: storage every worker "
-                        "sees) (default: .cache)")
+    p.add_argument("--cache-dir", default=ReproduceConfig.cache_dir,
+                   help=f"{field_docs(ReproduceConfig)['cache_dir']}; with tcp://, on storage every worker sees "
+                        f"(default: {ReproduceConfig.cache_dir})")
     add_scheduler_option(p)
     add_memory_option(p)
 
