@@ -505,7 +505,8 @@ def _relabel(v: Variant, setting: str) -> Variant:
 
 
 def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
-    """All requested experiments on one scene."""
+    """All requested experiments on one scene. Its cached jobs (references, transfers, meshes) are listed
+    for sweeps by :func:`harness.experiments.plan.planned_jobs`: an experiment added here adds its jobs there."""
     from harness.experiments.judging import JUDGED_BY
     from harness.experiments.search import search_run
 
