@@ -240,25 +240,43 @@ class SceneRun:
         otherwise) or adaptively with ``criterion`` to exactly ``vertices`` (memoised); ``alpha``: Eq. 4's
         constant (default ``cfg.alpha``; adaptive only); ``family``: the lighting family
         (:class:`prt.refine.config.Family`, default its defaults) of the family and midpoint criteria,
-        over ``lighting_env`` (default the scene's environment); ``priority``: the face ranking."""
-        from prt.refine.adaptive import refine_scene
-        from prt.refine.config import Family, RefineConfig
-
+        over ``lighting_env`` (default the scene's environment); ``priority``: the face ranking.
+        Adaptive meshes refine every object with ``refine`` under one budget."""
         env = lighting_env or self.scene.environment
         a = float(self.cfg.alpha if alpha is None else alpha)
-        prior = criterion in ("lighting", "family", "midpoint")
-        fam = (family or Family()) if criterion in ("family", "midpoint") else Family()
+        rc = self.refine_config(method, criterion, vertices, a, family=family, priority=priority)
+        prior = rc.method == "adaptive" and rc.criterion in ("lighting", "family", "midpoint")
         key = (method, criterion, int(vertices), env.key() if prior else None,
                a if method == "adaptive" else None,
-               (fam, priority) if method == "adaptive" else None)
+               (rc.family, rc.priority) if method == "adaptive" else None)
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
-        refined = tuple(self.scene.refined_indices()) if method == "adaptive" else (self.index,)
-        rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
-                          vertices=int(vertices), alpha=a, family=fam, priority=priority)
-        from harness.cache import refined_key
+        new_scene, got, stats = self.refined_mesh(rc, env)
+        transfers = [got[i] if i in got else others[i] for i in range(len(self.scene.objects))]
+        setting = f"{int(vertices)} vertices"
+        v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats,
+                    key=key, alpha=a if method == "adaptive" else None, refined=tuple(sorted(got)))
+        self._variants[key] = v
+        return v
 
+    def refine_config(self, method, criterion, vertices, alpha, *, family=None, priority="auto"):
+        """The :class:`prt.refine.config.RefineConfig` of :meth:`variant`'s mesh (what its cache key hashes)."""
+        from prt.refine.config import Family, RefineConfig
+
+        fam = (family or Family()) if method == "adaptive" and criterion in ("family", "midpoint") else Family()
+        return RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
+                            vertices=int(vertices), alpha=float(alpha), family=fam, priority=priority)
+
+    def refined_mesh(self, rc, env):
+        """The mesh of ``rc`` (lighting ``env`` for the lighting, family and midpoint criteria), from the disk
+        cache (:func:`harness.cache.refined_key`, one entry per refined object) or computed and stored there:
+        ``(scene, {object index: Transfer} of every refined object, stats)``. Needs no other object's
+        transfer (a sweep runs it as a task of its own: harness/sweep)."""
+        from harness.cache import refined_key
+        from prt.refine.adaptive import refine_scene
+
+        refined = tuple(self.scene.refined_indices()) if rc.method == "adaptive" else (self.index,)
         cache = self._transfer_cache()
         ckey = refined_key(self.scene, self.index, rc, self.prt, env)
         ckeys = [ckey] + [f"{ckey}-{j}" for j in range(1, len(refined))]  # one entry per refined object
@@ -279,7 +297,7 @@ class SceneRun:
         else:
             light = self.ctx.lighting(env)
             base = dataclasses.replace(self.scene, environment=env)
-            res = refine_scene(base, rc, self.prt, index=None if method == "adaptive" else self.index,
+            res = refine_scene(base, rc, self.prt, index=None if rc.method == "adaptive" else self.index,
                                lighting=light)
             new_scene, stats = res.scene, dict(res.stats)
             stats.setdefault("total_s", res.transfer.seconds)
@@ -291,12 +309,7 @@ class SceneRun:
             new_scene = dataclasses.replace(new_scene, environment=self.scene.environment)
             self.work["rays"] += int(stats.get("rays", res.transfer.rays))
             self.work["variants"] += 1
-        transfers = [got[i] if i in got else others[i] for i in range(len(self.scene.objects))]
-        setting = f"{int(vertices)} vertices"
-        v = Variant(method, criterion if method == "adaptive" else "-", setting, new_scene, transfers, stats,
-                    key=key, alpha=a if method == "adaptive" else None, refined=refined)
-        self._variants[key] = v
-        return v
+        return new_scene, got, stats
 
     def pixel_truth(self, environment=None):
         """PRT at each pixel-centre hit point on the receiver (the limit of an infinitely fine mesh):
@@ -515,7 +528,8 @@ def _relabel(v: Variant, setting: str) -> Variant:
 
 
 def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
-    """All requested experiments on one scene."""
+    """All requested experiments on one scene. Its cached jobs (references, transfers, meshes) are listed
+    for sweeps by :func:`harness.experiments.plan.planned_jobs`: an experiment added here adds its jobs there."""
     from harness.experiments.judging import JUDGED_BY
     from harness.experiments.search import search_run
 
