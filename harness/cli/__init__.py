@@ -16,6 +16,7 @@ COMMANDS = [
     "harness.cli.reference",
     "harness.cli.compare",
     "harness.cli.reproduce",
+    "harness.cli.viewer",
 ]
 
 
