@@ -1,6 +1,7 @@
 """``prt-harness reproduce-paper``: the paper's experiments on the default scenes, with reports."""
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -30,6 +31,10 @@ def add_arguments(p):
                         "between its <!-- verdict:begin --> and <!-- verdict:end --> markers (e.g. README.md "
                         "with --out reports/published); every run writes it to DIR/verdict.md")
     add_memory_option(p)
+    p.add_argument("--viewer", action=argparse.BooleanOptionalAction, default=False,
+                   help="also build each scene's live viewer (prt-harness viewer, at the run's R and width, k = 200) into "
+                        "DIR/<scene>/viewer/ and link it from index.html; not into reports/published "
+                        "(default: off; about a minute a scene)")
 
 
 def default_alpha() -> float:
@@ -117,9 +122,17 @@ def run(args) -> int:
     t0 = time.perf_counter()
     runs = []
     bar = tqdm(scenes, desc="reproduce-paper", unit="scene")
+    if args.viewer:
+        from harness.viewer.reproduce import check_viewer_out
+
+        check_viewer_out(out)
     for scene in bar:
         bar.set_description(f"scene {scene.name}")
         runs.append(run_scene(scene, cfg, progress=bar))
+        if args.viewer:
+            from harness.viewer.reproduce import build_scene_viewer
+
+            runs[-1].viewer = build_scene_viewer(scene, cfg, out)
     seconds = time.perf_counter() - t0
     variant = runs[0].reference()[0].variant if runs else "none"
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))

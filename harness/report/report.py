@@ -232,7 +232,8 @@ def write_report(out_dir, runs, skipped, meta) -> str:
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
                        "robust": [r for r in run.rows if r["experiment"] == "robustness"],
-                       "crossover": crossover(run), "skipped": run.skipped, "work": run.work})
+                       "crossover": crossover(run), "skipped": run.skipped, "work": run.work,
+                       "viewer": getattr(run, "viewer", None)})
     env = jinja2.Environment(loader=jinja2.PackageLoader("harness.report", "templates"),
                              autoescape=jinja2.select_autoescape(("html", "html.j2")), undefined=jinja2.StrictUndefined)
     env.globals["holds_class"] = lambda h: HOLDS_CLASSES.get(str(h), ("other", ""))[0]

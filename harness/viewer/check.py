@@ -100,7 +100,7 @@ def check_viewer(out_dir, scene, prt_cfg, *, screenshot=None, bench_vertices: in
     W, H, P = man["camera"]["width"], man["camera"]["height"], len(man["panels"])
     ring = len(man["rotations_deg"])
     r_shadow = int(round(SHADOW_DEGREES / (360.0 / ring))) % ring
-    out = {"vertices": man["panels"][0]["receiver"]["vertices"], "columns": len(man["columns"]),
+    out = {"iterations": int(iterations), "vertices": man["panels"][0]["receiver"]["vertices"], "columns": len(man["columns"]),
            "bytes_total": man["bytes_total"]}
     with serve(out_dir) as url, chromium(max(900, P * W + 40), H + 480) as page:
         page.goto(url + "index.html")
@@ -178,7 +178,7 @@ def format_check(res: dict) -> str:
         lines.append(f"relight panel {r['panel']}: {r['vertices']:,} vertices x {r['columns']} columns: "
                      f"{r['ms']:.2f} ms ({(r['per_s'] or 0):.0f} relights/s)")
     lines.append(f"relight {b['vertices']:,} vertices x {b['columns']} columns ({b['active_blocks']:.1f} of "
-                 f"{b['blocks']} 8-column blocks active a rotation), tight loop of {BENCH_ITERATIONS} ending in "
+                 f"{b['blocks']} 8-column blocks active a rotation), tight loop of {res['iterations']} ending in "
                  f"gl.finish and a read-back: {b['ms']:.2f} ms, {(b['per_s'] or 0):.0f} relights/s (goal >= "
                  f"{MIN_RELIGHTS_PER_S:.0f}: {'met' if res['goal_relights'] else 'NOT met'})")
     lines.append(f"page at rotation 0 vs prt-harness render (uniform {res['vertices']:,} vertices): relative RMSE "
