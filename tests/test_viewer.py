@@ -121,3 +121,30 @@ def test_page_in_headless_chromium(export, capsys):
     assert res["checks"]["rel RMSE vs render <= 2%"], res["rel_rmse"]
     assert res["bench"]["ms"] > 0 and all(r["ms"] > 0 for r in res["relight"])
     assert (out / "screenshot.png").stat().st_size > 1000
+
+
+def test_report_links_the_viewer_only_where_it_was_built(tmp_path):
+    from harness.report.report import write_report
+    from tests.helpers import report_run
+
+    meta = {"date": "today", "commit": "c", "machine": "m", "python": "3", "seconds": 1.0, "versions": {},
+            "variant": "scalar_rgb", "config": {}}
+    with_viewer, without = report_run("sA"), report_run("sB")
+    with_viewer.viewer = {"href": "sA/viewer/index.html", "mb": 1.5, "seconds": 12.0}
+    html = open(write_report(tmp_path / "out", [with_viewer, without], [], meta)).read()
+    assert html.count("Live viewer</a>") == 1 and '<a href="sA/viewer/index.html">' in html
+
+
+def test_reproduce_viewer_refuses_the_published_report(capsys):
+    from harness.cli import main
+    from harness.viewer.reproduce import PUBLISHED, check_viewer_out
+    from prt.errors import InputError
+
+    with pytest.raises(InputError, match="published"):
+        check_viewer_out(PUBLISHED / "default")
+    check_viewer_out(PUBLISHED.parent / "latest")  # elsewhere: fine
+    before = set(os.listdir(PUBLISHED)) if PUBLISHED.exists() else set()
+    assert main(["reproduce-paper", "--quick", "--scene", "default", "--out", os.fspath(PUBLISHED / "v"),
+                 "--viewer"]) == 2
+    assert "--viewer" in capsys.readouterr().err
+    assert (set(os.listdir(PUBLISHED)) if PUBLISHED.exists() else set()) == before

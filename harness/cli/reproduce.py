@@ -89,6 +89,10 @@ def run(args) -> int:
 
     check_resolution(cfg.R, "--R")
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
+    if args.viewer:
+        from harness.viewer.reproduce import check_viewer_out
+
+        check_viewer_out(out)
     if args.readme:  # before anything runs: a README without the markers is bad input
         from harness.report.verdict import splice
 
@@ -122,10 +126,6 @@ def run(args) -> int:
     t0 = time.perf_counter()
     runs = []
     bar = tqdm(scenes, desc="reproduce-paper", unit="scene")
-    if args.viewer:
-        from harness.viewer.reproduce import check_viewer_out
-
-        check_viewer_out(out)
     for scene in bar:
         bar.set_description(f"scene {scene.name}")
         runs.append(run_scene(scene, cfg, progress=bar))

@@ -154,14 +154,14 @@ def build_panels(scene, prt_cfg, criteria, vertices=None, *, progress=False) -> 
     count, label = mesh_count(scene.objects[index], vertices)
     panels = []
     r = refine_scene(scene, RefineConfig(method="uniform", vertices=count), prt_cfg, progress=progress)
-    panels.append(Panel(f"uniform {label}", "uniform", "-", r.scene, r.transfer, dict(r.stats)))
+    panels.append(Panel("uniform", "uniform", "-", r.scene, r.transfer, dict(r.stats)))
     light = None
     for c in criteria:
         if c == "lighting" and light is None:
             light = PrecomputeContext.for_scene(scene, prt_cfg).lighting(scene.environment, k="all")
         r = refine_scene(scene, RefineConfig(method="adaptive", criterion=c, vertices=count), prt_cfg,
                          lighting=light if c == "lighting" else None, progress=progress)
-        panels.append(Panel(f"adaptive ({c}) {r.scene.objects[index].n_vertices:,} vertices", "adaptive", c,
+        panels.append(Panel(f"adaptive ({c})", "adaptive", c,
                             r.scene, r.transfer, dict(r.stats)))
     return panels, label
 
