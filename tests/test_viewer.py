@@ -130,7 +130,7 @@ def test_report_links_the_viewer_only_where_it_was_built(tmp_path):
     meta = {"date": "today", "commit": "c", "machine": "m", "python": "3", "seconds": 1.0, "versions": {},
             "variant": "scalar_rgb", "config": {}}
     with_viewer, without = report_run("sA"), report_run("sB")
-    with_viewer.viewer = {"href": "sA/viewer/index.html", "mb": 1.5, "seconds": 12.0}
+    with_viewer.viewer = {"href": "sA/viewer/index.html", "mb": 1.5, "seconds": 12.0, "screenshot": None}
     html = open(write_report(tmp_path / "out", [with_viewer, without], [], meta)).read()
     assert html.count("Live viewer</a>") == 1 and '<a href="sA/viewer/index.html">' in html
 

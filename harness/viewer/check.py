@@ -82,6 +82,25 @@ def render_uniform(scene, prt_cfg, vertices: int, environment=None):
     return render_prt(s, prt_cfg, transfers=transfers), transfers, rr.scene
 
 
+def page_screenshot(out_dir, path) -> bool:
+    """Load ``out_dir``'s page in headless Chromium and write its screenshot (PNG) to ``path``; False (nothing
+    written) when no Chromium is found or the page reports an error."""
+    from harness.viewer.browser import chromium, find_chromium, serve
+    from harness.viewer.export import MANIFEST, _write_bytes
+
+    if find_chromium() is None:
+        return False
+    with open(os.path.join(out_dir, MANIFEST)) as f:
+        man = json.load(f)
+    W, H, P = man["camera"]["width"], man["camera"]["height"], len(man["panels"])
+    with serve(out_dir) as url, chromium(max(900, P * W + 40), H + 480) as page:
+        page.goto(url + "index.html")
+        if not page.evaluate("window.viewerReady.then((v) => !!v)", timeout=120):
+            return False
+        _write_bytes(path, page.screenshot())
+    return True
+
+
 def check_viewer(out_dir, scene, prt_cfg, *, screenshot=None, bench_vertices: int = BENCH_VERTICES,
                  iterations: int = BENCH_ITERATIONS) -> dict:
     """Open ``out_dir``'s page in headless Chromium and measure it (module docstring). ``scene`` and
@@ -122,6 +141,7 @@ def check_viewer(out_dir, scene, prt_cfg, *, screenshot=None, bench_vertices: in
         page.drain(0.2)
         out["console_errors"] = page.console_errors() + list(page.evaluate("window.viewerErrors") or [])
         out["ready"] = bool(ready)
+        out["load_average"] = float(os.getloadavg()[0])
     exp_data = read_export(out_dir)
     want = relit_colors(exp_data["panels"][0]["receiver"], exp_data["environments"][0]["lighting"], r_shadow)
     out["page_color_rel"] = float(np.abs(page_colors - want).max() / max(np.abs(want).max(), 1e-30))
@@ -180,7 +200,10 @@ def format_check(res: dict) -> str:
     lines.append(f"relight {b['vertices']:,} vertices x {b['columns']} columns ({b['active_blocks']:.1f} of "
                  f"{b['blocks']} 8-column blocks active a rotation), tight loop of {res['iterations']} ending in "
                  f"gl.finish and a read-back: {b['ms']:.2f} ms, {(b['per_s'] or 0):.0f} relights/s (goal >= "
-                 f"{MIN_RELIGHTS_PER_S:.0f}: {'met' if res['goal_relights'] else 'NOT met'})")
+                 f"{MIN_RELIGHTS_PER_S:.0f}: {'met' if res['goal_relights'] else 'NOT met'}); every block instead "
+                 f"(baseline, same run): {b['ms_every_block']:.2f} ms, {b['ms_every_block'] / b['ms']:.2f}x slower")
+    lines.append(f"machine: load average {res['load_average']:.1f} on {len(os.sched_getaffinity(0))} cores while "
+                 f"measuring (shared: timings are of this load)")
     lines.append(f"page at rotation 0 vs prt-harness render (uniform {res['vertices']:,} vertices): relative RMSE "
                  f"{100 * res['rel_rmse']:.2f} % over {res['mask_pixels']:,} covered pixels eroded 1 px "
                  f"(exposure {res['exposure']:.4g}, page {res['page_exposure']:.4g})")

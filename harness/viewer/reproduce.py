@@ -24,7 +24,8 @@ def check_viewer_out(out) -> None:
 def build_scene_viewer(scene, cfg, out) -> dict | None:
     """Build ``scene``'s viewer at the run's R and width (k = :class:`prt.config.PRTConfig`'s 200: the page
     relights with a few hundred terms, not the run's ``all``) into ``out/<scene>/viewer``; returns the
-    report's link ``{"href", "mb", "seconds"}``, or None (with a line on stderr) when it cannot be built
+    report's link ``{"href", "mb", "seconds", "screenshot"}`` (the page's screenshot when a Chromium is
+    found, else None), or None (with a line on stderr) when it cannot be built
     (over the size cap, say)."""
     import dataclasses
 
@@ -39,5 +40,9 @@ def build_scene_viewer(scene, cfg, out) -> dict | None:
     except InputError as exc:
         print(f"viewer of {scene.name} skipped: {exc}", file=sys.stderr)
         return None
+    from harness.viewer.check import page_screenshot
+
+    seconds = time.perf_counter() - t0
+    shot = page_screenshot(output_path(out, scene.name, "viewer"), output_path(out, scene.name, "viewer", "screenshot.png"))
     return {"href": relative_name(scene.name) + "/viewer/index.html", "mb": man["bytes_total"] / MB,
-            "seconds": time.perf_counter() - t0}
+            "seconds": seconds, "screenshot": relative_name(scene.name) + "/viewer/screenshot.png" if shot else None}
