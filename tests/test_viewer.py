@@ -148,3 +148,27 @@ def test_reproduce_viewer_refuses_the_published_report(capsys):
                  "--viewer"]) == 2
     assert "--viewer" in capsys.readouterr().err
     assert (set(os.listdir(PUBLISHED)) if PUBLISHED.exists() else set()) == before
+
+
+def test_viewer_options_mean_what_they_mean_elsewhere(tmp_path, capsys):
+    """--vertices is a count and --side a grid side, as in render and compare (issue 12's one meaning)."""
+    from harness.cli import build_parser, main
+
+    p = build_parser()
+    assert (p.parse_args(["viewer", "default", "--side", "21"]).side,
+            p.parse_args(["viewer", "default", "--vertices", "441"]).vertices) == (21, 441)
+    out = tmp_path / "v"
+    assert main(["viewer", "default", "--out", os.fspath(out), "--vertices", "41"]) == 2
+    assert "--side 41" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_viewer_has_help():
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    p = subprocess.run([sys.executable, "-m", "harness.cli", "viewer", "--help"], capture_output=True, text=True,
+                       cwd=REPO, timeout=120)
+    assert p.returncode == 0 and "usage: prt-harness viewer" in p.stdout and "--criteria" in p.stdout

@@ -29,6 +29,9 @@ def add_arguments(p):
                         "writes DIR/screenshot.png")
     add_memory_option(p)
     add_dataclass_args(p, ViewerConfig)
+    from harness.cli.scenes import add_side_option
+
+    add_side_option(p, "every mesh at an N x N grid's count, N^2 vertices (a grid receiver)")
     add_dataclass_args(p, PRTConfig)
 
 
@@ -44,6 +47,13 @@ def run(args) -> int:
     cfg = check_config(dataclass_from_args(PRTConfig, args))
     vcfg = check_viewer_config(dataclass_from_args(ViewerConfig, args))
     scene = load_scene(args.scene, args.width, args.height, max_memory=args.max_memory)
+    if args.side is not None:
+        import dataclasses
+
+        from harness.cli.scenes import uniform_level
+
+        n, _ = uniform_level(scene.objects[scene.receiver_index()], side=args.side, vertices=vcfg.vertices)
+        vcfg = dataclasses.replace(vcfg, vertices=n * n)
     count, _ = mesh_count(scene.objects[scene.receiver_index()], vcfg.vertices)
     check_render_memory(scene, cfg, RefineConfig(method="adaptive", vertices=count), args.max_memory)
     t0 = time.perf_counter()
