@@ -35,7 +35,7 @@ WIDTH = 96
 def export(tmp_path_factory):
     out = tmp_path_factory.mktemp("viewer")
     scene = default_scene(width=WIDTH, height=WIDTH)
-    man = build_viewer(scene, out, VCFG, PRT)
+    man = build_viewer(scene, out, VCFG, prt_cfg=PRT)
     return scene, out, man
 
 
@@ -100,7 +100,7 @@ def test_over_the_cap_refuses_before_writing(tmp_path):
 
     scene = default_scene(width=16, height=16)
     with pytest.raises(InputError, match="over the cap"):
-        build_viewer(scene, tmp_path / "v", dataclasses.replace(VCFG, criteria="none", rotations=2, max_mb=0.01), PRT)
+        build_viewer(scene, tmp_path / "v", dataclasses.replace(VCFG, criteria="none", rotations=2, max_mb=0.01), prt_cfg=PRT)
     assert not (tmp_path / "v").exists()
 
 

@@ -34,7 +34,7 @@ def add_arguments(p):
     p.add_argument("--viewer", action=argparse.BooleanOptionalAction, default=False,
                    help="also build each scene's live viewer (prt-harness viewer, at the run's R and width, k = 200) into "
                         "DIR/<scene>/viewer/ and link it from index.html; not into reports/published "
-                        "(default: off; about a minute a scene)")
+                        "(default: off: a viewer build a scene, timed in the report)")
 
 
 def default_alpha() -> float:

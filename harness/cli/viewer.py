@@ -57,7 +57,7 @@ def run(args) -> int:
     count, _ = mesh_count(scene.objects[scene.receiver_index()], vcfg.vertices)
     check_render_memory(scene, cfg, RefineConfig(method="adaptive", vertices=count), args.max_memory)
     t0 = time.perf_counter()
-    man = build_viewer(scene, args.out, vcfg, cfg, progress=True)
+    man = build_viewer(scene, args.out, vcfg, prt_cfg=cfg, progress=True)
     dt = time.perf_counter() - t0
     print(f"scene {scene.name}: R={cfg.R}, k={cfg.k}, {len(man['columns'])} of {man['coefficients']:,} transfer "
           f"columns (the union of the top-{cfg.k} sets over {len(man['rotations_deg'])} rotations), "

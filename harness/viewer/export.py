@@ -143,7 +143,7 @@ def mesh_count(obj, vertices=None) -> tuple:
     return (n * n if obj.grid is not None else uniform_counts(obj)[n]), label
 
 
-def build_panels(scene, prt_cfg, criteria, vertices=None, *, progress=False) -> tuple:
+def build_panels(scene, prt_cfg, criteria, *, vertices=None, progress=False) -> tuple:
     """``(panels, count_label)``: the receiver meshed uniformly, then adaptively with each criterion, all
     at the uniform mesh's vertex count (``vertices``; see :class:`ViewerConfig`)."""
     from prt.refine.adaptive import refine_scene
@@ -175,7 +175,7 @@ def exposure_of(scene, colors, prt_cfg) -> float:
     return float(auto_exposure(render(scene, colors, spp_side=prt_cfg.spp_side, seed=prt_cfg.seed)))
 
 
-def mesh_errors(scene, panels, kept_sets, prt_cfg, *, width: int, every: int, progress=False) -> tuple:
+def mesh_errors(scene, panels, kept_sets, *, prt_cfg, width: int, every: int, progress=False) -> tuple:
     """Each panel's mesh error against per-pixel PRT (as ``SceneRun.mesh_error``'s ``mesh_rel_rmse``: the
     receiver's Gouraud-interpolated relit colours against PRT relit at every pixel-centre hit on the
     receiver, RMSE over the pixels both hit, divided by the per-pixel PRT's mean there) at every
@@ -237,7 +237,7 @@ def _write_bytes(path, data: bytes) -> None:
             f.write(data)
 
 
-def build_viewer(scene, out_dir, vcfg: ViewerConfig = ViewerConfig(), prt_cfg=None, *, progress=False) -> dict:
+def build_viewer(scene, out_dir, vcfg: ViewerConfig = ViewerConfig(), *, prt_cfg=None, progress=False) -> dict:
     """Build the viewer of ``scene`` into ``out_dir`` (index.html, viewer.json, .glb meshes, .f16
     transfers, .f32 lighting: ``docs/viewer-format.md``) and return the manifest (a dict, as written).
 
@@ -258,7 +258,7 @@ def build_viewer(scene, out_dir, vcfg: ViewerConfig = ViewerConfig(), prt_cfg=No
     degrees = ring_degrees(vcfg.rotations)
     kept_sets = [ring_lighting(env, prt_cfg, degrees, progress=progress) for env in envs]
     columns = union_columns(np.stack(kept_sets))
-    panels, count_label = build_panels(scene, prt_cfg, criteria, vcfg.vertices, progress=progress)
+    panels, count_label = build_panels(scene, prt_cfg, criteria, vertices=vcfg.vertices, progress=progress)
     uscene = panels[0].scene
     caster = occluders(uscene)
     shared = {i: object_transfer(uscene, i, prt_cfg, caster=caster,
@@ -284,7 +284,7 @@ def build_viewer(scene, out_dir, vcfg: ViewerConfig = ViewerConfig(), prt_cfg=No
         env_json.append({"name": env.name, "rotate_y": float(env.rotate_y), "lighting": f"lighting_{e}.f32",
                          "bytes": len(files[f"lighting_{e}.f32"]),
                          "exposure": exposure_of(dataclasses.replace(uscene, environment=env), colors, prt_cfg)})
-    at, errors = mesh_errors(scene, panels, kept_sets, prt_cfg, width=vcfg.error_width, every=vcfg.error_every,
+    at, errors = mesh_errors(scene, panels, kept_sets, prt_cfg=prt_cfg, width=vcfg.error_width, every=vcfg.error_every,
                              progress=progress)
     panel_json = []
     for p, panel in enumerate(panels):

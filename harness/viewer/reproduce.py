@@ -36,7 +36,7 @@ def build_scene_viewer(scene, cfg, out) -> dict | None:
     t0 = time.perf_counter()
     s = dataclasses.replace(scene, camera=scene.camera.resized(cfg.width))
     try:
-        man = build_viewer(s, output_path(out, scene.name, "viewer"), ViewerConfig(), PRTConfig(R=cfg.R))
+        man = build_viewer(s, output_path(out, scene.name, "viewer"), ViewerConfig(), prt_cfg=PRTConfig(R=cfg.R))
     except InputError as exc:
         print(f"viewer of {scene.name} skipped: {exc}", file=sys.stderr)
         return None
