@@ -172,3 +172,25 @@ def test_viewer_has_help():
     p = subprocess.run([sys.executable, "-m", "harness.cli", "viewer", "--help"], capture_output=True, text=True,
                        cwd=REPO, timeout=120)
     assert p.returncode == 0 and "usage: prt-harness viewer" in p.stdout and "--criteria" in p.stdout
+
+
+def test_environments_that_do_not_fit_are_left_out_by_name():
+    from types import SimpleNamespace
+
+    from harness.viewer.export import data_bytes, fit_environments
+    from prt.errors import InputError
+
+    M, ring = 48, 2
+    kept = []
+    for e in range(3):  # disjoint columns: 4 each
+        k = np.zeros((ring, M, 3))
+        k[:, 4 * e:4 * e + 4] = 1.0
+        kept.append(k)
+    envs = [SimpleNamespace(name=f"e{e}") for e in range(3)]
+    two = data_bytes(8, 2, rows=10, fixed_bytes=100, rotations=ring)
+    assert two == 100 + 2 * 8 * 10 + 12 * ring * 8 * 2
+    got, ks, left = fit_environments(envs, kept, rows=10, fixed_bytes=100, cap_bytes=two)
+    assert [e.name for e in got] == ["e0", "e1"] and left == ["e2"] and len(ks) == 2
+    assert fit_environments(envs, kept, rows=10, fixed_bytes=100, cap_bytes=1e9)[2] == []
+    with pytest.raises(InputError, match="over the cap"):
+        fit_environments(envs, kept, rows=10, fixed_bytes=100, cap_bytes=50)

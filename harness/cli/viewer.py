@@ -62,6 +62,8 @@ def run(args) -> int:
     print(f"scene {scene.name}: R={cfg.R}, k={cfg.k}, {len(man['columns'])} of {man['coefficients']:,} transfer "
           f"columns (the union of the top-{cfg.k} sets over {len(man['rotations_deg'])} rotations), "
           f"{len(man['environments'])} environment(s)")
+    if man["environments_left_out"]:
+        print(f"  left out to stay within {vcfg.max_mb:g} MB: environments {', '.join(man['environments_left_out'])}")
     for p in man["panels"]:
         r = p["receiver"]
         print(f"  {p['label']}: {r['vertices']:,} vertices, {r['triangles']:,} triangles, data {p['bytes'] / MB:.2f} MB")

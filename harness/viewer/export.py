@@ -223,6 +223,26 @@ def mesh_errors(scene, panels, kept_sets, *, prt_cfg, width: int, every: int, pr
     return at, out
 
 
+def data_bytes(columns: int, environments: int, *, rows: int, fixed_bytes: int, rotations: int) -> int:
+    """Bytes of an export: ``rows`` transfer rows of ``columns`` float16, ``environments`` lighting files of
+    ``rotations x columns x 3`` float32, plus ``fixed_bytes`` (the meshes)."""
+    return int(fixed_bytes + 2 * columns * rows + 12 * rotations * columns * environments)
+
+
+def fit_environments(envs, kept_sets, *, rows: int, fixed_bytes: int, cap_bytes: float) -> tuple:
+    """``(envs, kept_sets, left_out names)``: the longest prefix of the environments (the scene's first)
+    whose column union keeps the export within ``cap_bytes``; the others are left out, named. Raises
+    :class:`InputError` when even the scene's own environment does not fit."""
+    for n in range(len(envs), 0, -1):
+        C = len(union_columns(np.stack(kept_sets[:n])))
+        size = data_bytes(C, n, rows=rows, fixed_bytes=fixed_bytes, rotations=len(kept_sets[0]))
+        if size <= cap_bytes:
+            return list(envs[:n]), list(kept_sets[:n]), [e.name for e in envs[n:]]
+    raise InputError(f"--vertices / --criteria: the viewer's data would be {size / MB:.1f} MB, over the cap of "
+                     f"{cap_bytes / MB:g} MB (--max-mb); give fewer --vertices or fewer --criteria ({C} transfer "
+                     f"columns x {rows:,} vertices x 2 bytes)")
+
+
 def _camera_json(cam) -> dict:
     return {"origin": [float(x) for x in cam.origin], "target": [float(x) for x in cam.target],
             "up": [float(x) for x in cam.up], "fov_x_deg": float(cam.fov), "width": int(cam.width),
@@ -257,13 +277,18 @@ def build_viewer(scene, out_dir, vcfg: ViewerConfig = ViewerConfig(), *, prt_cfg
     envs = [scene.environment] + list(scene.extra_environments)
     degrees = ring_degrees(vcfg.rotations)
     kept_sets = [ring_lighting(env, prt_cfg, degrees, progress=progress) for env in envs]
-    columns = union_columns(np.stack(kept_sets))
     panels, count_label = build_panels(scene, prt_cfg, criteria, vertices=vcfg.vertices, progress=progress)
     uscene = panels[0].scene
     caster = occluders(uscene)
     shared = {i: object_transfer(uscene, i, prt_cfg, caster=caster,
                                  progress=f"transfer {o.name}" if progress else False)
               for i, o in enumerate(uscene.objects) if i != index}
+    rows = sum(p.scene.objects[index].n_vertices for p in panels) + sum(T.n for T in shared.values())
+    glb_total = sum(len(glb_bytes(p.scene.objects[index])) for p in panels) + \
+        sum(len(glb_bytes(uscene.objects[i])) for i in shared)
+    envs, kept_sets, left_out = fit_environments(envs, kept_sets, rows=rows, fixed_bytes=glb_total,
+                                                 cap_bytes=vcfg.max_mb * MB)
+    columns = union_columns(np.stack(kept_sets))
 
     files = {}  # name -> bytes
     objects = []
@@ -301,11 +326,8 @@ def build_viewer(scene, out_dir, vcfg: ViewerConfig = ViewerConfig(), *, prt_cfg
                            "mesh_rel_rmse": [[None if not np.isfinite(x) else float(x) for x in row]
                                              for row in errors[p]]})
     total = sum(len(b) for b in files.values())
-    if total > vcfg.max_mb * MB:
-        raise InputError(f"--vertices / --criteria: the viewer's data would be {total / MB:.1f} MB, over the cap of "
-                         f"{vcfg.max_mb:g} MB (--max-mb); give fewer --vertices or fewer --criteria "
-                         f"({len(columns)} transfer columns x {sum(p['receiver']['vertices'] for p in panel_json):,} "
-                         f"receiver vertices x 2 bytes)")
+    assert total <= vcfg.max_mb * MB, (total, data_bytes(len(columns), len(envs), rows=rows, fixed_bytes=glb_total,
+                                                         rotations=len(degrees)))
     manifest = {
         "format": FORMAT, "version": FORMAT_VERSION, "scene": scene.name,
         "R": int(prt_cfg.R), "k": prt_cfg.k, "weighting": prt_cfg.weighting,
@@ -317,6 +339,7 @@ def build_viewer(scene, out_dir, vcfg: ViewerConfig = ViewerConfig(), *, prt_cfg
         "camera": _camera_json(scene.camera),
         "receiver": index,
         "environments": env_json,
+        "environments_left_out": left_out,
         "objects": objects,
         "panels": panel_json,
         "mesh_error": {"measure": "mesh_rel_rmse", "rotations": [int(a) for a in at],
