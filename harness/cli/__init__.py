@@ -17,6 +17,7 @@ COMMANDS = [
     "harness.cli.compare",
     "harness.cli.reproduce",
     "harness.cli.sweep",
+    "harness.cli.viewer",
 ]
 
 

@@ -1,6 +1,7 @@
 """``prt-harness reproduce-paper``: the paper's experiments on the default scenes, with reports."""
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -31,6 +32,10 @@ def add_arguments(p):
                         "with --out reports/published); every run writes it to DIR/verdict.md")
     add_memory_option(p)
     add_scheduler_option(p)
+    p.add_argument("--viewer", action=argparse.BooleanOptionalAction, default=False,
+                   help="also build each scene's live viewer (prt-harness viewer, at the run's R and width, k = 200) into "
+                        "DIR/<scene>/viewer/ and link it from index.html; not into reports/published "
+                        "(default: off: a viewer build a scene, timed in the report)")
 
 
 def add_scheduler_option(p) -> None:
@@ -94,6 +99,10 @@ def run(args) -> int:
 
     parse_scheduler(args.scheduler)  # bad input before any work
     out = args.out or ("reports/quick" if cfg.quick else "reports/latest")
+    if args.viewer:
+        from harness.viewer.reproduce import check_viewer_out
+
+        check_viewer_out(out)
     if args.readme:  # before anything runs: a README without the markers is bad input
         from harness.report.verdict import splice
 
@@ -129,6 +138,11 @@ def run(args) -> int:
     t0 = time.perf_counter()
     with tqdm(total=len(scenes), desc="reproduce-paper", unit="scene") as bar:
         runs = run_cells([(scene, cfg) for scene in scenes], args.scheduler, progress=bar)
+    if args.viewer:
+        from harness.viewer.reproduce import build_scene_viewer
+
+        for scene, r in zip(scenes, runs):
+            r.viewer = build_scene_viewer(scene, cfg, out)
     seconds = time.perf_counter() - t0
     variant = runs[0].reference()[0].variant if runs else "none"
     path = write_report(out, runs, skipped, run_metadata(cfg, seconds, variant))
