@@ -91,14 +91,26 @@ def rotated(env, degrees: float):
 
 def ring_lighting(env, prt_cfg, degrees, *, progress=False) -> np.ndarray:
     """Truncated lighting of ``env`` at every ring rotation: ``(len(degrees), M, 3) float64`` (each
-    rotation's own top-k terms, the others zero; M = 6 R^2), as the pipeline's lighting step gives it."""
+    rotation's own top-k terms, the others zero; M = 6 R^2), as the pipeline's lighting step gives it.
+    The rotations are projected together, a block at a time (:func:`prt.lighting.coefficients.lightings`:
+    the same bits as one at a time)."""
     from tqdm.auto import tqdm
 
-    from prt.lighting.coefficients import lighting
+    from prt.lighting.coefficients import lightings
 
-    it = tqdm(degrees, desc=f"lighting ring {env.name}", leave=False, disable=not progress)
-    return np.stack([lighting(rotated(env, d), prt_cfg.R, prt_cfg.k, weighting=prt_cfg.weighting,
-                              supersample=prt_cfg.env_supersample).kept for d in it])
+    degrees = [float(d) for d in degrees]
+    out = []
+    with tqdm(total=len(degrees), desc=f"lighting ring {env.name}", leave=False, disable=not progress) as bar:
+        for s in range(0, len(degrees), RING_BLOCK):
+            block = [rotated(env, d) for d in degrees[s:s + RING_BLOCK]]
+            out += [x.kept for x in lightings(block, prt_cfg.R, prt_cfg.k, weighting=prt_cfg.weighting,
+                                             supersample=prt_cfg.env_supersample)]
+            bar.update(len(block))
+    return np.stack(out)
+
+
+#: ring rotations projected in one pass (one progress step)
+RING_BLOCK = 12
 
 
 def union_columns(kept) -> np.ndarray:

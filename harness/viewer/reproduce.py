@@ -2,7 +2,6 @@
 from the report; never into ``reports/published`` (the published report carries no viewer data)."""
 from __future__ import annotations
 
-import os
 import sys
 import time
 from pathlib import Path
