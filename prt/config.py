@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from prt.basis import cubemap
 from prt.errors import InputError, check_choice
 from prt.lighting.coefficients import Weighting, check_k
+from prt.transfer.compact import DEFAULT_STORAGE, Storage
 from prt.transfer.matrix import DEFAULT_REL_THRESHOLD, check_rel_threshold
 
 
@@ -22,6 +23,8 @@ class PRTConfig:
     """lighting term selection: "area" (Ng 2003's best below 1,000 terms) or "magnitude" """
     rel_threshold: float = DEFAULT_REL_THRESHOLD
     """transfer sparsification: drop coefficients below this fraction of the vertex's largest"""
+    storage: Storage = DEFAULT_STORAGE
+    """stored transfer format: "float16" (half-precision values scaled per vertex, uint16 texel indices: 4 bytes a non-zero) or "float32" (the reference: 8 bytes)"""
     spp_side: int = 2
     """renderer supersampling: spp_side^2 jittered samples per pixel, box filtered"""
     env_supersample: int = 8
@@ -39,6 +42,7 @@ def check_config(cfg: PRTConfig, prefix: str = "--") -> PRTConfig:
     check_k(cfg.k, f"{prefix}k")
     check_choice(f"{prefix}weighting", cfg.weighting, Weighting)
     check_rel_threshold(cfg.rel_threshold, f"{prefix}rel-threshold")
+    check_choice(f"{prefix}storage", cfg.storage, Storage)
     for name in ("spp_side", "env_supersample"):
         v = getattr(cfg, name)
         if int(v) < 1:

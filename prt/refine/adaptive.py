@@ -49,6 +49,7 @@ from prt.refine.subdivide import RedGreenMesh, face_edge_keys, key_ends, min_ang
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
+from prt.transfer.compact import CompactRows
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer
 from prt.transfer.store import RowStore
@@ -220,10 +221,12 @@ class _RefinedRows:
 
     def __init__(self, T0: Transfer, criterion: str, L_Y, rows_hint):
         self.criterion, self.L_Y = criterion, L_Y
-        self.store = RowStore(T0.matrix, rows_hint=rows_hint)
+        m0 = T0.matrix  # float32 rows (decoded from float16: the criteria see exactly the stored values)
+        self.store = RowStore(m0, rows_hint=rows_hint)
         self.mat = self.store.view()
         self.sq = _sqnorms(T0) if L_Y is None else None
-        self.rad = np.asarray(T0.matrix @ L_Y, np.float64).ravel() if L_Y is not None else None
+        self.rad = np.asarray(m0 @ L_Y, np.float64).ravel() if L_Y is not None else None
+        self.compact = [T0.stored] if T0.storage == "float16" else None
 
     def appended(self, Tn: Transfer) -> None:
         """Take in the rows ``Tn`` that :func:`compute_transfer` appended to :attr:`store`."""
@@ -231,7 +234,17 @@ class _RefinedRows:
         if self.sq is not None:
             self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
         if self.rad is not None:
-            self.rad = np.concatenate([self.rad, np.asarray(Tn.matrix @ self.L_Y, np.float64).ravel()])
+            self.rad = np.concatenate([self.rad, np.asarray(self.store.rows(self.store.n - Tn.n) @ self.L_Y,
+                                                            np.float64).ravel()])
+        if self.compact is not None:
+            self.compact.append(Tn.stored)
+
+    def final(self):
+        """The stored rows of the whole refined mesh: the float16 parts stacked (:class:`CompactRows`),
+        or the store's float32 matrix."""
+        if self.compact is not None:
+            return CompactRows.vstack(self.compact)
+        return self.store.final()
 
     def edge_terms(self, a, b) -> np.ndarray:
         """The criterion's term of the edges ``(a, b)`` on the rows so far: ``(k,) float64``."""
@@ -329,7 +342,7 @@ def _refine_adaptive(scene, index, cfg, ctx, *, caster, lighting, progress, t_st
     faces, _ = rg.conforming()
     eps, _, _ = mesh_eps(faces, rg.normals, cfg.alpha, cache, rows.edge_terms)
     new_obj = dataclasses.replace(obj, positions=rg.positions, faces=faces, normals=rg.normals, grid=None)
-    T = Transfer(rows.store.final(), ctx.R, ctx.rel_threshold, rays_total, transfer_s, rows.sq)
+    T = Transfer(rows.final(), ctx.R, ctx.rel_threshold, rays_total, transfer_s, rows.sq)
     total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
     stats = adaptive_stats(rg.positions, faces, eps, criterion=cfg.criterion, added=added, base_vertices=nb,
                            rays=T.rays, caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,

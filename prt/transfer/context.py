@@ -12,6 +12,7 @@ from prt.basis.cubemap import check_resolution
 from prt.errors import InputError, check_choice
 from prt.geometry.raytrace import RayCaster
 from prt.lighting.coefficients import Weighting, check_k
+from prt.transfer.compact import DEFAULT_STORAGE, Storage
 from prt.transfer.matrix import DEFAULT_REL_THRESHOLD, check_rel_threshold
 
 #: Ray origins are offset along the normal by this fraction of the scene's bounding-box diagonal.
@@ -46,10 +47,14 @@ class PrecomputeContext:
     """lighting term selection"""
     env_supersample: int = 8
     """lat-long to cube projection: sub-texel samples per lat-long pixel width"""
+    storage: Storage = DEFAULT_STORAGE
+    """stored transfer format (:mod:`prt.transfer.compact`): each chunk of the precompute is encoded as it
+    is computed"""
 
     def __post_init__(self):
         object.__setattr__(self, "R", check_resolution(self.R, "R"))
         check_rel_threshold(self.rel_threshold)
+        check_choice("storage", self.storage, Storage)
         if not (isinstance(self.ray_offset, (int, float, np.floating)) and math.isfinite(self.ray_offset)
                 and self.ray_offset >= 0):
             raise InputError(f"ray_offset: must be a finite distance >= 0, got {self.ray_offset!r}")
@@ -63,7 +68,7 @@ class PrecomputeContext:
     def for_scene(cls, scene, cfg) -> "PrecomputeContext":
         """The context of a precompute on ``scene`` with ``cfg`` (a :class:`prt.config.PRTConfig`): its
         settings, and the ray offset of the scene's size."""
-        return cls(R=cfg.R, rel_threshold=cfg.rel_threshold, ray_offset=ray_offset(scene.scale()), k=cfg.k,
+        return cls(R=cfg.R, rel_threshold=cfg.rel_threshold, storage=cfg.storage, ray_offset=ray_offset(scene.scale()), k=cfg.k,
                    weighting=cfg.weighting, env_supersample=cfg.env_supersample)
 
     @property

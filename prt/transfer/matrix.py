@@ -1,8 +1,9 @@
 """The precomputed data: :class:`Transfer`, the sparse wavelet-domain transfer of n vertices.
 
 ``T[v, texel] = V(x_v, w) * max(0, n_v . w) / pi`` on a cube map, Haar transformed and sparsified
-(albedo is applied at relighting). Its byte size (:attr:`Transfer.nbytes`: values, column indices and
-row pointers) is the paper's "precomputed data size"."""
+(albedo is applied at relighting). It is stored as float32 (the reference) or in the compact float16
+format (:mod:`prt.transfer.compact`); its byte size in that format (:attr:`Transfer.nbytes`, the payload
+of a saved file) is the paper's "precomputed data size"."""
 from __future__ import annotations
 
 import os
@@ -12,6 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from prt.errors import InputError
+from prt.transfer.compact import CompactRows
 from prt.transfer.layout import ColumnLayout
 
 #: Default sparsification: a wavelet coefficient is dropped when its magnitude is below this
@@ -36,14 +38,22 @@ def check_rel_threshold(rel_threshold, name: str = "rel_threshold") -> float:
     return rel_threshold
 
 
+#: the file format of :meth:`Transfer.save` (``format`` entry) and its version; a file without them, or
+#: of another version, is not read (one-line :class:`InputError`)
+FILE_FORMAT = "prt-transfer"
+FILE_VERSION = 2
+
+
 @dataclass
 class Transfer:
-    """Sparse wavelet-domain transfer of n vertices.
+    """Sparse wavelet-domain transfer of n vertices, in its stored format.
 
-    matrix : scipy.sparse.csr_matrix (n, 6 R^2) float32
+    stored : ``scipy.sparse.csr_matrix (n, 6 R^2) float32`` (storage ``"float32"``, the reference) or
+    :class:`prt.transfer.compact.CompactRows` (``"float16"``); :attr:`matrix` is always a float32 CSR
+    (for float16, a decoded copy made on each access: the relight reads :attr:`stored` directly).
     """
 
-    matrix: sp.csr_matrix
+    stored: object
     R: int
     rel_threshold: float = DEFAULT_REL_THRESHOLD
     rays: int = 0
@@ -51,15 +61,29 @@ class Transfer:
     seconds: float = 0.0
     """wall time of its precompute"""
     sqnorms: np.ndarray | None = field(default=None, repr=False, compare=False)
-    """(n,) float64 squared row norms when the precompute gave them (bit-identical to
-    :func:`prt.refine.criteria.row_sqnorms`), else None"""
+    """(n,) float64 squared row norms of the stored (decoded) rows when the precompute gave them
+    (bit-identical to :func:`prt.refine.criteria.row_sqnorms`), else None"""
     _layout: object = field(default=None, repr=False, compare=False)
     """cached :class:`ColumnLayout` for relighting (built on first use; rebuild if matrix changes)"""
 
+    @property
+    def storage(self) -> str:
+        """The stored format: ``"float32"`` or ``"float16"`` (:data:`prt.transfer.compact.Storage`)."""
+        return getattr(self.stored, "storage", "float32")
+
+    @property
+    def matrix(self) -> sp.csr_matrix:
+        """The rows as a float32 CSR matrix: the stored matrix itself (float32), or a decoded copy
+        (float16, made on each access: bind it once when it is needed several times)."""
+        if isinstance(self.stored, CompactRows):
+            return self.stored.decoded()
+        return self.stored
+
     def columns(self) -> "ColumnLayout":
-        """The transfer laid out by lighting coefficient (Ng 2003), built once and cached."""
-        if self._layout is None or self._layout.shape != self.matrix.shape:
-            self._layout = ColumnLayout(self.matrix)
+        """The transfer laid out by lighting coefficient (Ng 2003), built once and cached; it keeps the
+        stored format (float16 codes stay codes)."""
+        if self._layout is None or self._layout.shape != tuple(self.stored.shape):
+            self._layout = ColumnLayout(self.stored)
         return self._layout
 
     def layout_nbytes(self) -> int:
@@ -71,51 +95,98 @@ class Transfer:
 
     @property
     def n(self) -> int:
-        return self.matrix.shape[0]
+        return self.stored.shape[0]
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the sparse data: float32 values + int32 column indices + row pointers."""
-        m = self.matrix
-        return int(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes)
+        """Bytes of the stored data (the payload a saved file holds, :meth:`payload`): float32 values +
+        int32 column indices + row pointers, or float16 codes + uint16 indices + row pointers + scales."""
+        return int(sum(a.nbytes for a in self.payload().values()))
 
     @property
     def nnz(self) -> int:
-        return int(self.matrix.nnz)
+        return int(self.stored.nnz)
+
+    def payload(self) -> dict:
+        """The arrays of the stored data by name."""
+        if isinstance(self.stored, CompactRows):
+            return self.stored.to_arrays()
+        m = self.stored
+        return {"data": m.data, "indices": m.indices, "indptr": m.indptr}
 
     def subset(self, rows) -> "Transfer":
-        return Transfer(self.matrix[rows], self.R, self.rel_threshold, 0, 0.0)
+        if isinstance(self.stored, CompactRows):
+            return Transfer(self.stored.subset(rows), self.R, self.rel_threshold, 0, 0.0)
+        return Transfer(self.stored[rows], self.R, self.rel_threshold, 0, 0.0)
 
     @staticmethod
     def vstack(parts, R=None, rel_threshold=DEFAULT_REL_THRESHOLD) -> "Transfer":
-        """The rows of ``parts`` (None entries skipped) one after the other; with no parts, an empty
-        ``(0, 6 R^2)`` transfer, for which ``R`` must be given."""
+        """The rows of ``parts`` (None entries skipped; all in one storage) one after the other; with no
+        parts, an empty float32 ``(0, 6 R^2)`` transfer, for which ``R`` must be given."""
         parts = [p for p in parts if p is not None]
         if not parts:
             if R is None:
                 raise ValueError("Transfer.vstack: no parts, so R must be given")
             return Transfer(sp.csr_matrix((0, 6 * R * R), dtype=np.float32), R, rel_threshold)
         R = R or parts[0].R
-        m = sp.vstack([p.matrix for p in parts], format="csr").astype(np.float32)
+        if len({p.storage for p in parts}) > 1:
+            raise ValueError("Transfer.vstack: parts in different storage formats")
+        if parts[0].storage == "float16":
+            m = CompactRows.vstack([p.stored for p in parts])
+        else:
+            m = sp.vstack([p.stored for p in parts], format="csr").astype(np.float32)
         return Transfer(m, R, parts[0].rel_threshold, sum(p.rays for p in parts), sum(p.seconds for p in parts))
 
+    def to_arrays(self) -> dict:
+        """Everything :meth:`save` writes, by name: the format and version, the storage, the shape, the
+        settings and the payload (:meth:`payload`)."""
+        return dict(format=np.array(FILE_FORMAT), version=np.array(FILE_VERSION), storage=np.array(self.storage),
+                    shape=np.array(self.stored.shape, np.int64), R=np.array(self.R),
+                    rel_threshold=np.array(self.rel_threshold), rays=np.array(self.rays),
+                    seconds=np.array(self.seconds), **self.payload())
+
+    @staticmethod
+    def from_arrays(z, path) -> "Transfer":
+        """The transfer in the arrays ``z`` (an open ``.npz`` or a dict, as :meth:`to_arrays` gives);
+        :class:`InputError` naming ``path`` when they are not a transfer of this version."""
+        where = os.fspath(path)
+        try:
+            fmt, ver = str(z["format"]), int(z["version"])
+        except Exception:  # noqa: BLE001 - no format entry: a foreign file or an older version
+            raise InputError(f"{where}: not a transfer file (no format/version entry)") from None
+        if fmt != FILE_FORMAT or ver != FILE_VERSION:
+            raise InputError(f"{where}: {fmt!r} version {ver}, expected {FILE_FORMAT!r} version {FILE_VERSION}")
+        try:
+            storage, shape = str(z["storage"]), tuple(int(x) for x in z["shape"])
+            if storage == "float16":
+                m = CompactRows.from_arrays(z, shape)
+            elif storage == "float32":
+                m = sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=shape)
+                if m.data.dtype != np.float32:
+                    raise ValueError("data type")
+            else:
+                raise ValueError(f"unknown storage {storage!r}")
+            return Transfer(m, int(z["R"]), float(z["rel_threshold"]), int(z["rays"]), float(z["seconds"]))
+        except Exception as exc:  # noqa: BLE001 - truncated or inconsistent: one line naming the file
+            raise InputError(f"{where}: not a readable transfer file ({type(exc).__name__}: {exc})") from None
+
     def save(self, path) -> None:
-        """Write to ``.npz`` atomically."""
+        """Write to ``.npz`` atomically (:meth:`to_arrays`)."""
         from prt.io import save_npz_atomic
 
-        m = self.matrix
-        save_npz_atomic(path, data=m.data, indices=m.indices, indptr=m.indptr, shape=np.array(m.shape),
-                        R=np.array(self.R), rel_threshold=np.array(self.rel_threshold),
-                        rays=np.array(self.rays), seconds=np.array(self.seconds))
+        save_npz_atomic(path, **self.to_arrays())
 
     @staticmethod
     def load(path) -> "Transfer":
+        """Read a file :meth:`save` wrote; :class:`InputError` naming it when it is truncated, foreign or
+        of another version."""
         try:
-            with np.load(path) as z:
-                m = sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(z["shape"]))
-                return Transfer(m, int(z["R"]), float(z["rel_threshold"]), int(z["rays"]), float(z["seconds"]))
-        except Exception as exc:
-            raise InputError(f"{os.fspath(path)}: not a readable transfer cache ({type(exc).__name__})") from None
+            with np.load(path, allow_pickle=False) as z:
+                return Transfer.from_arrays(z, path)
+        except InputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - not an npz at all (truncated zip, other file)
+            raise InputError(f"{os.fspath(path)}: not a readable transfer file ({type(exc).__name__})") from None
 
 
 def sparsify(coeffs, rel_threshold: float = DEFAULT_REL_THRESHOLD) -> sp.csr_matrix:

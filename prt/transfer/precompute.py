@@ -17,6 +17,7 @@ from prt import backends
 from prt.basis.cubemap import texel_directions
 from prt.basis.wavelet import haar_cube_f32
 from prt.transfer.context import RAY_OFFSET_FRACTION, PrecomputeContext, ray_offset
+from prt.transfer.compact import CompactRows, decode_values, encode, index_dtype
 from prt.transfer.matrix import Transfer
 from prt.transfer.store import RowStore
 
@@ -295,27 +296,37 @@ def _chunk_worker(p, n, ctx: PrecomputeContext, *, caster, chunk: int, slots: in
 
 
 class _Assembly:
-    """The CSR matrix of ``n`` rows of ``M`` columns assembled from consecutive chunks' pieces: into
-    ``store`` when given (no second copy), else into arrays grown in place (ndarray.resize: realloc, so
-    the old and new sizes are never both held) to an estimate from the rows so far, trimmed at the end."""
+    """The rows of ``n`` rows of ``M`` columns assembled from consecutive chunks' pieces, in the stored
+    format: float32 values and int32 indices, or float16 codes, uint16 indices and per-row scales
+    (``compact``). Into arrays grown in place (ndarray.resize: realloc, so the old and new sizes are never
+    both held) to an estimate from the rows so far, trimmed at the end. With ``store`` (the refinement's
+    float32 rows) the chunks' float32 values (for float16: the decoded values) are appended there too;
+    float32 rows are then kept only there (no second copy)."""
 
-    def __init__(self, n: int, M: int, store: "RowStore | None"):
+    def __init__(self, n: int, M: int, store: "RowStore | None", compact: bool):
         if store is not None and store.shape1 != M:
             raise ValueError(f"store: has {store.shape1} columns, the transfer {M}")
-        self.n, self.M, self.store = n, M, store
+        self.n, self.M, self.store, self.compact = n, M, store, compact
+        self.own = store is None or compact
         self.row0 = store.n if store is not None else 0
         self.counts = np.zeros(n, dtype=np.int64)
         self.sqn = np.empty(n)
-        self.data = np.empty(0, np.float32)
-        self.indices = np.empty(0, np.int32)
+        self.scale = np.ones(n, np.float32) if compact else None
+        self.data = np.empty(0, np.uint16 if compact else np.float32)
+        self.indices = np.empty(0, index_dtype(M) if compact else np.int32)
         self.used = 0
 
-    def add(self, s: int, vals, idx, cnt, sq) -> None:
-        """The pieces of the chunk whose first row is ``s``."""
+    def add(self, s: int, piece) -> None:
+        """The pieces of the chunk whose first row is ``s``: ``(vals, idx, cnt, sq)`` (float32) or, compact,
+        ``(codes, idx, cnt, sq, scale, decoded)``."""
+        vals, idx, cnt, sq = piece[:4]
         self.sqn[s:s + len(cnt)] = sq
         if self.store is not None:
-            self.store.append_pieces(vals, idx, cnt)
+            self.store.append_pieces(piece[5] if self.compact else vals, idx, cnt)
+        if not self.own:
             return
+        if self.compact:
+            self.scale[s:s + len(cnt)] = piece[4]
         need = self.used + len(vals)
         if need > len(self.data):
             done = s + len(cnt)
@@ -328,17 +339,37 @@ class _Assembly:
         self.counts[s:s + len(cnt)] = cnt
         self.used = need
 
-    def matrix(self):
-        """The assembled rows: a view into the store, or a ``csr_matrix (n, M) float32``."""
-        if self.store is not None:
+    def stored(self):
+        """The assembled rows: :class:`CompactRows`, a view into the store (float32 with a store), or a
+        ``csr_matrix (n, M) float32``."""
+        if not self.own:
             return self.store.rows(self.row0)
         used = self.used
         self.data.resize(used, refcheck=False)
         self.indices.resize(used, refcheck=False)
+        if self.compact:
+            indptr = np.zeros(self.n + 1, dtype=np.int64)
+            np.cumsum(self.counts, out=indptr[1:])
+            return CompactRows(self.data, self.indices, indptr, self.scale, (self.n, self.M))
         idx_dtype = np.int32 if used < np.iinfo(np.int32).max else np.int64
         indptr = np.zeros(self.n + 1, dtype=idx_dtype)
         np.cumsum(self.counts, out=indptr[1:])
         return sp.csr_matrix((self.data, self.indices.astype(idx_dtype, copy=False), indptr), shape=(self.n, self.M))
+
+
+def _encoded(piece, M: int):
+    """A chunk's float32 pieces ``(vals, idx, cnt, sq, rays)`` in the float16 format: ``(codes, idx uint16,
+    cnt, sq, scale, decoded float32, rays)``, with ``sq`` the squared norms of the decoded rows (as
+    :func:`prt.refine.criteria.row_sqnorms` sums them: float64 squares in index order). Copies (the
+    inputs may view a reused buffer)."""
+    vals, idx, cnt, _, rays = piece
+    cnt = np.array(cnt, np.int64)
+    codes, scale = encode(vals, cnt)
+    rows = np.repeat(np.arange(len(cnt)), cnt)
+    dec = decode_values(codes, scale[rows])
+    d64 = dec.astype(np.float64)
+    sq = np.bincount(rows, weights=d64 * d64, minlength=len(cnt))
+    return codes, idx.astype(index_dtype(M)), cnt, sq, scale, dec, rays
 
 
 def _pipeline(work, items: int, *, threads: int, slots: int, consume) -> None:
@@ -374,7 +405,10 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
     :func:`prt.backends.transfer_kernels.trace_finish`); otherwise the rays are written out and traced by one
     embreex call per chunk. Every path gives the same matrix bit for bit (tests/test_fast_paths.py).
     The CSR matrix is assembled directly from the per-chunk pieces (no COO intermediate), into
-    ``store`` when given.
+    ``store`` when given. In the float16 storage (``ctx.storage``, :mod:`prt.transfer.compact`) each
+    chunk is encoded by its worker right after it is computed, so the float32 rows are never held whole
+    (except in ``store``, which then receives the decoded values) and the result has the same bits
+    whether computed now or loaded from a saved file.
 
     Parameters
     ----------
@@ -386,8 +420,9 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
     chunk : vertices per work item (working set about chunk * 6R^2 * 30 bytes)
     progress : False, True, or a label for a tqdm progress bar
     threads : worker threads (default: the caster's, else all cores)
-    store : a :class:`RowStore` (``M = 6 R^2`` columns) to append the rows to, straight from the
-        chunks (no second copy of the data); the returned matrix then views them in the store
+    store : a :class:`RowStore` (``M = 6 R^2`` columns) to append the float32 rows to (decoded, for the
+        float16 storage), straight from the chunks; for float32 the returned matrix then views them in
+        the store (no second copy), for float16 the returned transfer holds its own codes
     """
     from prt.geometry.raytrace import default_threads
 
@@ -401,7 +436,11 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
     items = len(range(0, len(p), chunk))
     slots = max(2, 2 * threads)  # chunks in flight (bounds memory: chunk i + slots starts after i is stored)
     work = _chunk_worker(p, n, ctx, caster=caster, chunk=chunk, slots=slots)
-    out = _Assembly(len(p), ctx.M, store)
+    compact = ctx.storage == "float16"
+    if compact:  # each chunk is encoded by its worker as soon as it is computed
+        raw, M = work, ctx.M
+        work = lambda i: _encoded(raw(i), M)  # noqa: E731
+    out = _Assembly(len(p), ctx.M, store, compact)
     rays = 0
     bar = None
     if progress and len(p) > chunk:
@@ -412,15 +451,14 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
 
     def consume(i, piece):
         nonlocal rays
-        vals, idx, cnt, sq_c, r = piece
-        out.add(i * chunk, vals, idx, cnt, sq_c)
-        rays += r
+        out.add(i * chunk, piece[:-1])
+        rays += piece[-1]
         if bar is not None:
-            bar.update(len(cnt))
+            bar.update(len(piece[2]))
 
     try:
         _pipeline(work, items, threads=threads, slots=slots, consume=consume)
     finally:
         if bar is not None:
             bar.close()
-    return Transfer(out.matrix(), ctx.R, ctx.rel_threshold, rays, time.perf_counter() - t0, out.sqn)
+    return Transfer(out.stored(), ctx.R, ctx.rel_threshold, rays, time.perf_counter() - t0, out.sqn)
