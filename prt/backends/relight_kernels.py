@@ -114,3 +114,98 @@ def block_kernel(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, alb
             out[a + v, 0] = np.float32(a0[v] * alb[q, 0])
             out[a + v, 1] = np.float32(a1[v] * alb[q, 1])
             out[a + v, 2] = np.float32(a2[v] * alb[q, 2])
+
+
+def half_table() -> np.ndarray:
+    """``(64,) float64``: entry ``h >> 10`` of a half's bits ``h`` (sign and exponent) is the factor
+    ``+-2^(e - 25)`` that turns its 11-bit significand ``(h & 0x3ff) | 0x400`` into its value; 0 for
+    exponent 0 (the format flushes subnormals, so that is only +-0). Exact for every normal half."""
+    e = np.arange(64) & 31
+    sign = np.where(np.arange(64) >= 32, -1.0, 1.0)
+    return np.where(e > 0, sign * np.ldexp(1.0, e - 25), 0.0)
+
+
+@njit(fastmath=True, cache=True, nogil=True)
+def block_kernel_half(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, scale, tab, alb,
+                      out):  # pragma: no cover - jitted
+    """:func:`block_kernel` over the float16 storage: D (Kd, n) and sval (nnz,) uint16 half codes (normal or
+    zero), scale (n,) f32 per-vertex scales (applied once per vertex after the sum), tab = half_table().
+
+    Dense codes are turned into float32 four rows at a time in an L1 buffer by integer operations
+    (sign, exponent rebias by 112, significand shift: exact for normal halves and zero); sparse codes
+    one at a time through ``tab``. Same accumulation order as :func:`block_kernel`.
+    """
+    n = out.shape[0]
+    kd = dsel.shape[0]
+    ks = ssel.shape[0]
+    kd4 = kd - kd % 4
+    per_vertex = alb.shape[0] > 1
+    ub = np.empty((4, block), np.uint32)
+    fb = ub.view(np.float32)
+    m7 = np.uint32(0x7fff)
+    m8 = np.uint32(0x8000)
+    bias = np.uint32(0x38000000)
+    zero = np.uint32(0)
+    for b in range(b0, b1):
+        a = b * block
+        m = min(n, a + block) - a
+        a0 = np.zeros(m, np.float64)
+        a1 = np.zeros(m, np.float64)
+        a2 = np.zeros(m, np.float64)
+        t0 = np.empty(m, np.float32)
+        t1 = np.empty(m, np.float32)
+        t2 = np.empty(m, np.float32)
+        for c0 in range(0, kd4, F32_CHUNK):
+            t0[:] = 0.0
+            t1[:] = 0.0
+            t2[:] = 0.0
+            for jj in range(c0, min(c0 + F32_CHUNK, kd4), 4):
+                for q in range(4):
+                    r = D[dsel[jj + q], a:a + m]
+                    for v in range(m):
+                        u = np.uint32(r[v])
+                        mag = u & m7
+                        ub[q, v] = ((u & m8) << np.uint32(16)) | (((mag << np.uint32(13)) + bias) if mag != zero
+                                                                  else zero)
+                l00, l01, l02 = dL[jj, 0], dL[jj, 1], dL[jj, 2]
+                l10, l11, l12 = dL[jj + 1, 0], dL[jj + 1, 1], dL[jj + 1, 2]
+                l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
+                l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
+                for v in range(m):
+                    x0 = fb[0, v]
+                    x1 = fb[1, v]
+                    x2 = fb[2, v]
+                    x3 = fb[3, v]
+                    t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
+                    t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
+                    t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
+            for v in range(m):
+                a0[v] += t0[v]
+                a1[v] += t1[v]
+                a2[v] += t2[v]
+        for jj in range(kd4, kd):
+            r0 = D[dsel[jj], a:a + m]
+            l00, l01, l02 = np.float64(dL[jj, 0]), np.float64(dL[jj, 1]), np.float64(dL[jj, 2])
+            for v in range(m):
+                h = np.int64(r0[v])
+                x0 = np.float64((h & 0x3ff) | 0x400) * tab[h >> 10]
+                a0[v] += l00 * x0
+                a1[v] += l01 * x0
+                a2[v] += l02 * x0
+        base = b * Ks
+        for jj in range(ks):
+            s = ssel[jj]
+            l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
+            for i in range(sptr[base + s], sptr[base + s + 1]):
+                r = np.int64(srow[i])
+                h = np.int64(sval[i])
+                x0 = np.float64((h & 0x3ff) | 0x400) * tab[h >> 10]
+                a0[r] += l00 * x0
+                a1[r] += l01 * x0
+                a2[r] += l02 * x0
+        for v in range(m):
+            q = a + v if per_vertex else 0
+            sc = np.float64(scale[a + v])
+            out[a + v, 0] = np.float32(a0[v] * sc * alb[q, 0])
+            out[a + v, 1] = np.float32(a1[v] * sc * alb[q, 1])
+            out[a + v, 2] = np.float32(a2[v] * sc * alb[q, 2])

@@ -32,8 +32,15 @@ def _pool(threads: int):
     return _POOL[threads]
 
 
+#: elements (dense column entries + sparse non-zeros) a relight reads per thread before a second thread
+#: pays: below 2 x this a relight with ``threads=None`` runs on the calling thread alone (handing blocks
+#: to a pool costs more than it saves on small jobs: ``prt-harness bench`` prints k = 200 at 1 and 2
+#: threads beside the chosen count; k = 200 of 10,201 vertices reads about 2 M elements)
+MIN_WORK_PER_THREAD = 4 << 20
+
+
 def numba_kernel():
-    """The compiled relight kernels ``(select, block_kernel)`` when the ``numba`` backend is enabled
+    """The compiled relight kernels ``(select, block_kernel, block_kernel_half, half_table)`` when the ``numba`` backend is enabled
     (:mod:`prt.backends`) and they load (:func:`_load_kernel`), else None (then the numpy/scipy
     product is used)."""
     return _load_kernel() if backends.enabled("numba") else None
@@ -45,7 +52,7 @@ def _load_kernel():
     kernels now (:func:`_warm_up`), once per process; ``None`` when any of it fails."""
     try:
         k = importlib.import_module("prt.backends.relight_kernels")  # imports numba
-        kernel = (k.select, k.block_kernel)
+        kernel = (k.select, k.block_kernel, k.block_kernel_half, k.half_table())
         _warm_up(kernel)
     except Exception:  # noqa: BLE001 - numba broken: the scipy path is exact too
         return None
@@ -53,8 +60,9 @@ def _load_kernel():
 
 
 def _warm_up(kernels) -> None:
-    """Call both kernels once on a 2-vertex, 2-column problem with the argument types of real use."""
-    select, block_kernel = kernels
+    """Call the kernels once on a 2-vertex, 2-column problem with the argument types of real use (float32
+    and float16 storage: codes of 1.0 and 2.0 with scales 1 and 0.5)."""
+    select, block_kernel, block_half, tab = kernels
     pos = np.array([0, -1], np.int64)
     spos = np.array([-1, 0], np.int64)
     dsel, dL, ssel, sL = select(np.ones((2, 3)), pos, spos)
@@ -63,6 +71,11 @@ def _warm_up(kernels) -> None:
                  np.ones(1, np.float32), ssel, sL, 1, 1024, np.ones((1, 3)), out)
     if not np.allclose(out, [[2, 2, 2], [1, 1, 1]]):
         raise RuntimeError(f"numba relight kernel self-check failed: {out.tolist()}")
+    h = np.array([1.0, 2.0], np.float16).view(np.uint16)
+    block_half(0, 1, h.reshape(1, 2), dsel, dL, np.array([0, 1], np.int64), np.zeros(1, np.uint16), h[1:],
+               ssel, sL, 1, 1024, np.array([1.0, 0.5], np.float32), tab, np.ones((1, 3)), out)
+    if not np.allclose(out, [[3, 3, 3], [1, 1, 1]]):
+        raise RuntimeError(f"numba float16 relight kernel self-check failed: {out.tolist()}")
 
 
 def _albedo_rows(albedo, n: int) -> np.ndarray:
@@ -94,8 +107,12 @@ def _split(layout, L):
 def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndarray:
     """``(T . L) * albedo`` with the numba kernels, ``(n, 3) float32`` (float64 accumulation).
 
-    layout : :class:`prt.transfer.ColumnLayout`; L : (M, 3) lighting coefficients (rows that are
-    all zero are not read); albedo : (3,), (n, 3) or None. Raises RuntimeError without numba.
+    layout : :class:`prt.transfer.ColumnLayout` (float32, or float16 codes read as they are stored);
+    L : (M, 3) lighting coefficients (rows that are all zero are not read); albedo : (3,), (n, 3) or
+    None. threads : None chooses by work size (one thread below 2 x :data:`MIN_WORK_PER_THREAD`
+    elements read, else up to all cores); a number is used as given (at most one per block). The
+    result does not depend on the thread count (each block is summed by one thread, in one order).
+    Raises RuntimeError without numba.
 
     Vertex blocks are claimed one at a time by the calling thread and ``threads - 1`` pool workers
     (each block is one GIL-free kernel call). The caller never waits for a worker to start: on a
@@ -108,7 +125,7 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     kernels = numba_kernel()
     if kernels is None:
         raise RuntimeError("the numba backend is not available (pip install numba) or not enabled (prt.backends)")
-    select, block_kernel = kernels
+    select, block_kernel, block_half, tab = kernels
     n, M = layout.shape
     L = np.asarray(L)
     if L.shape != (M, 3):
@@ -118,10 +135,17 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     if n == 0:
         return out
     dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
-    args = (layout.dense, dsel, dL, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
-            layout.block, alb, out)
+    if layout.scale is None:
+        args = (layout.dense, dsel, dL, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
+                layout.block, alb, out)
+    else:
+        block_kernel = block_half
+        args = (layout.dense, dsel, dL, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
+                layout.block, layout.scale, tab, alb, out)
     nb = -(-n // layout.block)
-    threads = max(1, min(threads or default_threads(), nb))
+    if threads is None:
+        threads = min(default_threads(), max(1, work_elements(layout, dsel, ssel) // MIN_WORK_PER_THREAD))
+    threads = max(1, min(int(threads), nb))
     if threads == 1:
         block_kernel(0, nb, *args)
         return out
@@ -141,6 +165,12 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     work()
     state.wait()
     return out
+
+
+def work_elements(layout, dsel, ssel) -> int:
+    """Elements a relight reads: ``len(dsel)`` dense rows of n entries plus the non-zeros of the sparse
+    columns ``layout.sparse_cols[ssel]``."""
+    return int(len(dsel) * layout.shape[0] + layout.counts[layout.sparse_cols[ssel]].sum())
 
 
 class _Claims:
@@ -201,6 +231,28 @@ def _sparse_matvec(lay, cols, Lc, out):
         csc_matvec(lay.shape[0], 2 * len(c), Ap, indices, data, X[ch], out[ch])
 
 
+def _sparse_matvec_half(lay, cols, Lc, out):
+    """:func:`_sparse_matvec` over float16 codes: ``out (3, n) += sum_j Lc[j] * codes of column cols[j]``
+    (the scale is applied by the caller), float64 sums, reading only the wanted columns, in groups of
+    about :data:`_TILE_FLOATS` non-zeros whose codes are turned into float32 in cache (no decoded copy)."""
+    indptr, indices, codes = lay.sparse_csc()
+    starts, ends = indptr[cols].astype(np.int64), indptr[cols + 1].astype(np.int64)
+    lens = ends - starts
+    c0 = 0
+    while c0 < len(cols):
+        c1 = c0 + 1 + int(np.searchsorted(np.cumsum(lens[c0 + 1:]), _TILE_FLOATS))
+        ln = lens[c0:c1]
+        tot = int(ln.sum())
+        if tot:
+            take = np.repeat(starts[c0:c1] - np.concatenate([[0], np.cumsum(ln)[:-1]]), ln) + np.arange(tot)
+            vals = codes[take].view(np.float16).astype(np.float32)
+            rows = indices[take]
+            which = np.repeat(np.arange(c0, c1), ln)
+            for ch in range(Lc.shape[1]):
+                out[ch] += np.bincount(rows, weights=vals * Lc[which, ch], minlength=lay.shape[0]).astype(np.float32)
+        c0 = c1
+
+
 def relight_columns(layout, L, threads: int | None = None, use_numba: bool | None = None) -> np.ndarray:
     """``T . L`` from a :class:`prt.transfer.ColumnLayout`, reading only columns where L is non-zero.
 
@@ -221,16 +273,20 @@ def relight_columns(layout, L, threads: int | None = None, use_numba: bool | Non
     w = int(np.clip(_TILE_FLOATS // k, 64, 8192))
     tiles = [(a, min(n, a + w)) for a in range(0, n, w)] if len(dsel) else []
     D = layout.dense
+    half = layout.scale is not None  # float16 codes: each tile turned into float32 in cache
 
     def dense_job(span):
         for a, b in span:
             blk = D[:, a:b] if full else D[dsel, a:b]
+            if half:
+                blk = blk.view(np.float16).astype(np.float32)
             np.matmul(dL, blk, out=out[:, a:b])
 
     sparse_out = np.zeros((3, n), dtype=np.float32) if len(scols) else None
     jobs = [lambda g=g: dense_job(tiles[g::threads]) for g in range(min(threads, len(tiles)))]
     if sparse_out is not None:
-        jobs.append(lambda: _sparse_matvec(layout, scols, sL, sparse_out))
+        mv = _sparse_matvec_half if half else _sparse_matvec
+        jobs.append(lambda: mv(layout, scols, sL, sparse_out))
     if threads == 1 or len(jobs) <= 1:
         for j in jobs:
             j()
@@ -238,6 +294,8 @@ def relight_columns(layout, L, threads: int | None = None, use_numba: bool | Non
         list(_pool(threads).map(lambda j: j(), jobs))
     if sparse_out is not None:
         out += sparse_out
+    if half:
+        out *= layout.scale
     return out.T
 
 
@@ -274,13 +332,37 @@ def relight(transfer, L, albedo=None, layout: bool | None = None, threads: int |
 
 
 def relight_simple(transfer, L, albedo=None) -> np.ndarray:
-    """The plain product ``csr @ L`` (reference for the fast path), ``(n, 3) float32``."""
-    m = getattr(transfer, "matrix", transfer)
+    """The plain product ``csr @ L`` (reference for the fast path), ``(n, 3) float32``.
+
+    A float16 Transfer is read in its stored format: rows in tiles of about :data:`_TILE_FLOATS`
+    non-zeros, each tile's codes turned into float32 in cache, multiplied by scipy, then scaled per
+    vertex (no decoded copy of the whole transfer)."""
+    stored = getattr(transfer, "stored", transfer)
     L = np.asarray(L)
-    B = np.asarray(m @ L.astype(np.float32), dtype=np.float64)
+    if getattr(stored, "storage", "float32") == "float16":
+        B = _simple_half(stored, L.astype(np.float32))
+    else:
+        m = getattr(transfer, "matrix", transfer)
+        B = np.asarray(m @ L.astype(np.float32), dtype=np.float64)
     if albedo is not None:
         B = B * np.asarray(albedo, dtype=np.float64)
     return B.astype(np.float32)
+
+
+def _simple_half(c, L32) -> np.ndarray:
+    """``(n, 3) float64`` product of :class:`prt.transfer.compact.CompactRows` ``c`` with ``L32 (M, 3)``."""
+    n = c.shape[0]
+    B = np.zeros((n, 3))
+    r0 = 0
+    while r0 < n:
+        r1 = max(r0 + 1, int(np.searchsorted(c.indptr, c.indptr[r0] + _TILE_FLOATS, side="right")) - 1)
+        r1 = min(r1, n)
+        a, b = int(c.indptr[r0]), int(c.indptr[r1])
+        tile = sp.csr_matrix((c.codes[a:b].view(np.float16).astype(np.float32), c.indices[a:b].astype(np.int32),
+                              (c.indptr[r0:r1 + 1] - a).astype(np.int32)), shape=(r1 - r0, c.shape[1]))
+        B[r0:r1] = np.asarray(tile @ L32, dtype=np.float64) * c.scale[r0:r1, None]
+        r0 = r1
+    return B
 
 
 def relight_dense(T_pixels, cube, albedo=None) -> np.ndarray:

@@ -32,13 +32,23 @@ class ColumnLayout:
     ``pos (M,) int64``: index into ``dense`` or -1; ``spos (M,) int64``: index into ``sparse_cols``
     or -1.
 
-    matrix : csr (n, M) float32
+    matrix : csr (n, M) float32, or :class:`prt.transfer.compact.CompactRows` (float16 storage): then
+    ``dense`` and ``sval`` hold the float16 codes (uint16, 2 bytes a value), laid out the same way, and
+    ``scale (n,) float32`` the per-vertex scales the kernels apply once per vertex after the sum (the
+    codes are never decoded into a copy); ``scale`` is None for float32.
     """
 
     def __init__(self, matrix, block: int = RELIGHT_BLOCK):
         if not 1 <= block <= 65536:
             raise InputError(f"block: must be in 1 .. 65536 (uint16 local rows), got {block}")
-        csc = sp.csc_matrix(matrix, dtype=np.float32)
+        self.scale = getattr(matrix, "scale", None)
+        if self.scale is not None:  # float16 codes: moved as uint16, never decoded
+            csc = sp.csr_matrix((matrix.codes, matrix.indices.astype(np.int64), matrix.indptr),
+                                shape=matrix.shape).tocsc()
+            vdt = np.uint16
+        else:
+            csc = sp.csc_matrix(matrix, dtype=np.float32)
+            vdt = np.float32
         csc.sort_indices()
         self.shape = tuple(matrix.shape)
         self.block = int(block)
@@ -48,7 +58,7 @@ class ColumnLayout:
         self.dense_cols = np.flatnonzero(is_dense)
         self.pos = np.full(M, -1, dtype=np.int64)
         self.pos[self.dense_cols] = np.arange(len(self.dense_cols))
-        self.dense = np.zeros((len(self.dense_cols), n), dtype=np.float32)
+        self.dense = np.zeros((len(self.dense_cols), n), dtype=vdt)
         for a in range(0, len(self.dense_cols), 256):  # bounded temporaries
             cols = self.dense_cols[a:a + 256]
             self.dense[a:a + len(cols)] = csc[:, cols].toarray().T
@@ -73,7 +83,8 @@ class ColumnLayout:
 
     @property
     def nbytes(self) -> int:
-        return int(self.dense.nbytes + self.sptr.nbytes + self.srow.nbytes + self.sval.nbytes)
+        sc = 0 if self.scale is None else self.scale.nbytes
+        return int(self.dense.nbytes + self.sptr.nbytes + self.srow.nbytes + self.sval.nbytes + sc)
 
     def touched_bytes(self, cols) -> int:
         """Bytes a relight over lighting columns ``cols`` reads: dense rows, sparse values + rows, pointers."""
@@ -81,13 +92,15 @@ class ColumnLayout:
         d = self.pos[cols] >= 0
         s = cols[~d]
         per_nz = self.sval.itemsize + self.srow.itemsize
+        sc = 0 if self.scale is None else self.scale.nbytes
         return (int(d.sum()) * self.shape[0] * self.dense.itemsize + int(self.counts[s].sum()) * per_nz
-                + len(s) * self.n_blocks * 2 * self.sptr.itemsize)
+                + len(s) * self.n_blocks * 2 * self.sptr.itemsize + sc)
 
     def sparse_csc(self):
         """The sparse columns as CSC over all M columns (for the scipy fallback), built once.
 
-        Returns (indptr (M+1,), indices (nnz,) both int32 (int64 past 2^31 non-zeros), data (nnz,) float32).
+        Returns (indptr (M+1,), indices (nnz,) both int32 (int64 past 2^31 non-zeros), data (nnz,) float32,
+        or uint16 float16 codes for the float16 storage).
         """
         if self._csc is None:
             n, M = self.shape
@@ -97,7 +110,7 @@ class ColumnLayout:
             s_of = np.repeat(np.arange(self.n_blocks * Ks) % max(Ks, 1), seg)
             rows = b_of * self.block + self.srow
             cols = self.sparse_cols[s_of] if Ks else np.zeros(0, np.int64)
-            m = sp.csc_matrix((self.sval, (rows, cols)), shape=(n, M), dtype=np.float32)
+            m = sp.csc_matrix((self.sval, (rows, cols)), shape=(n, M), dtype=self.sval.dtype)
             m.sort_indices()
             idx = np.int32 if m.nnz < np.iinfo(np.int32).max else np.int64  # scipy kernels want one dtype
             self._csc = (m.indptr.astype(idx), m.indices.astype(idx), m.data)
