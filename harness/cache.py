@@ -4,13 +4,15 @@ Two kinds of entry, each one ``.npz`` file written through :func:`prt.io.atomic_
 ``.tmp-*`` file renamed over the final name), so a run killed at any instant leaves either the
 complete entry or none, never half of one:
 
-* ``<key>.transfer.npz``: a :class:`prt.transfer.Transfer` (:meth:`Transfer.save` / ``load``);
+* ``<key>.transfer.npz``: a :class:`prt.transfer.Transfer` in its stored format (float16 by default,
+  :mod:`prt.transfer.compact`; :meth:`Transfer.save` / ``load``, versioned);
 * ``<key>.refined.npz``: a refined object (``positions (n, 3) float64``, ``faces (m, 3) int64``,
-  ``normals (n, 3) float64``), its transfer, and the refinement stats as JSON.
+  ``normals (n, 3) float64``), its transfer (the arrays of :meth:`Transfer.to_arrays`), and the
+  refinement stats as JSON.
 
 Keys hash everything the result depends on: the scene's geometry (positions, faces, normals and
 albedo of every object, since any of them may occlude), the object index, the PRT fields that change
-a transfer (R, rel_threshold), the :class:`prt.refine.RefineConfig`, the lighting for the
+a transfer (R, rel_threshold, storage), the :class:`prt.refine.RefineConfig`, the lighting for the
 ``lighting`` criterion (environment content, R, env_supersample) and :func:`code_version`, a hash of
 the source of every prt module a transfer or a refinement runs through (so a code change never
 reuses a stale entry). The camera is not part of the key: a transfer does not depend on it.
@@ -29,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 #: bump when the layout of an entry changes
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 #: prt subpackages and modules whose code determines a transfer or a refinement (every .py under a
@@ -65,7 +67,7 @@ def geometry_key(scene) -> str:
 
 
 def _prt_fields(prt_cfg) -> tuple:
-    return (int(prt_cfg.R), float(prt_cfg.rel_threshold))
+    return (int(prt_cfg.R), float(prt_cfg.rel_threshold), str(prt_cfg.storage))
 
 
 def transfer_key(scene, index: int, prt_cfg) -> str:
@@ -120,17 +122,14 @@ class TransferCache:
 
     def get_refined(self, key):
         """``(positions, faces, normals, Transfer, stats)`` or None."""
-        import scipy.sparse as sp
-
         from prt.transfer.matrix import Transfer
 
         p = self._rpath(key)
         if not p.is_file():
             return None
         try:
-            with np.load(p) as z:
-                m = sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(int(x) for x in z["shape"]))
-                T = Transfer(m, int(z["R"]), float(z["rel_threshold"]), int(z["rays"]), float(z["seconds"]))
+            with np.load(p, allow_pickle=False) as z:
+                T = Transfer.from_arrays(z, p)
                 out = (np.array(z["positions"], np.float64), np.array(z["faces"], np.int64),
                        np.array(z["normals"], np.float64), T, json.loads(str(z["stats"])))
         except Exception:  # corrupt or foreign entry: recompute
@@ -142,13 +141,9 @@ class TransferCache:
     def put_refined(self, key, *, positions, faces, normals, transfer, stats) -> None:
         from prt.io import save_npz_atomic
 
-        m = transfer.matrix
         save_npz_atomic(self._rpath(key), positions=np.asarray(positions, np.float64),
                         faces=np.asarray(faces, np.int64), normals=np.asarray(normals, np.float64),
-                        data=m.data, indices=m.indices, indptr=m.indptr, shape=np.array(m.shape),
-                        R=np.array(transfer.R), rel_threshold=np.array(transfer.rel_threshold),
-                        rays=np.array(transfer.rays), seconds=np.array(transfer.seconds),
-                        stats=np.array(json.dumps(_jsonable(stats))))
+                        stats=np.array(json.dumps(_jsonable(stats))), **transfer.to_arrays())
 
     def entries(self) -> list:
         """Complete entries on disk (``.tmp-*`` files excluded)."""

@@ -121,7 +121,7 @@ def test_literal_fields_one_list_of_values():
 def test_command_line_offers_the_literal_choices():
     from harness.cli.options import add_dataclass_args, dataclass_from_args, literal_choices
 
-    assert literal_choices(PRTConfig) == {"weighting": ("area", "magnitude")}
+    assert literal_choices(PRTConfig) == {"weighting": ("area", "magnitude"), "storage": ("float32", "float16")}
     assert literal_choices(RefineConfig) == {"method": ("uniform", "adaptive"), "criterion": ("paper", "lighting")}
     p = argparse.ArgumentParser(exit_on_error=False)
     add_dataclass_args(p, RefineConfig)

@@ -48,5 +48,12 @@ def csr_nbytes(matrix) -> int:
 
 
 def lossy_nbytes(transfer, rel_threshold: float = LOSSY_REL_THRESHOLD) -> int:
-    """Bytes of ``transfer`` (a :class:`prt.transfer.matrix.Transfer`) re-sparsified at ``rel_threshold``."""
-    return csr_nbytes(resparsify(transfer.matrix, rel_threshold))
+    """Bytes of ``transfer`` (a :class:`prt.transfer.matrix.Transfer`) re-sparsified at ``rel_threshold``,
+    in its own stored format (float16 codes re-sparsified by their decoded values, which keeps each
+    row's largest, so the rule is as exact as for float32)."""
+    m = resparsify(transfer.matrix, rel_threshold)
+    if transfer.storage == "float16":
+        from prt.transfer.compact import CompactRows
+
+        return CompactRows.from_csr(m).nbytes
+    return csr_nbytes(m)

@@ -12,7 +12,7 @@ from prt.basis.cubemap import check_resolution
 from prt.errors import InputError, check_choice
 from prt.geometry.raytrace import RayCaster
 from prt.lighting.coefficients import Weighting, check_k
-from prt.transfer.compact import DEFAULT_STORAGE, Storage
+from prt.transfer.compact import Storage
 from prt.transfer.matrix import DEFAULT_REL_THRESHOLD, check_rel_threshold
 
 #: Ray origins are offset along the normal by this fraction of the scene's bounding-box diagonal.
@@ -47,9 +47,10 @@ class PrecomputeContext:
     """lighting term selection"""
     env_supersample: int = 8
     """lat-long to cube projection: sub-texel samples per lat-long pixel width"""
-    storage: Storage = DEFAULT_STORAGE
-    """stored transfer format (:mod:`prt.transfer.compact`): each chunk of the precompute is encoded as it
-    is computed"""
+    storage: Storage = "float32"
+    """stored transfer format (:mod:`prt.transfer.compact`; each chunk of the precompute is encoded as it
+    is computed). The context's default is the float32 reference; :meth:`for_scene` takes the
+    configuration's (:attr:`prt.config.PRTConfig.storage`, float16 by default)"""
 
     def __post_init__(self):
         object.__setattr__(self, "R", check_resolution(self.R, "R"))
