@@ -1,7 +1,9 @@
 """Memory estimates made before any work (issue 15), and the memory there is to spend.
 
 A run's peak memory is dominated by the sparse transfer: ``vertices x non-zeros per vertex x 8 bytes``
-(a float32 value and an int32 column index per non-zero, :attr:`prt.transfer.Transfer.nbytes`). The
+(a float32 value and an int32 column index per non-zero, :attr:`prt.transfer.Transfer.nbytes` of the
+float32 storage; the default float16 storage holds about half of it, so for it every figure here is an
+upper bound, not yet re-measured: issue 14). The
 non-zeros per vertex depend on the scene (a shadowed vertex needs more wavelets than a lit one), so
 they are measured: :func:`sample_object` runs the real precompute on :data:`SAMPLE_VERTICES` evenly
 spaced vertices of the object itself (a few milliseconds at R = 32), which also gives the share of

@@ -198,7 +198,7 @@ def test_sampled_transfer_size_within_the_stated_factor(name, scene):
     from prt.refine.config import RefineConfig
     from prt.refine.uniform import uniform_object
 
-    cfg = PRTConfig(R=16)
+    cfg = PRTConfig(R=16, storage="float32")  # the model counts float32 bytes (an upper bound for float16)
     nnz = [x.nnz for x in memory.sample_scene(scene, cfg)]
     for o, x, t in zip(scene.objects, nnz, scene_transfers(scene, cfg)):  # every object's own vertices
         r = memory.transfer_bytes(o.n_vertices, x) / t.nbytes
@@ -289,7 +289,7 @@ def test_sample_sparse_share_and_the_layout_peak():
     from prt.transfer.layout import ColumnLayout
 
     s = default_scene(41)
-    cfg = PRTConfig(R=16)
+    cfg = PRTConfig(R=16, storage="float32")
     for o, x, t in zip(s.objects, memory.sample_scene(s, cfg), scene_transfers(s, cfg)):
         held = t.nbytes
         measured = (_peak(lambda: ColumnLayout(t.matrix)) + held) / held

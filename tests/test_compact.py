@@ -1,0 +1,266 @@
+"""The compact float16 transfer storage (prt/transfer/compact.py): exact encoding rules first, then the
+precompute, the relight paths and the files reading it, then the error floor on a real scene."""
+import zipfile
+
+import numpy as np
+import pytest
+
+from prt import backends
+from prt.config import PRTConfig, check_config
+from prt.errors import InputError
+from prt.lighting.coefficients import truncate
+from prt.relight.product import relight, relight_columns, relight_numba, relight_simple
+from prt.scene.model import default_scene
+from prt.transfer.compact import HALF_TINY, SCALE_TOP, CompactRows, decode_values, encode, index_dtype
+from prt.transfer.context import PrecomputeContext, scene_caster
+from prt.transfer.layout import ColumnLayout
+from prt.transfer.matrix import Transfer
+from prt.transfer.precompute import compute_transfer, ray_offset
+
+#: float16 has an 11-bit significand: round to nearest is within 2^-11 of the value (relative), exactly
+HALF_REL = 2.0 ** -11
+
+#: relight agreement between the backends over the float16 storage, relative to the largest |B|: the
+#: same bound as for float32 (tests/test_fast_paths.py RELIGHT_TOLERANCE, float32 partial sums of the
+#: same decoded values in other orders)
+RELIGHT_TOLERANCE = 1e-5
+
+#: the floor of issue 14: the stored format may add at most 0.1 % relative RMSE to the relit receiver
+#: (all lighting terms) against float32 at the same sparsification. Measured on default_scene(21) at
+#: R = 32 (this test, -s): ground 9.7e-5, sphere 1.5e-4 (the 41 x 41 ground: 9.8e-5; every suite scene:
+#: harness/compact_tradeoff.py)
+MAX_ADDED_REL_RMSE = 1e-3
+
+
+def _small():
+    scene = default_scene(13)
+    g = scene.objects[0]
+    return scene, g, scene_caster(scene), ray_offset(scene.scale())
+
+
+def _rel_rms(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.sqrt(np.mean((a - b) ** 2) / np.mean(b ** 2)))
+
+
+def _rel_max(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+# ----------------------------------------------------------------------------- the encoding, exactly
+def test_encoding_rules_are_exact():
+    rng = np.random.default_rng(0)
+    counts = np.array([5, 0, 7, 3])
+    vals = (rng.normal(size=counts.sum()) * np.repeat([1e-3, 1.0, 40.0, 1e5], counts)).astype(np.float32)
+    vals[-1] = 0.0  # a row with an explicit zero beside others
+    codes, scale = encode(vals, counts)
+    assert codes.dtype == np.uint16 and scale.dtype == np.float32 and scale[1] == 1.0  # empty row: scale 1
+    m, e = np.frexp(scale)
+    assert np.all(m == 0.5)  # powers of two
+    rows = np.repeat(np.arange(4), counts)
+    half = codes.view(np.float16).astype(np.float64)
+    for r in (0, 2, 3):  # the row's largest lies in [2^14, 2^15) after scaling
+        assert 2.0 ** (SCALE_TOP - 1) <= np.abs(half[rows == r]).max() < 2.0 ** SCALE_TOP
+    dec = decode_values(codes, scale[rows])
+    assert np.array_equal(dec.astype(np.float64), half * scale[rows])  # decoding is exact in float32
+    nz = vals != 0
+    assert np.all(np.abs(dec[nz] - vals[nz]) <= HALF_REL * np.abs(vals[nz]))  # round to nearest
+    again, scale2 = encode(dec, counts)  # encoding what it decodes gives the same codes
+    assert np.array_equal(again, codes) and np.array_equal(scale2, scale)
+
+
+def test_halves_below_the_smallest_normal_are_flushed_to_zero():
+    vals = np.array([1.0, 2.0 ** -29, -(2.0 ** -40), 2.0 ** -27], np.float32)  # row max 1: scaled by 2^14
+    codes, scale = encode(vals, [4])
+    half = codes.view(np.float16)
+    assert scale[0] == 2.0 ** -(SCALE_TOP - 1)
+    assert half[1] == 0 and half[2] == 0 and codes[2] == 0  # below 2^-14 after scaling: +0, never subnormal
+    assert half[3] == np.float16(2.0 ** -13) and abs(half[3]) >= HALF_TINY
+
+
+def test_index_type_is_uint16_while_it_fits():
+    assert index_dtype(6 * 32 * 32) == np.uint16 and index_dtype(6 * 104 * 104) == np.uint16
+    assert index_dtype(6 * 128 * 128) == np.int32
+
+
+# ----------------------------------------------------------------------------- the precompute
+@pytest.mark.parametrize("chunk", [5, 64])
+def test_chunked_precompute_encodes_as_the_whole_matrix(backend, chunk):
+    """Encoding each chunk as it is computed gives the bits of encoding the float32 result whole, for
+    any chunk size and backend; the squared norms are the decoded rows' (as row_sqnorms gives them)."""
+    from prt.refine.criteria import row_sqnorms
+
+    scene, g, caster, off = _small()
+    t32 = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off), caster=caster)
+    t16 = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off, storage="float16"),
+                           caster=caster, chunk=chunk, threads=2)
+    want = CompactRows.from_csr(t32.matrix)
+    assert t16.storage == "float16" and t32.storage == "float32"
+    for a in CompactRows.PAYLOAD:
+        assert np.array_equal(getattr(t16.stored, a), getattr(want, a)), a
+    assert t16.stored.indices.dtype == np.uint16
+    assert np.array_equal(t16.sqnorms, row_sqnorms(t16.matrix))
+    assert t16.nbytes < 0.55 * t32.nbytes  # 4 bytes a non-zero against 8
+
+
+def test_subset_and_vstack_keep_the_codes():
+    scene, g, caster, off = _small()
+    t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off, storage="float16"),
+                         caster=caster)
+    rows = np.array([5, 0, 17, 3])
+    sub = t.subset(rows)
+    assert sub.storage == "float16"
+    assert (sub.matrix != t.matrix[rows]).nnz == 0
+    both = Transfer.vstack([t.subset(np.arange(10)), t.subset(np.arange(10, t.n))])
+    for a in CompactRows.PAYLOAD:
+        assert np.array_equal(getattr(both.stored, a), getattr(t.stored, a)), a
+
+
+# ----------------------------------------------------------------------------- the relight
+def test_relight_paths_read_the_codes(backend):
+    """Every relight path over the float16 storage gives the float64 product of the decoded rows within
+    the tolerance; the numba kernel the same bits run to run and for 1 and 2 threads and any block."""
+    scene, g, caster, off = _small()
+    t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off, storage="float16"),
+                         caster=caster)
+    dense = t.matrix.toarray().astype(np.float64)
+    L = np.random.default_rng(2).normal(size=(t.stored.shape[1], 3))
+    alb = np.array([0.8, 0.5, 0.3])
+    for k in (1, 7, 60, len(L)):
+        Lk = truncate(L, k)
+        ref = dense @ Lk
+        for block in (1024, 16):
+            lay = ColumnLayout(t.stored, block=block)
+            assert lay.dense.dtype == np.uint16 and lay.sval.dtype == np.uint16 and lay.scale is t.stored.scale
+            assert _rel_max(relight_columns(lay, Lk, use_numba=False), ref) < RELIGHT_TOLERANCE, (k, block)
+            if "numba" in backend:
+                one = relight_numba(lay, Lk, alb, threads=1)
+                assert _rel_max(one, ref * alb) < RELIGHT_TOLERANCE, (k, block)
+                assert np.array_equal(one, relight_numba(lay, Lk, alb, threads=2))
+                assert np.array_equal(one, relight_numba(lay, Lk, alb, threads=1))
+        assert _rel_max(relight_simple(t, Lk, alb), ref * alb) < RELIGHT_TOLERANCE, k
+        assert _rel_max(relight(t, Lk, alb), ref * alb) < RELIGHT_TOLERANCE, k
+
+
+def test_float16_layout_reads_fewer_bytes():
+    """All terms read from the float16 layout: half the dense bytes, 4 of 6 bytes a sparse non-zero."""
+    scene, g, caster, off = _small()
+    ctx = PrecomputeContext(R=8, ray_offset=off)
+    t32 = compute_transfer(g.positions, g.normals, ctx, caster=caster)
+    t16 = Transfer(CompactRows.from_csr(t32.matrix), 8)
+    cols = np.arange(t32.stored.shape[1])
+    a, b = t32.columns(), t16.columns()
+    assert np.array_equal(a.dense_cols, b.dense_cols) and np.array_equal(a.sptr, b.sptr)
+    d = len(a.dense_cols) * t32.n
+    s = int(a.counts[a.sparse_cols].sum())
+    ptr = len(a.sparse_cols) * a.n_blocks * 2 * 8
+    assert t32.touched_bytes(cols) == 4 * d + 6 * s + ptr
+    assert t16.touched_bytes(cols) == 2 * d + 4 * s + ptr + 4 * t16.n
+
+
+# ----------------------------------------------------------------------------- files
+def test_saved_file_holds_exactly_data_bytes(tmp_path):
+    """``Transfer.nbytes`` (the data_bytes of metrics.csv) is the saved file's payload, in both formats."""
+    scene, g, caster, off = _small()
+    for storage in ("float16", "float32"):
+        t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off, storage=storage),
+                             caster=caster)
+        p = tmp_path / f"{storage}.npz"
+        t.save(p)
+        names = list(CompactRows.PAYLOAD) if storage == "float16" else ["data", "indices", "indptr"]
+        with np.load(p) as z:
+            assert sum(z[a].nbytes for a in names) == t.nbytes
+        with zipfile.ZipFile(p) as zf:  # stored uncompressed: the payload is in the file as counted
+            assert sum(zf.getinfo(f"{a}.npy").file_size for a in names) >= t.nbytes
+        back = Transfer.load(p)
+        assert back.storage == storage and back.R == 8 and back.rays == t.rays
+        for a, v in t.payload().items():
+            assert np.array_equal(back.payload()[a], v) and back.payload()[a].dtype == v.dtype, a
+
+
+def test_truncated_foreign_and_old_files_are_one_line_errors(tmp_path):
+    scene, g, caster, off = _small()
+    t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off, storage="float16"),
+                         caster=caster)
+    good = tmp_path / "t.npz"
+    t.save(good)
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, x=np.arange(3))
+    old = tmp_path / "old.npz"
+    np.savez(old, **{**t.to_arrays(), "version": np.array(1)})
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **{**t.to_arrays(), "indptr": t.stored.indptr[:-1]})
+    text = tmp_path / "text.npz"
+    text.write_text("hello")
+    for p in (cut, foreign, old, bad, text):
+        with pytest.raises(InputError) as e:
+            Transfer.load(p)
+        msg = str(e.value)
+        assert msg.startswith(str(p)) and "\n" not in msg, msg
+
+
+def test_cache_keys_and_entries_keep_the_format(tmp_path):
+    from harness.cache import TransferCache, transfer_key
+
+    scene, g, caster, off = _small()
+    assert transfer_key(scene, 0, PRTConfig(R=8)) != transfer_key(scene, 0, PRTConfig(R=8, storage="float32"))
+    t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off, storage="float16"),
+                         caster=caster)
+    c = TransferCache(tmp_path)
+    c.put_transfer("k", t)
+    c.put_refined("r", positions=g.positions, faces=g.faces, normals=g.normals, transfer=t, stats={"a": 1})
+    for back in (c.get_transfer("k"), c.get_refined("r")[3]):
+        assert back.storage == "float16"
+        for a, v in t.payload().items():
+            assert np.array_equal(back.payload()[a], v), a
+
+
+def test_storage_is_checked():
+    with pytest.raises(InputError, match="^--storage: unknown 'int8'"):
+        check_config(PRTConfig(storage="int8"))
+    with pytest.raises(InputError, match="^storage: unknown"):
+        PrecomputeContext(R=8, storage="bf16")
+    assert PRTConfig().storage == "float16"
+
+
+# ----------------------------------------------------------------------------- refinement
+def test_refinement_stores_what_its_criteria_read():
+    """An adaptive refinement in float16: the final transfer is float16 and decodes to the rows its
+    criteria read (its store), with the same squared norms; the mesh is reported against float32."""
+    from prt.refine import RefineConfig, refine_scene
+    from prt.refine.criteria import row_sqnorms
+
+    scene = default_scene(9)
+    cfg = RefineConfig(method="adaptive", vertices=140, base_vertices=9)
+    r16 = refine_scene(scene, cfg, PRTConfig(R=8, storage="float16"))
+    r32 = refine_scene(scene, cfg, PRTConfig(R=8, storage="float32"))
+    T = r16.transfer
+    assert T.storage == "float16" and T.n == r16.scene.objects[r16.index].n_vertices
+    assert np.array_equal(T.sqnorms, row_sqnorms(T.matrix))
+    fresh = compute_transfer(r16.scene.objects[r16.index].positions, r16.scene.objects[r16.index].normals,
+                             PrecomputeContext.for_scene(scene, PRTConfig(R=8, storage="float16")),
+                             caster=scene_caster(scene))
+    for a in CompactRows.PAYLOAD:  # the refinement's rows are the precompute's of its vertices, bit for bit
+        assert np.array_equal(getattr(T.stored, a), getattr(fresh.stored, a)), a
+    print(f"float16 vs float32 refinement: {T.n} vs {r32.transfer.n} vertices, same positions: "
+          f"{T.n == r32.transfer.n and np.array_equal(r16.scene.objects[0].positions, r32.scene.objects[0].positions)}")
+
+
+# ----------------------------------------------------------------------------- the error floor
+def test_float16_meets_the_error_floor():
+    """float16 adds < 0.1 % relative RMSE to the relit default scene (all lighting terms) against float32."""
+    from prt.pipeline import scene_transfers
+
+    scene = default_scene(21)
+    L = PrecomputeContext.for_scene(scene, PRTConfig(R=32)).lighting(scene.environment, k="all").coeffs
+    t32 = scene_transfers(scene, PRTConfig(R=32, storage="float32"))
+    t16 = scene_transfers(scene, PRTConfig(R=32, storage="float16"))
+    for a, b, o in zip(t32, t16, scene.objects):
+        err = _rel_rms(relight(b, L, o.albedo), relight(a, L, o.albedo))
+        print(f"{o.name}: float16 adds {err:.2e} relative RMSE, {b.nbytes / b.n:.0f} against {a.nbytes / a.n:.0f} "
+              f"bytes per vertex")
+        assert err < MAX_ADDED_REL_RMSE, o.name
+        assert b.nbytes < 0.55 * a.nbytes
