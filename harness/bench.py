@@ -11,6 +11,9 @@ Every figure is printed beside a baseline measured in the same run on the same d
 - the adaptive refinement's bookkeeping share of its precompute (goal <= 15 %);
 - Mitsuba reference time per sample per pixel for the variant in use;
 - peak memory of a precompute (tracemalloc, in a subprocess) against its transfer's bytes (goal <= 3x);
+- the stored formats (:mod:`harness.bench_compact`): float16 against float32 in bytes read per
+  relight, GB/s and relights/s at the chosen thread count and at 1 and 2 threads, and the peak RSS of a
+  10,201-vertex precompute in each against its stored bytes;
 - scaling: precompute time at four sizes of vertices x texels with the fitted log-log exponent
   (goal ~1), and relight time against the number of non-zeros.
 
@@ -388,6 +391,9 @@ def run_bench(quick: bool = False) -> dict:
         scene, obj, caster, offset = receiver_setup(101)
         tr = compute_transfer(obj.positions, obj.normals, PrecomputeContext(R=R, ray_offset=offset), caster=caster)
     res.update(bench_relight(tr, scene, quick))
+    from harness.bench_compact import bench_rss, bench_storage
+
+    res.update(bench_storage(tr, scene, quick))
     del tr
     res.update(bench_refine(quick))
     try:
@@ -395,6 +401,7 @@ def run_bench(quick: bool = False) -> dict:
     except Exception as exc:  # Mitsuba missing or no working variant: say so, keep the rest
         _line(f"mitsuba reference: not available ({type(exc).__name__}: {exc})")
     res.update(bench_memory(grid, R))
+    res.update(bench_rss(101, R))  # the figure is of a 10,201-vertex precompute, quick or not
     _line("scaling:")
     sizes = [(21, 16), (41, 16), (41, 32), (61, 32)] if quick else [(41, 16), (41, 32), (81, 32), (101, 32)]
     res.update(bench_scaling(sizes))
@@ -402,6 +409,8 @@ def run_bench(quick: bool = False) -> dict:
     keys = ["ray_ratio", "packet_ratio", "cores_busy", "precompute_s", "relight_per_s_k200", "relight_per_s_kall",
             "relight_bw_frac_k200", "relight_bw_frac_kall", "relight_cold_per_s_k200", "relight_cold_per_s_kall",
             "relight_1thread_per_s_k200", "relight_1thread_per_s_kall", "copy_GBps", "refine_bookkeeping_frac_1681", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
-            "memory_ratio", "scaling_exponent", "relight_nnz_exponent"]
+            "memory_ratio", "scaling_exponent", "relight_nnz_exponent", "bytes_ratio_k200", "bytes_ratio_kall",
+            "rate_ratio_k200", "rate_ratio_kall", "float16_relight_per_s_k200_chosen", "float16_relight_per_s_k200_1",
+            "float16_relight_per_s_k200_2", "float32_relight_per_s_k200_chosen", "rss_ratio_float32", "rss_ratio_float16"]
     _line(" ".join(f"{k}={res[k]:.4g}" for k in keys if k in res))
     return res

@@ -116,6 +116,46 @@ def block_kernel(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, alb
             out[a + v, 2] = np.float32(a2[v] * alb[q, 2])
 
 
+def dense_shift(dL) -> int:
+    """The power of two ``S`` by which :func:`block_kernel_half` takes the dense lighting ``dL (kd, 3)
+    float32``: 112 (the codes are read as ``half * 2^-112``), lowered so that ``max |dL| * 2^S`` stays
+    below 2^127 (finite, with room for the float32 partial sums, which stay below 2^32 of it)."""
+    m = float(np.abs(dL).max(initial=0.0))
+    if not np.isfinite(m):
+        raise ValueError("lighting coefficients are not finite")
+    e = int(np.frexp(m)[1]) if m > 0 else 0
+    return int(min(112, 126 - e))
+
+
+def half_table() -> np.ndarray:
+    """``(64,) float64``: entry ``h >> 10`` of a half's bits ``h`` (sign and exponent) is the factor
+    ``+-2^(e - 25)`` that turns its 11-bit significand ``(h & 0x3ff) | 0x400`` into its value; 0 for
+    exponent 0 (the format flushes subnormals, so that is only +-0). Exact for every normal half."""
+    e = np.arange(64) & 31
+    sign = np.where(np.arange(64) >= 32, -1.0, 1.0)
+    return np.where(e > 0, sign * np.ldexp(1.0, e - 25), 0.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hbits(r):  # pragma: no cover - jitted
+    """The float32 bits of ``half(r) * 2^-112`` (a uint16 code, normal or zero): sign to bit 31, exponent
+    and significand shifted by 13, by integer operations alone (fastmath cannot change them). For a
+    normal half the result is a normal float32 (2^-126 .. 2^-96); zero stays zero."""
+    h = np.uint32(r)
+    return ((h << np.uint32(16)) & np.uint32(0x80000000)) | ((h & np.uint32(0x7fff)) << np.uint32(13))
+
+
+def dense_shift(dL) -> int:
+    """The power of two ``S`` by which :func:`block_kernel_half` takes the dense lighting ``dL (kd, 3)
+    float32``: 112 (the codes are read as ``half * 2^-112``), lowered so that ``max |dL| * 2^S`` stays
+    below 2^127 (finite, with room for the float32 partial sums, which stay below 2^32 of it)."""
+    m = float(np.abs(dL).max(initial=0.0))
+    if not np.isfinite(m):
+        raise ValueError("lighting coefficients are not finite")
+    e = int(np.frexp(m)[1]) if m > 0 else 0
+    return int(min(112, 126 - e))
+
+
 def half_table() -> np.ndarray:
     """``(64,) float64``: entry ``h >> 10`` of a half's bits ``h`` (sign and exponent) is the factor
     ``+-2^(e - 25)`` that turns its 11-bit significand ``(h & 0x3ff) | 0x400`` into its value; 0 for
@@ -126,26 +166,31 @@ def half_table() -> np.ndarray:
 
 
 @njit(fastmath=True, cache=True, nogil=True)
-def block_kernel_half(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, scale, tab, alb,
+def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale, tab, alb,
                       out):  # pragma: no cover - jitted
     """:func:`block_kernel` over the float16 storage: D (Kd, n) and sval (nnz,) uint16 half codes (normal or
     zero), scale (n,) f32 per-vertex scales (applied once per vertex after the sum), tab = half_table().
+    dL (kd, 3) f32 is the dense lighting times ``2^shift`` (:func:`dense_shift`: exact, and the products
+    with the codes read as ``half * 2^-112`` stay in float32's normal range), undone in float64.
 
-    Dense codes are turned into float32 four rows at a time in an L1 buffer by integer operations
-    (sign, exponent rebias by 112, significand shift: exact for normal halves and zero); sparse codes
-    one at a time through ``tab``. Same accumulation order as :func:`block_kernel`.
+    Dense codes are turned into float32 bits four at a time (:func:`_hbits`: two shifts, two masks);
+    sparse codes one at a time through ``tab``. Same accumulation order as :func:`block_kernel`.
     """
     n = out.shape[0]
     kd = dsel.shape[0]
     ks = ssel.shape[0]
     kd4 = kd - kd % 4
     per_vertex = alb.shape[0] > 1
-    ub = np.empty((4, block), np.uint32)
-    fb = ub.view(np.float32)
-    m7 = np.uint32(0x7fff)
-    m8 = np.uint32(0x8000)
-    bias = np.uint32(0x38000000)
-    zero = np.uint32(0)
+    u0 = np.empty(block, np.uint32)
+    u1 = np.empty(block, np.uint32)
+    u2 = np.empty(block, np.uint32)
+    u3 = np.empty(block, np.uint32)
+    f0 = u0.view(np.float32)
+    f1 = u1.view(np.float32)
+    f2 = u2.view(np.float32)
+    f3 = u3.view(np.float32)
+    down = 2.0 ** (112 - shift)  # float64: undoes 2^shift and 2^-112, exactly
+    tail = 2.0 ** (-shift)
     for b in range(b0, b1):
         a = b * block
         m = min(n, a + block) - a
@@ -160,32 +205,33 @@ def block_kernel_half(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block
             t1[:] = 0.0
             t2[:] = 0.0
             for jj in range(c0, min(c0 + F32_CHUNK, kd4), 4):
-                for q in range(4):
-                    r = D[dsel[jj + q], a:a + m]
-                    for v in range(m):
-                        u = np.uint32(r[v])
-                        mag = u & m7
-                        ub[q, v] = ((u & m8) << np.uint32(16)) | (((mag << np.uint32(13)) + bias) if mag != zero
-                                                                  else zero)
+                r0 = D[dsel[jj], a:a + m]
+                r1 = D[dsel[jj + 1], a:a + m]
+                r2 = D[dsel[jj + 2], a:a + m]
+                r3 = D[dsel[jj + 3], a:a + m]
                 l00, l01, l02 = dL[jj, 0], dL[jj, 1], dL[jj, 2]
                 l10, l11, l12 = dL[jj + 1, 0], dL[jj + 1, 1], dL[jj + 1, 2]
                 l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
                 l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
                 for v in range(m):
-                    x0 = fb[0, v]
-                    x1 = fb[1, v]
-                    x2 = fb[2, v]
-                    x3 = fb[3, v]
+                    u0[v] = _hbits(r0[v])
+                    u1[v] = _hbits(r1[v])
+                    u2[v] = _hbits(r2[v])
+                    u3[v] = _hbits(r3[v])
+                    x0 = f0[v]
+                    x1 = f1[v]
+                    x2 = f2[v]
+                    x3 = f3[v]
                     t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
                     t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
                     t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
             for v in range(m):
-                a0[v] += t0[v]
-                a1[v] += t1[v]
-                a2[v] += t2[v]
+                a0[v] += np.float64(t0[v]) * down
+                a1[v] += np.float64(t1[v]) * down
+                a2[v] += np.float64(t2[v]) * down
         for jj in range(kd4, kd):
             r0 = D[dsel[jj], a:a + m]
-            l00, l01, l02 = np.float64(dL[jj, 0]), np.float64(dL[jj, 1]), np.float64(dL[jj, 2])
+            l00, l01, l02 = np.float64(dL[jj, 0]) * tail, np.float64(dL[jj, 1]) * tail, np.float64(dL[jj, 2]) * tail
             for v in range(m):
                 h = np.int64(r0[v])
                 x0 = np.float64((h & 0x3ff) | 0x400) * tab[h >> 10]

@@ -52,11 +52,27 @@ def _load_kernel():
     kernels now (:func:`_warm_up`), once per process; ``None`` when any of it fails."""
     try:
         k = importlib.import_module("prt.backends.relight_kernels")  # imports numba
-        kernel = (k.select, k.block_kernel, k.block_kernel_half, k.half_table())
+        kernel = (k.select, k.block_kernel, _HalfKernel(k.block_kernel_half, k.dense_shift), k.half_table())
         _warm_up(kernel)
     except Exception:  # noqa: BLE001 - numba broken: the scipy path is exact too
         return None
     return kernel
+
+
+class _HalfKernel:
+    """The float16 block kernel with its lighting scaled once per relight: ``(b0, b1, D, dsel, dL, ...)``
+    with ``dL`` as :func:`select` gives it; ``prepare(dL)`` returns the scaled lighting and its shift
+    (:func:`prt.backends.relight_kernels.dense_shift`), which the caller passes on."""
+
+    def __init__(self, kernel, shift):
+        self.kernel, self.shift = kernel, shift
+
+    def prepare(self, dL):
+        S = self.shift(dL)
+        return (dL * np.float32(2.0 ** S)).astype(np.float32), S  # a power of two: exact
+
+    def __call__(self, b0, b1, D, dsel, dLs, S, *rest):
+        self.kernel(b0, b1, D, dsel, dLs, S, *rest)
 
 
 def _warm_up(kernels) -> None:
@@ -72,9 +88,17 @@ def _warm_up(kernels) -> None:
     if not np.allclose(out, [[2, 2, 2], [1, 1, 1]]):
         raise RuntimeError(f"numba relight kernel self-check failed: {out.tolist()}")
     h = np.array([1.0, 2.0], np.float16).view(np.uint16)
-    block_half(0, 1, h.reshape(1, 2), dsel, dL, np.array([0, 1], np.int64), np.zeros(1, np.uint16), h[1:],
+    dLs, S = block_half.prepare(dL)
+    block_half(0, 1, h.reshape(1, 2), dsel, dLs, S, np.array([0, 1], np.int64), np.zeros(1, np.uint16), h[1:],
                ssel, sL, 1, 1024, np.array([1.0, 0.5], np.float32), tab, np.ones((1, 3)), out)
     if not np.allclose(out, [[3, 3, 3], [1, 1, 1]]):
+        raise RuntimeError(f"numba float16 relight kernel self-check failed: {out.tolist()}")
+    d4 = np.array([[1.0, -2.0]] * 4, np.float16).view(np.uint16)  # four dense columns: the vector path
+    dLs, S = block_half.prepare(np.ones((4, 3), np.float32))
+    block_half(0, 1, d4, np.arange(4, dtype=np.int64), dLs, S, np.zeros(1, np.int64), np.zeros(0, np.uint16),
+               np.zeros(0, np.uint16), np.zeros(0, np.int64), np.zeros((0, 3)), 0, 1024,
+               np.array([1.0, 0.5], np.float32), tab, np.ones((1, 3)), out)
+    if not np.array_equal(out, np.array([[4, 4, 4], [-4, -4, -4]], np.float32)):
         raise RuntimeError(f"numba float16 relight kernel self-check failed: {out.tolist()}")
 
 
@@ -140,11 +164,12 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
                 layout.block, alb, out)
     else:
         block_kernel = block_half
-        args = (layout.dense, dsel, dL, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
+        dLs, S = block_half.prepare(dL)
+        args = (layout.dense, dsel, dLs, S, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
                 layout.block, layout.scale, tab, alb, out)
     nb = -(-n // layout.block)
     if threads is None:
-        threads = min(default_threads(), max(1, work_elements(layout, dsel, ssel) // MIN_WORK_PER_THREAD))
+        threads = auto_threads(work_elements(layout, dsel, ssel))
     threads = max(1, min(int(threads), nb))
     if threads == 1:
         block_kernel(0, nb, *args)
@@ -165,6 +190,14 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     work()
     state.wait()
     return out
+
+
+def auto_threads(work: int) -> int:
+    """Threads for a relight reading ``work`` elements: one per :data:`MIN_WORK_PER_THREAD`, at least one,
+    at most the usable cores."""
+    from prt.geometry.raytrace import default_threads
+
+    return int(min(default_threads(), max(1, int(work) // MIN_WORK_PER_THREAD)))
 
 
 def work_elements(layout, dsel, ssel) -> int:
@@ -319,7 +352,7 @@ def relight(transfer, L, albedo=None, layout: bool | None = None, threads: int |
     The paths agree to float32 rounding of their partial sums (tests/test_fast_paths.py,
     ``RELIGHT_TOLERANCE``), not bit for bit.
     """
-    m = getattr(transfer, "matrix", None)
+    m = getattr(transfer, "stored", None)  # a Transfer (never decoded here), else a bare matrix
     if m is not None and layout is not False:
         if numba_kernel() is not None:
             return relight_numba(transfer.columns(), L, albedo, threads)
