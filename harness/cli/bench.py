@@ -14,13 +14,25 @@ def add_arguments(p):
                    help="instead: the scale runs (a 50,000-face occluder, adaptive budgets to 200,000 vertices, an "
                         "8192 x 4096 environment map, 32 alternate environments), peak memory against the estimate; "
                         "about 8 minutes and 7 GiB")
+    p.add_argument("--tradeoff", action="store_true",
+                   help="instead: bytes per vertex against added relit error for sparsification thresholds x stored "
+                        "formats on every suite scene (R = 32; R = 16 with --quick): DIR/compact_tradeoff.csv and .png")
+    p.add_argument("--out", default="reports/latest", metavar="DIR",
+                   help="with --tradeoff: the folder for the CSV and the plot (default reports/latest)")
+    p.add_argument("--readme", default=None, metavar="FILE",
+                   help="with --tradeoff: also write the table generated from the CSV into FILE (between "
+                        "<!-- compact:begin --> and <!-- compact:end -->)")
 
 
 def run(args) -> int:
     from harness.bench import run_bench
     from harness.bench_scale import bench_scale
 
-    if args.scale:
+    if args.tradeoff:
+        from harness.compact_tradeoff import run_tradeoff
+
+        run_tradeoff(args.out, readme=args.readme, quick=bool(args.quick))
+    elif args.scale:
         bench_scale()
     else:
         run_bench(quick=bool(args.quick))
