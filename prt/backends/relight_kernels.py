@@ -3,7 +3,10 @@ numba is installed and the ``numba`` backend is on (:mod:`prt.backends`)."""
 from __future__ import annotations
 
 import numpy as np
+from llvmlite import ir
 from numba import njit
+from numba.core import types
+from numba.extending import intrinsic
 
 #: dense columns summed in float32 before the partial sum is added to the float64 accumulators:
 #: float32 FMAs are about twice as fast as float64 ones here (AVX2 on 2 cores), and a 32-term float32
@@ -136,6 +139,17 @@ def half_table() -> np.ndarray:
     return np.where(e > 0, sign * np.ldexp(1.0, e - 25), 0.0)
 
 
+@intrinsic
+def _as_f32(typingctx, x):
+    """The float32 whose bits are the uint32 ``x`` (an LLVM bitcast: no instruction)."""
+    sig = types.float32(types.uint32)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.FloatType())
+
+    return sig, codegen
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _hbits(r):  # pragma: no cover - jitted
     """The float32 bits of ``half(r) * 2^-112`` (a uint16 code, normal or zero): sign to bit 31, exponent
@@ -173,7 +187,8 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
     dL (kd, 3) f32 is the dense lighting times ``2^shift`` (:func:`dense_shift`: exact, and the products
     with the codes read as ``half * 2^-112`` stay in float32's normal range), undone in float64.
 
-    Dense codes are turned into float32 bits four at a time (:func:`_hbits`: two shifts, two masks);
+    Dense codes are turned into float32 in registers (:func:`_hbits`: two shifts, two masks, then a
+    bitcast);
     sparse codes one at a time through ``tab``. Same accumulation order as :func:`block_kernel`.
     """
     n = out.shape[0]
@@ -181,14 +196,6 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
     ks = ssel.shape[0]
     kd4 = kd - kd % 4
     per_vertex = alb.shape[0] > 1
-    u0 = np.empty(block, np.uint32)
-    u1 = np.empty(block, np.uint32)
-    u2 = np.empty(block, np.uint32)
-    u3 = np.empty(block, np.uint32)
-    f0 = u0.view(np.float32)
-    f1 = u1.view(np.float32)
-    f2 = u2.view(np.float32)
-    f3 = u3.view(np.float32)
     down = 2.0 ** (112 - shift)  # float64: undoes 2^shift and 2^-112, exactly
     tail = 2.0 ** (-shift)
     for b in range(b0, b1):
@@ -214,14 +221,10 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
                 l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
                 l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
                 for v in range(m):
-                    u0[v] = _hbits(r0[v])
-                    u1[v] = _hbits(r1[v])
-                    u2[v] = _hbits(r2[v])
-                    u3[v] = _hbits(r3[v])
-                    x0 = f0[v]
-                    x1 = f1[v]
-                    x2 = f2[v]
-                    x3 = f3[v]
+                    x0 = _as_f32(_hbits(r0[v]))
+                    x1 = _as_f32(_hbits(r1[v]))
+                    x2 = _as_f32(_hbits(r2[v]))
+                    x3 = _as_f32(_hbits(r3[v]))
                     t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
                     t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
                     t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3

@@ -1,7 +1,8 @@
 """Per-vertex transfer, the precomputed data: ``T[v, texel] = V(x_v, w) max(0, n_v . w) / pi`` in the
 Haar basis, sparsified.
 
-:class:`~prt.transfer.matrix.Transfer` is the data (CSR, its bytes are the paper's data size);
+:class:`~prt.transfer.matrix.Transfer` is the data (CSR rows in float32 or the compact float16 format of
+:mod:`~prt.transfer.compact`; its stored bytes are the paper's data size);
 :func:`~prt.transfer.precompute.compute_transfer` computes it; :mod:`~prt.transfer.context` holds what a
 precompute needs besides the vertices (:class:`~prt.transfer.context.PrecomputeContext`, and the
 occluders' caster, :func:`~prt.transfer.context.occluders`); :class:`~prt.transfer.layout.ColumnLayout`
