@@ -66,8 +66,30 @@ def test_encoding_rules_are_exact():
     assert np.array_equal(dec.astype(np.float64), half * scale[rows])  # decoding is exact in float32
     nz = vals != 0
     assert np.all(np.abs(dec[nz] - vals[nz]) <= HALF_REL * np.abs(vals[nz]))  # round to nearest
-    again, scale2 = encode(dec, counts)  # encoding what it decodes gives the same codes
+    again, scale2 = encode(dec, counts)  # encoding what it decodes gives the same codes (no binade bump here)
     assert np.array_equal(again, codes) and np.array_equal(scale2, scale)
+
+
+def test_a_largest_that_rounds_up_takes_the_next_binade():
+    """A row max that rounds up to 2^15 doubles the scale; decoding and encoding again then gives the same
+    values, also for a code at the bottom of the normal range (no second flush)."""
+    s = np.float32(2.0 ** -15)  # the scale of a row whose largest is in [0.5, 1)
+    top = np.float32(32766.0) * s  # rounds up to 32768 at that scale
+    vals = np.array([top, np.float32(1.5 * 2.0 ** -14) * s, 0.25], np.float32)
+    codes, scale = encode(vals, [3])
+    assert scale[0] == 2 * s
+    dec = decode_values(codes, np.repeat(scale, 3))
+    assert np.all(np.abs(codes.view(np.float16).astype(np.float64)) < 2.0 ** SCALE_TOP)
+    again, scale2 = encode(dec, [3])
+    assert np.array_equal(decode_values(again, np.repeat(scale2, 3)), dec)
+    rng = np.random.default_rng(5)  # and on random rows whose largest sits near the top of a binade
+    counts = np.full(200, 20)
+    v = rng.normal(size=4000).astype(np.float32)
+    v[::20] = np.float32(1.0) - rng.random(200).astype(np.float32) * np.float32(2.0 ** -12)
+    c, sc = encode(v, counts)
+    d = decode_values(c, np.repeat(sc, counts))
+    c2, sc2 = encode(d, counts)
+    assert np.array_equal(decode_values(c2, np.repeat(sc2, counts)), d)
 
 
 def test_halves_below_the_smallest_normal_are_flushed_to_zero():

@@ -7,7 +7,7 @@ Formats (:data:`Storage`, chosen by :attr:`prt.config.PRTConfig.storage`):
     (8 bytes a non-zero).
 ``"float16"``
     :class:`CompactRows`: per vertex ``v`` a power-of-two scale ``scale[v] = 2^e`` that puts the row's
-    largest magnitude in ``[2^14, 2^15)``, and per non-zero the IEEE half-precision bits of
+    largest magnitude in ``[2^14, 2^15)`` (twice that scale where it would round up to 2^15), and per non-zero the IEEE half-precision bits of
     ``value / scale[v]`` (``codes`` uint16, round to nearest even) at texel index ``indices`` (uint16
     while ``6 R^2 <= 65536``, i.e. R <= 104; int32 above): 4 bytes a non-zero. Halves below the
     smallest normal (2^-14, i.e. below 2^-28 of the row's largest) are flushed to zero, so every code is
@@ -69,12 +69,28 @@ def row_scales(vals, counts) -> np.ndarray:
 
 def encode(vals, counts) -> tuple[np.ndarray, np.ndarray]:
     """Half-precision codes of rows given as values ``vals (nnz,) float32`` and ``counts (r,)``:
-    ``(codes (nnz,) uint16, scale (r,) float32)`` (see the module docstring). Pure: copies."""
+    ``(codes (nnz,) uint16, scale (r,) float32)`` (see the module docstring). Pure: copies.
+
+    A row whose largest rounds up to 2^15 takes twice the scale (the next binade), so that encoding the
+    decoded values again gives the same decoded values (a refinement may re-encode its float32 rows)."""
     vals = np.asarray(vals, np.float32)
+    counts = np.asarray(counts, np.int64)
     scale = row_scales(vals, counts)
-    x = vals / np.repeat(scale, np.asarray(counts, np.int64))
+    h = _halves(vals, np.repeat(scale, counts))
+    top = np.abs(h) == np.float16(2.0 ** SCALE_TOP)  # the row's largest rounded up to 2^15: next binade
+    if top.any():
+        bump = np.zeros(len(counts), bool)
+        bump[np.repeat(np.arange(len(counts)), counts)[top]] = True
+        scale = np.where(bump, 2 * scale, scale).astype(np.float32)
+        h = _halves(vals, np.repeat(scale, counts))
+    return h.view(np.uint16), scale
+
+
+def _halves(vals, scale_of_row) -> np.ndarray:
+    """``half(vals / scale_of_row)`` with magnitudes below :data:`HALF_TINY` flushed to +0."""
+    x = vals / scale_of_row
     x[np.abs(x) < HALF_TINY] = 0.0
-    return x.astype(np.float16).view(np.uint16), scale
+    return x.astype(np.float16)
 
 
 def decode_values(codes, scale_of_row) -> np.ndarray:
