@@ -170,7 +170,7 @@ def test_run_estimate_bounds_render_prt_peak(backend):
 
     s = default_scene(61, 64, 64)
     s = dataclasses.replace(s, environment=dataclasses.replace(s.environment, rotate_y=17.0))  # not memoised yet
-    cfg = PRTConfig(R=16)
+    cfg = PRTConfig(R=16, storage="float32")  # the model counts float32 bytes (an upper bound for float16)
     warmup()
     render_prt(default_scene(5, 8, 8), cfg)  # kernels loaded outside the measurement
     est = memory.run_estimate(s, cfg, nnz=memory.sample_scene(s, cfg))
