@@ -286,3 +286,20 @@ def test_float16_meets_the_error_floor():
               f"bytes per vertex")
         assert err < MAX_ADDED_REL_RMSE, o.name
         assert b.nbytes < 0.55 * a.nbytes
+
+
+def test_wide_index_above_65536_columns(backend, tmp_path):
+    """R = 128 (98,304 columns): int32 indices, and every path reads them."""
+    import scipy.sparse as sp
+
+    M = 6 * 128 * 128
+    m = sp.random(6, M, density=0.01, format="csr", dtype=np.float32, random_state=1)
+    m.data -= np.float32(0.5)
+    t = Transfer(CompactRows.from_csr(m), 128, 0.0)
+    assert t.stored.indices.dtype == np.int32 and int(t.stored.indices.max()) > 65535
+    t.save(tmp_path / "w.npz")
+    back = Transfer.load(tmp_path / "w.npz")
+    L = np.random.default_rng(4).normal(size=(M, 3))
+    ref = t.matrix.astype(np.float64) @ L
+    for got in (relight(back, L), relight_simple(back, L), relight_columns(back.columns(), L, use_numba=False)):
+        assert _rel_max(got, ref) < RELIGHT_TOLERANCE
