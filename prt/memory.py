@@ -2,8 +2,8 @@
 
 A run's peak memory is dominated by the sparse transfer: ``vertices x non-zeros per vertex x 8 bytes``
 (a float32 value and an int32 column index per non-zero, :attr:`prt.transfer.Transfer.nbytes` of the
-float32 storage; the default float16 storage holds about half of it, so for it every figure here is an
-upper bound, not yet re-measured: issue 14). The
+float32 storage; 4 bytes in the default float16 storage, :data:`STORAGE_BYTES`, with its own measured
+layout factors). The
 non-zeros per vertex depend on the scene (a shadowed vertex needs more wavelets than a lit one), so
 they are measured: :func:`sample_object` runs the real precompute on :data:`SAMPLE_VERTICES` evenly
 spaced vertices of the object itself (a few milliseconds at R = 32), which also gives the share of
@@ -54,6 +54,18 @@ BYTES_PER_NONZERO = 8
 
 #: bytes per row of a transfer: int32 row pointer
 BYTES_PER_ROW = 4
+
+
+#: (bytes per non-zero, bytes per row) of each stored format (:mod:`prt.transfer.compact`): float32 as
+#: above; float16: half code + uint16 index, int64 row pointer + float32 scale
+STORAGE_BYTES = {"float32": (BYTES_PER_NONZERO, BYTES_PER_ROW), "float16": (4, 12)}
+
+
+#: :data:`TRANSFER_PEAK_FACTOR` and :data:`LAYOUT_SPARSE_FACTOR` of the float16 storage (peak / held
+#: bytes while its layout is built: the codes, their csc copy with int32 indices, the layout): measured
+#: by tracemalloc at R = 16 on the default scene, ground (sparse share 0.016) 3.75, sphere (0.337)
+#: 7.88, so 3.54 + 12.9 x share; rounded up (tests/test_compact.py::test_float16_layout_peak_factor)
+F16_PEAK_FACTORS = (3.6, 13.0)
 
 
 #: peak / held bytes of a transfer through precompute and relight when every column of its relight
@@ -166,17 +178,19 @@ class Estimate:
         return text + (f" + {len(ps) - top} smaller parts {format_size(rest)}" if len(ps) > top else "")
 
 
-def relight_peak_factor(sparse_share: float) -> float:
+def relight_peak_factor(sparse_share: float, storage: str = "float32") -> float:
     """Peak / held bytes of a transfer while its relight layout is built, for a share ``sparse_share``
     of its non-zeros in the layout's sparse columns (:data:`TRANSFER_PEAK_FACTOR`,
-    :data:`LAYOUT_SPARSE_FACTOR`)."""
-    return TRANSFER_PEAK_FACTOR + LAYOUT_SPARSE_FACTOR * float(sparse_share)
+    :data:`LAYOUT_SPARSE_FACTOR`; :data:`F16_PEAK_FACTORS` for the float16 storage)."""
+    a, b = F16_PEAK_FACTORS if storage == "float16" else (TRANSFER_PEAK_FACTOR, LAYOUT_SPARSE_FACTOR)
+    return a + b * float(sparse_share)
 
 
-def transfer_bytes(vertices: int, nnz_per_vertex: float) -> int:
-    """Bytes of the transfer of ``vertices`` vertices with ``nnz_per_vertex`` non-zeros each
-    (:attr:`prt.transfer.Transfer.nbytes`: values, column indices, row pointers)."""
-    return int(math.ceil(vertices * (nnz_per_vertex * BYTES_PER_NONZERO + BYTES_PER_ROW)))
+def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32") -> int:
+    """Bytes of the transfer of ``vertices`` vertices with ``nnz_per_vertex`` non-zeros each in ``storage``
+    (:attr:`prt.transfer.Transfer.nbytes`: values, column indices, row pointers; :data:`STORAGE_BYTES`)."""
+    per_nz, per_row = STORAGE_BYTES[storage]
+    return int(math.ceil(vertices * (nnz_per_vertex * per_nz + per_row)))
 
 
 def texels(R: int) -> int:
@@ -304,20 +318,23 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
     parts, sizes, verts = [], [], 0
     samples = tuple(Sample(float(texels(R))) if nnz is None else (x if isinstance(x, Sample) else Sample(float(x)))
                     for x in (nnz if nnz is not None else [None] * len(scene.objects)))
+    storage = getattr(cfg, "storage", "float32")
     for i, o in enumerate(scene.objects):
-        sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), samples[i].nnz))
+        sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), samples[i].nnz, storage))
     # every transfer gets its column layout when relit; the largest peak while one is being built counts
-    peak = [(relight_peak_factor(samples[i].sparse) - TRANSFER_HELD_FACTOR) * b for i, b in enumerate(sizes)]
+    peak = [(relight_peak_factor(samples[i].sparse, storage) - TRANSFER_HELD_FACTOR) * b for i, b in enumerate(sizes)]
     big = int(np.argmax(peak)) if sizes else -1
     for i, o in enumerate(scene.objects):
         f = TRANSFER_HELD_FACTOR + (peak[i] / sizes[i] if i == big and sizes[i] else 0.0)
         n = int(vertices.get(i, o.n_vertices))
         verts += n
         parts.append(Part(f"transfer of {o.name!r}", int(f * sizes[i]),
-                          f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {BYTES_PER_NONZERO} B = "
+                          f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {STORAGE_BYTES[storage][0]} B = "
                           f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:.2g} while relit"))
-    if store_index is not None:
-        parts.append(Part("refinement row store", sizes[store_index], "doubling buffers"))
+    if store_index is not None:  # float32 rows (decoded, for float16) while the refinement runs
+        i = store_index
+        parts.append(Part("refinement row store", transfer_bytes(int(vertices.get(i, scene.objects[i].n_vertices)),
+                                                                 samples[i].nnz), "doubling buffers, float32"))
     parts.append(Part("meshes", verts * MESH_BYTES_PER_VERTEX, f"{verts:,} vertices"))
     parts.append(Part("precompute scratch", precompute_scratch_bytes(R, threads), f"{threads} threads"))
     cam = scene.camera

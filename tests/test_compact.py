@@ -303,3 +303,59 @@ def test_wide_index_above_65536_columns(backend, tmp_path):
     ref = t.matrix.astype(np.float64) @ L
     for got in (relight(back, L), relight_simple(back, L), relight_columns(back.columns(), L, use_numba=False)):
         assert _rel_max(got, ref) < RELIGHT_TOLERANCE
+
+
+def test_float16_layout_peak_factor():
+    """The memory model's float16 layout factor bounds tracemalloc's peak of building the layout within
+    1.25 x (as tests/test_memory.py checks the float32 one), and stays under the float32 model's bytes."""
+    import tracemalloc
+
+    from prt import memory
+    from prt.pipeline import scene_transfers
+
+    s = default_scene(41)
+    cfg = PRTConfig(R=16, storage="float16")
+    for o, x, t in zip(s.objects, memory.sample_scene(s, cfg), scene_transfers(s, cfg)):
+        held = t.nbytes
+        assert abs(held - memory.transfer_bytes(t.n, t.nnz / t.n, "float16")) <= 8  # n + 1 row pointers
+        tracemalloc.start()
+        try:
+            ColumnLayout(t.stored)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        measured = (peak + held) / held
+        est = memory.relight_peak_factor(x.sparse, "float16")
+        assert measured <= est <= 1.25 * measured, (o.name, x, measured, est)
+        assert est * held < memory.relight_peak_factor(x.sparse) * memory.transfer_bytes(t.n, t.nnz / t.n)
+
+
+#: estimate / tracemalloc peak of the float16 pipeline below, by backend (numba?): the estimate adds its
+#: parts' peaks as if simultaneous, which the halved transfer no longer dominates; measured 2.16 with
+#: numba (tests/test_memory.py's float32 bound is 2.0 there), so 2.5; without numba as float32 (3.5)
+F16_PIPELINE_FACTOR = {True: 2.5, False: 3.5}
+
+
+def test_run_estimate_bounds_a_float16_pipeline(backend):
+    """The whole PRT pipeline in float16 on the default scene at 61 x 61: tracemalloc's peak under the
+    sampled estimate, and within :data:`F16_PIPELINE_FACTOR` of it."""
+    import dataclasses
+    import tracemalloc
+
+    from prt import memory
+    from prt.pipeline import render_prt
+    from prt.transfer.precompute import warmup
+
+    s = default_scene(61, 64, 64)
+    s = dataclasses.replace(s, environment=dataclasses.replace(s.environment, rotate_y=23.0))  # not memoised yet
+    cfg = PRTConfig(R=16, storage="float16")
+    warmup()
+    render_prt(default_scene(5, 8, 8), cfg)  # kernels loaded outside the measurement
+    est = memory.run_estimate(s, cfg, nnz=memory.sample_scene(s, cfg))
+    tracemalloc.start()
+    try:
+        render_prt(s, cfg)
+        measured = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert measured <= est.total <= F16_PIPELINE_FACTOR["numba" in backend] * measured, (measured, est.describe(8))

@@ -91,7 +91,7 @@ def test_run_estimate_adds_its_parts():
     from prt.scene.model import default_scene
 
     s = default_scene(41, 64, 48)
-    cfg = PRTConfig(R=16, spp_side=3, env_supersample=4)
+    cfg = PRTConfig(R=16, spp_side=3, env_supersample=4, storage="float32")  # float32 arithmetic
     e = memory.run_estimate(s, cfg, nnz=[memory.Sample(100.0, 0.1), 50.0], vertices={0: 10_000}, threads=3,
                             store_index=0)
     t0, t1 = memory.transfer_bytes(10_000, 100.0), memory.transfer_bytes(642, 50.0)
