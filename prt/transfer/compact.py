@@ -14,12 +14,13 @@ Formats (:data:`Storage`, chosen by :attr:`prt.config.PRTConfig.storage`):
     a normal half or zero and decodes exactly with integer operations (the kernels never see a
     subnormal). The decoded value ``float32(half(code)) * scale[v]`` is exact in float32.
 
-Measured on the default scene at R = 32 with all lighting terms (``harness/compact_tradeoff.py``, and
-tests/test_compact.py for the error floor): 8-bit codes with a per-vertex or per-face scale, and
+Measured on the default scene at R = 32 with all lighting terms (``scripts/compact_formats.py``; every
+suite scene: ``prt-harness bench --tradeoff``; tests/test_compact.py for the error floor): 8-bit codes with a per-vertex or per-face scale, and
 linear 10- and 12-bit codes, add 0.3 % to 4 % relative RMSE to the relit receiver (a sharp sun
 multiplies fine-scale coefficients that are small beside the row's largest by very large lighting
 coefficients, so they need relative, not absolute, precision); float16 adds about 1e-4, under the
-0.1 % floor. So float16 is the compact format.
+0.1 % floor (1.3e-4 ground, 1.1e-4 sphere there; the stored format itself 9.9e-5 on the receiver,
+``bench --tradeoff``). So float16 is the compact format.
 """
 from __future__ import annotations
 
