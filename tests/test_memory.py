@@ -91,7 +91,7 @@ def test_run_estimate_adds_its_parts():
     from prt.scene.model import default_scene
 
     s = default_scene(41, 64, 48)
-    cfg = PRTConfig(R=16, spp_side=3, env_supersample=4)
+    cfg = PRTConfig(R=16, spp_side=3, env_supersample=4, storage="float32")  # float32 arithmetic
     e = memory.run_estimate(s, cfg, nnz=[memory.Sample(100.0, 0.1), 50.0], vertices={0: 10_000}, threads=3,
                             store_index=0)
     t0, t1 = memory.transfer_bytes(10_000, 100.0), memory.transfer_bytes(642, 50.0)
@@ -170,7 +170,7 @@ def test_run_estimate_bounds_render_prt_peak(backend):
 
     s = default_scene(61, 64, 64)
     s = dataclasses.replace(s, environment=dataclasses.replace(s.environment, rotate_y=17.0))  # not memoised yet
-    cfg = PRTConfig(R=16)
+    cfg = PRTConfig(R=16, storage="float32")  # the model counts float32 bytes (an upper bound for float16)
     warmup()
     render_prt(default_scene(5, 8, 8), cfg)  # kernels loaded outside the measurement
     est = memory.run_estimate(s, cfg, nnz=memory.sample_scene(s, cfg))
@@ -198,7 +198,7 @@ def test_sampled_transfer_size_within_the_stated_factor(name, scene):
     from prt.refine.config import RefineConfig
     from prt.refine.uniform import uniform_object
 
-    cfg = PRTConfig(R=16)
+    cfg = PRTConfig(R=16, storage="float32")  # the model counts float32 bytes (an upper bound for float16)
     nnz = [x.nnz for x in memory.sample_scene(scene, cfg)]
     for o, x, t in zip(scene.objects, nnz, scene_transfers(scene, cfg)):  # every object's own vertices
         r = memory.transfer_bytes(o.n_vertices, x) / t.nbytes
@@ -289,7 +289,7 @@ def test_sample_sparse_share_and_the_layout_peak():
     from prt.transfer.layout import ColumnLayout
 
     s = default_scene(41)
-    cfg = PRTConfig(R=16)
+    cfg = PRTConfig(R=16, storage="float32")
     for o, x, t in zip(s.objects, memory.sample_scene(s, cfg), scene_transfers(s, cfg)):
         held = t.nbytes
         measured = (_peak(lambda: ColumnLayout(t.matrix)) + held) / held

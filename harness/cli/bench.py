@@ -18,6 +18,14 @@ def add_arguments(p):
                    help="instead: a sweep's throughput, 8 independent meshes on local:2 (2 workers x 1 thread) "
                         "against local:1 (1 x 1), after start-up and warm-up (printed apart), and the scheduler's "
                         "overhead per task (no-op tasks); about 2 minutes")
+    p.add_argument("--tradeoff", action="store_true",
+                   help="instead: bytes per vertex against added relit error for sparsification thresholds x stored "
+                        "formats on every suite scene (R = 32; R = 16 with --quick): DIR/compact_tradeoff.csv and .png")
+    p.add_argument("--out", default="reports/latest", metavar="DIR",
+                   help="with --tradeoff: the folder for the CSV and the plot (default reports/latest)")
+    p.add_argument("--readme", default=None, metavar="FILE",
+                   help="with --tradeoff: also write the table generated from the CSV into FILE (between "
+                        "<!-- compact:begin --> and <!-- compact:end -->)")
 
 
 def run(args) -> int:
@@ -28,6 +36,10 @@ def run(args) -> int:
         from harness.bench_sweep import bench_sweep
 
         bench_sweep()
+    if args.tradeoff:
+        from harness.compact_tradeoff import run_tradeoff
+
+        run_tradeoff(args.out, readme=args.readme, quick=bool(args.quick))
     elif args.scale:
         bench_scale()
     else:

@@ -49,6 +49,7 @@ from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_en
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
+from prt.transfer.compact import CompactRows
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer
 from prt.transfer.store import RowStore
@@ -297,10 +298,12 @@ class _RefinedRows:
 
     def __init__(self, T0: Transfer, criterion: str, L, rows_hint):
         self.criterion, self.L = criterion, L
-        self.store = RowStore(T0.matrix, rows_hint=rows_hint)
+        m0 = T0.matrix  # float32 rows (decoded from float16: the criteria see exactly the stored values)
+        self.store = RowStore(m0, rows_hint=rows_hint)
         self.mat = self.store.view()
         self.sq = _sqnorms(T0) if criterion == "paper" else None
-        self.rad = _radiance(T0.matrix, L) if L is not None else None
+        self.rad = _radiance(m0, L) if L is not None else None
+        self.compact = [T0.stored] if T0.storage == "float16" else None
 
     def appended(self, Tn: Transfer, rad=None) -> None:
         """Take in the rows ``Tn`` appended to :attr:`store` (``rad``: their ``T @ L`` when known)."""
@@ -308,7 +311,17 @@ class _RefinedRows:
         if self.sq is not None:
             self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
         if self.rad is not None:
-            self.rad = np.concatenate([self.rad, _radiance(Tn.matrix, self.L) if rad is None else rad])
+            self.rad = np.concatenate([self.rad, _radiance(self.store.rows(self.store.n - Tn.n), self.L)
+                                       if rad is None else rad])
+        if self.compact is not None:
+            self.compact.append(Tn.stored)
+
+    def final(self):
+        """The stored rows of the whole refined mesh: the float16 parts stacked (:class:`CompactRows`),
+        or the store's float32 matrix."""
+        if self.compact is not None:
+            return CompactRows.vstack(self.compact)
+        return self.store.final()
 
     def edge_terms(self, a, b) -> np.ndarray:
         """The criterion's term of the edges ``(a, b)`` on the rows so far: ``(k,) float64``
@@ -377,8 +390,9 @@ class _Probes:
             raise RuntimeError("midpoint: an edge to split was never probed")
         r = self.row[i]
         self.used[r] = True
-        M = self.store.csr()[r]
-        return Transfer(M, self.ctx.R, self.ctx.rel_threshold, 0, 0.0), self.rad[r]
+        M = self.store.csr()[r]  # float32 rows as stored (decoded, for float16)
+        stored = CompactRows.from_csr(M) if self.ctx.storage == "float16" else M  # re-encoding: the same values
+        return Transfer(stored, self.ctx.R, self.ctx.rel_threshold, 0, 0.0), self.rad[r]
 
     def unused_rays(self) -> int:
         """Rays of the probes whose edge was never split (their share of :attr:`rays`, rows alike)."""
@@ -439,7 +453,7 @@ class _ObjectState:
         faces, _ = self.rg.conforming()
         obj = dataclasses.replace(self.obj, positions=self.rg.positions, faces=faces, normals=self.rg.normals,
                                   grid=None)
-        T = Transfer(self.rows.store.final(), self.ctx.R, self.ctx.rel_threshold, self.rays, self.transfer_s,
+        T = Transfer(self.rows.final(), self.ctx.R, self.ctx.rel_threshold, self.rays, self.transfer_s,
                      self.rows.sq)
         return obj, T
 
