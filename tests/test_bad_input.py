@@ -209,7 +209,7 @@ CASES = {
     "reproduce criteria": (["reproduce-paper", "--scene", "default", "--criteria", "paper,foo"],
                            "--criteria: unknown criterion 'foo'"),
     "reproduce criteria krivanek": (["reproduce-paper", "--scene", "default", "--criteria", "krivanek"],
-                                    "--criteria: unknown criterion 'krivanek' (choose from paper, lighting)"),
+                                    "--criteria: unknown criterion 'krivanek' (choose from paper, lighting, family, midpoint)"),
     "reproduce experiments": (["reproduce-paper", "--scene", "default", "--experiments", "fig2,fig9"],
                               "--experiments: unknown experiment 'fig9'"),
     "reproduce sweep text": (["reproduce-paper", "--scene", "default", "--sweep-sides", "21,abc"],

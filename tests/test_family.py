@@ -99,6 +99,7 @@ def test_priority_forms_by_hand():
     np.testing.assert_allclose(criteria.priority(eps / 2, terms, areas, "area_rms"), [1.0, np.sqrt(3.0) / 2])
     assert resolved_priority(RefineConfig(criterion="paper")) == "eps"
     assert resolved_priority(RefineConfig(criterion="family")) == "sqrt_area"
+    assert resolved_priority(RefineConfig(criterion="lighting")) == "sqrt_area"
     assert resolved_priority(RefineConfig(criterion="paper", priority="area_rms")) == "area_rms"
     with pytest.raises(InputError, match="^priority: unknown 'foo'"):
         _check(RefineConfig(priority="foo"))

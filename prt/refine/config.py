@@ -19,10 +19,14 @@ Method = Literal["uniform", "adaptive"]
 #: how a pass ranks the triangles (:func:`prt.refine.criteria.priority`): the one list of their names
 Priority = Literal["auto", "eps", "sqrt_area", "area_rms"]
 
-#: the priority "auto" resolves to, per criterion. Measured on the quick suite (README, "Lighting
-#: priors"): for the prior criteria area weighting is the better ranking; Eq. 4 (``paper``) stays exactly
-#: the paper's unless asked.
-AUTO_PRIORITY = {"paper": "eps", "lighting": "eps", "family": "sqrt_area", "midpoint": "sqrt_area"}
+#: the priority "auto" resolves to, per criterion. Eq. 4 (``paper``) stays exactly the paper's unless asked;
+#: the lighting-prior criteria rank by sqrt(area) x eps. Chosen from mesh error at 1,681 vertices (quick
+#: settings, ratio to uniform 41 x 41; issue 13's closing note has the table and the throw-away script):
+#: ``lighting`` under its own lighting 0.45 / 0.59 / 0.67 with eps, 0.43 / 0.56 / 0.58 with sqrt_area on
+#: default / bunny_rooitou / spot_studio; ``family`` (+-45 deg / 19) on default 1.04 own, held-out max 1.19
+#: with eps against 0.76, 0.98 with sqrt_area (area_rms within 0.02 of sqrt_area everywhere). The relighting
+#: experiment of reproduce-paper measures the defaults on every run.
+AUTO_PRIORITY = {"paper": "eps", "lighting": "sqrt_area", "family": "sqrt_area", "midpoint": "sqrt_area"}
 
 
 @dataclass(frozen=True)
@@ -98,7 +102,7 @@ class RefineConfig:
     (T_mid - (T_A + T_B) / 2) . L, transfer probed at the edge midpoints)"""
     priority: Priority = "auto"
     """how triangles are ranked: "eps" (Eq. 4's sum), "sqrt_area" (sqrt(area) x eps), "area_rms"
-    (sqrt(area x mean squared edge term)); "auto": eps for paper and lighting, sqrt_area for family and midpoint"""
+    (sqrt(area x mean squared edge term)); "auto": eps for paper (Eq. 4 exactly), sqrt_area for lighting, family and midpoint"""
     family: Family = Family()
     """the lighting family of the family and midpoint criteria"""
     vertices: int | None = None
