@@ -36,7 +36,7 @@ def run(args) -> int:
         from harness.bench_sweep import bench_sweep
 
         bench_sweep()
-    if args.tradeoff:
+    elif args.tradeoff:
         from harness.compact_tradeoff import run_tradeoff
 
         run_tradeoff(args.out, readme=args.readme, quick=bool(args.quick))
