@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 def quick_run(tmp_path_factory, mitsuba_variant):
     out = tmp_path_factory.mktemp("quick")
     p = subprocess.run([sys.executable, "-m", "harness.cli", "reproduce-paper", "--quick", "--scene", "default",
-                        "--out", str(out), "--experiments", "fig2,fig3,sweep,mitsuba_time,robustness"],
+                        "--out", str(out), "--experiments", "fig2,fig3,sweep,mitsuba_time,relighting"],
                        capture_output=True, text=True, cwd=REPO, timeout=900)
     print(p.stdout[-4000:])
     assert p.returncode == 0, p.stderr[-3000:]
@@ -35,9 +35,10 @@ def _num(r, k):
 def test_outputs_exist(quick_run):
     out, rows, claims, stdout = quick_run
     for f in ("metrics.csv", "claims.csv", "index.html", "default/reference.png", "default/fig2-uniform.png",
-              "default/fig2-uniform_error.png", "default/fig2-uniform_wire.png", "default/plot_error_vs_time.png"):
+              "default/fig2-uniform_error.png", "default/fig2-uniform_wire.png", "default/plot_error_vs_time.png",
+              "relighting.csv", "default/plot_relighting_mesh_rmse_vs_rotation.png"):
         assert (out / f).exists(), f
-    assert {"fig2", "fig3", "sweep", "mitsuba_time", "robustness"} <= {r["experiment"] for r in rows}
+    assert {"fig2", "fig3", "sweep", "mitsuba_time", "relighting"} <= {r["experiment"] for r in rows}
     assert {c["holds"] for c in claims} <= {"yes", "no", "at floor", "reference not converged"} and len(claims) >= 6
     assert "wrote" in stdout
 

@@ -175,6 +175,9 @@ def check_config(cfg) -> None:
                 raise InputError(f"{opt}: expected comma-separated integers, got {v!r}") from None
             if iv < lo:
                 raise InputError(f"{opt}: each value must be >= {lo}, got {iv}")
+    from harness.experiments.relighting import parse_families
+
+    parse_families(cfg.families)  # one line naming --families
     if os.path.exists(cfg.cache_dir) and not os.path.isdir(cfg.cache_dir):
         raise InputError(f"--cache-dir: {cfg.cache_dir} exists and is not a directory")
 
@@ -214,6 +217,24 @@ def check_camera_sees_geometry(scene, width: int) -> None:
                          f"move it outside")
 
 
+def _relighting_summary(runs) -> None:
+    """The relighting experiment's table per scene (relighting.csv) and its cost."""
+    from harness.experiments.relighting import table
+
+    for run in runs:
+        info = getattr(run, "relighting", None)
+        if not info:
+            continue
+        print(f"\nrelighting {run.scene.name}: {info['lightings']} lightings x {info['meshes']} meshes; meshes "
+              f"{info['refine_s']:.1f} s, projections {info['projection_s']:.1f} s, mesh errors {info['evaluate_s']:.1f} s")
+        print(f"  {'mesh':<22} {'own':>6} {'in mean':>8} {'in max':>7} {'out mean':>9} {'out max':>8} "
+              f"{'alt mean':>9} {'alt max':>8} {'worse':>9}")
+        for t in table(run):
+            print(f"  {t['criterion']:<22} {t['own_ratio']:>6.3f} {t['inside_mean']:>8.3f} {t['inside_max']:>7.3f} "
+                  f"{t['outside_mean']:>9.3f} {t['outside_max']:>8.3f} {t['alternate_mean']:>9.3f} "
+                  f"{t['alternate_max']:>8.3f} {t['worse']:>4} of {t['held_out_n']:<3}")
+
+
 def _summary(runs, out, path, seconds):
     from harness.experiments.claims import claims
     from harness.report.report import crossover
@@ -236,4 +257,5 @@ def _summary(runs, out, path, seconds):
                   f"relight {x['prt_relight_ms']:.3g} ms)")
         for s in run.skipped:
             print(f"      skipped: {s}")
+    _relighting_summary(runs)
     print(f"\nwrote {os.path.join(out, 'metrics.csv')}, {os.path.join(out, 'claims.csv')} and {path} in {seconds:.0f} s")

@@ -224,5 +224,9 @@ def _fig3(run) -> list:
 def claims(run: SceneRun) -> list:
     """Rows of claims.csv for one scene (dicts with the keys of :data:`CLAIM_COLUMNS`): Fig. 2 per
     criterion, way of judging and region; Fig. 3's vertex and data claims per criterion and way of
-    judging, the data at the default and at the lossy sparsification."""
-    return _fig2(run) + _fig3(run)
+    judging, the data at the default and at the lossy sparsification; the relighting experiment's
+    "better than uniform under every held-out lighting of its window" per mesh
+    (:func:`harness.experiments.relighting.window_claims`, by mesh error)."""
+    from harness.experiments.relighting import window_claims
+
+    return _fig2(run) + _fig3(run) + window_claims(run)

@@ -16,10 +16,12 @@ CSV_COLUMNS = ["scene", "experiment", "method", "criterion", "setting", "environ
                "kb_per_vertex_lossy", "scene_data_bytes_lossy", "floor_rmse", "reference_rel_noise",
                "reference_noise", "reference_converged", "near_mesh_rmse", "far_mesh_rmse", "near_rmse", "far_rmse",
                "near_floor_rmse", "far_floor_rmse", "rmse_tol", "ssim_tol", "flip_tol", "near_rmse_tol",
-               "far_rmse_tol"]
+               "far_rmse_tol",
+               # issue 13: the relighting experiment
+               "rotation_deg", "held_out"]
 
 #: the experiments run_scene knows ("alpha" also runs with "fig2" on a curved receiver)
-EXPERIMENTS = ("fig2", "fig3", "sweep", "mitsuba_time", "robustness", "alpha")
+EXPERIMENTS = ("fig2", "fig3", "sweep", "mitsuba_time", "relighting", "alpha")
 
 
 @dataclass
@@ -45,8 +47,14 @@ class ReproduceConfig:
     """comma-separated uniform grid sides for the sweeps (default 21,31,41,71,101; quick 21,41,101)"""
     spp_sweep: str | None = None
     """comma-separated spp for Mitsuba's error-vs-time curve (default 1,4,16,64,256; quick 1,4,16,64)"""
-    experiments: str = "fig2,fig3,sweep,mitsuba_time,robustness"
+    experiments: str = "fig2,fig3,sweep,mitsuba_time,relighting"
     """comma-separated experiments to run"""
+    families: str = "45:19"
+    """lighting families of the relighting experiment's family meshes, comma-separated: WINDOW:COUNT is the
+    scene's environment rotated about +y by COUNT angles evenly spaced over +-WINDOW degrees (endpoints
+    included), WINDOW:COUNT+alt adds the scene's alternate environments, alt alone is the environment and
+    its alternates; e.g. 45:19,180:72. Every mesh is judged by mesh error alone (no Mitsuba) half-way
+    between each family's members, at rotations outside the window and under the alternates"""
     seed: int = 0
     """seed of the reference and of the PRT renderer's jitter"""
     cache_dir: str = ".cache"

@@ -31,7 +31,8 @@ def receiver_variants(scene, cfg) -> dict:
     builds for ``scene`` with the resolved ``cfg`` (:func:`harness.experiments.budgets.budgets_for`):
     Fig. 2's equal count, Fig. 3's high-quality uniform and its search ladder (plus
     :data:`SEARCH_BISECTION_STEPS` meshes between two rungs, counted at the upper rung's size as a
-    bound), the sweeps, the robustness meshes refined under other environments, the alpha meshes."""
+    bound), the sweeps, the relighting experiment's family meshes (one per family of ``cfg.families``),
+    the alpha meshes."""
     from harness.experiments.budgets import budgets_for
     from harness.experiments.run import is_curved
     from prt.refine.config import RefineConfig
@@ -45,7 +46,7 @@ def receiver_variants(scene, cfg) -> dict:
     def add(method, n, c="-", env=None):
         out[(method, c, int(n), env)] = int(n)
 
-    if "fig2" in exps or "robustness" in exps:
+    if "fig2" in exps or "relighting" in exps:
         add("uniform", b.equal_count)
         for c in crits:
             add("adaptive", b.equal_count, c)
@@ -60,16 +61,30 @@ def receiver_variants(scene, cfg) -> dict:
             add("uniform", n)
             for c in crits:
                 add("adaptive", n, c)
-    if "robustness" in exps and "lighting" in crits:
-        envs = list(scene.extra_environments or []) or [None, None]  # two rotations of its own
-        for i, env in enumerate(envs):
-            key = env.key() if env is not None else f"rotated {i}"
-            if key != scene.environment.key():
-                add("adaptive", b.equal_count, "lighting", key)
+    if "relighting" in exps:
+        from harness.experiments.relighting import FAMILY_CRITERIA, family_name, parse_families
+
+        for c in [c for c in crits if c in FAMILY_CRITERIA] or ["family"]:
+            for fam in parse_families(cfg.families):
+                add("adaptive", b.equal_count, family_name(c, fam))
     if ("alpha" in exps or "fig2" in exps) and is_curved(rec):
         for a in (0.0, 1.0, 4.0):
             add("adaptive", b.equal_count, f"paper alpha={a:g}")
     return out
+
+
+def relighting_bytes(scene, cfg) -> int:
+    """Held by the relighting experiment beyond its meshes: per-pixel PRT per test lighting (float64 RGB
+    of the receiver's pixel centres) and each mesh's pixel hits (24 bytes a pixel)."""
+    from harness.experiments.relighting import lighting_set, parse_families
+
+    if "relighting" not in cfg.list("experiments"):
+        return 0
+    fams = parse_families(cfg.families)
+    n_light = len(lighting_set(scene, fams))
+    n_mesh = 1 + len(cfg.list("criteria")) + len(fams)
+    W = int(cfg.width)
+    return int(n_light * receiver_pixels(scene, W) * 24 + n_mesh * W * W * 24)
 
 
 def scene_estimate(scene, cfg, nnz=None):
@@ -95,7 +110,8 @@ def scene_estimate(scene, cfg, nnz=None):
             Part(f"{scene.name}: per-sample floor", int(memory.TRANSFER_HELD_FACTOR * memory.transfer_bytes(pixels, per[r].nnz)),
                  f"{pixels:,} renderer samples on the receiver"),
             Part(f"{scene.name}: meshes", (verts + sum(o.n_vertices for o in scene.objects)) * memory.MESH_BYTES_PER_VERTEX),
-            Part(f"{scene.name}: references", 4 * memory.latlong_bytes(W, W) * (2 + len(scene.extra_environments or [])))]
+            Part(f"{scene.name}: references", 4 * memory.latlong_bytes(W, W) * 2),
+            Part(f"{scene.name}: relighting", relighting_bytes(scene, cfg))]
     envs = [scene.environment, *(scene.extra_environments or [])]
     transient = [Part("largest precompute", int((memory.relight_peak_factor(per[r].sparse) - memory.TRANSFER_HELD_FACTOR + 1)
                                                * memory.transfer_bytes(largest, per[r].nnz)), f"{largest:,} vertices"),

@@ -4,8 +4,9 @@ For each scene, with the budgets of its receiver (:mod:`harness.experiments.budg
 counts for a grid receiver, the receiver's own midpoint levels otherwise): Fig. 2 (equal vertex count),
 Fig. 3 (equal quality against uniform high quality, the search of :mod:`harness.experiments.search`
 on one static ladder), sweeps of error against vertex count, data size, precompute time and relight
-time, Mitsuba's own error against render time, relighting robustness (a mesh refined under one
-environment evaluated under others) and, on a curved receiver, Eq. 4's alpha.
+time, Mitsuba's own error against render time, relighting (:mod:`harness.experiments.relighting`:
+meshes refined for no lighting, one lighting or a family of lightings, judged by mesh error under held-out
+lightings) and, on a curved receiver, Eq. 4's alpha.
 
 Every mesh is evaluated once per environment (:meth:`SceneRun.evaluate` memoises by variant and
 environment) and metrics.csv has one row per (experiment, method, criterion, setting, environment).
@@ -34,6 +35,13 @@ Columns (metrics.csv, :data:`harness.experiments.config.CSV_COLUMNS`):
   ``reference_converged`` ("yes"/"no", :data:`harness.mitsuba.reference.MAX_REFERENCE_REL_NOISE`),
   and each measure's tolerance from that noise (``rmse_tol``, ``ssim_tol``, ``flip_tol``,
   ``near_rmse_tol``, ``far_rmse_tol``: :func:`harness.experiments.judging.noise_tolerance`).
+* The relighting experiment (:mod:`harness.experiments.relighting`; mesh error only, no Mitsuba reference
+  per lighting, so the columns against Mitsuba are empty): ``rotation_deg``, the test lighting's rotation
+  about +y in degrees relative to the scene's environment (empty for an alternate map); ``held_out``,
+  which set the lighting is in for that row's mesh: ``own`` (the scene's environment), ``inside`` /
+  ``outside`` the mesh's family window (the first family's for a mesh without one), ``alternate`` (one
+  of the scene's alternate environments) or ``member`` (a lighting the mesh was refined for). Empty in
+  the other experiments.
 """
 from __future__ import annotations
 
@@ -50,6 +58,9 @@ from harness.experiments.config import ReproduceConfig
 
 #: seed offset of the second, independent reference render (as harness.mitsuba.reference.reference_noise)
 SECOND_SEED_OFFSET = 1000003
+
+#: criteria whose mesh depends on the environment (a lighting prior): the variant memo keys them by it
+_PRIOR_CRITERIA = ("lighting", "family", "midpoint")
 
 #: Eq. 4's alpha values of the "alpha" experiment (issue 12: 0, the default, and two that weigh the
 #: normal-angle term)
@@ -125,6 +136,9 @@ class SceneRun:
         self.skipped: list = []
         self.work = {"rays": 0, "references": 0, "variants": 0}
         self._truth: dict = {}
+        self._hits: dict = {}
+        self._lights: dict = {}
+        self._mesh_only: dict = {}
 
     # ------------------------------------------------------------------ shared pieces
     def other_transfers(self):
@@ -170,8 +184,7 @@ class SceneRun:
         its measured relative noise (from a second seed) and whether it converged (noise at most
         :data:`harness.mitsuba.reference.MAX_REFERENCE_REL_NOISE`).
 
-        The scene's own environment gets ``cfg.spp``; the robustness environments ``cfg.spp // 4``
-        (their rows compare methods with each other under the same reference).
+        The scene's own environment gets ``cfg.spp``; any other environment ``cfg.spp // 4``.
 
         The reference is :func:`harness.mitsuba.reference.converged_reference`: spp raised while the
         noise exceeds its bound, within its budget, and rendered in a rotated frame where the
@@ -206,6 +219,8 @@ class SceneRun:
         images with their meshes, references, notes). :func:`run_scene` calls it, so a reproduction
         holds one scene's transfers at a time (harness.experiments.memory_estimate)."""
         self._variants.clear()
+        self._hits.clear()
+        self._lights.clear()
         self._others = None
         self._floor_T = None
         self._pixel_T = None
@@ -231,22 +246,25 @@ class SceneRun:
                                     os.path.join(self.cfg.cache_dir, "reference"), frame=ref.frame)
         return img
 
-    def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None) -> Variant:
+    def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None, *, family=None) -> Variant:
         """The receiver meshed uniformly (``vertices`` = N^2 for a grid, a midpoint level's count
         otherwise) or adaptively with ``criterion`` to exactly ``vertices`` (memoised); ``alpha``: Eq. 4's
-        constant (default ``cfg.alpha``; adaptive only)."""
+        constant (default ``cfg.alpha``; adaptive only); ``family``: the ``prt.refine.config.Family`` of a
+        family-prior criterion (``family``, ``midpoint``; default RefineConfig's)."""
         from prt.refine.adaptive import refine_scene
         from prt.refine.config import RefineConfig
 
         env = lighting_env or self.scene.environment
         a = float(self.cfg.alpha if alpha is None else alpha)
-        key = (method, criterion, int(vertices), env.key() if criterion == "lighting" else None,
-               a if method == "adaptive" else None)
+        prior = method == "adaptive" and criterion in _PRIOR_CRITERIA
+        fam = family if prior and criterion != "lighting" else None
+        key = (method, criterion, int(vertices), env.key() if prior else None,
+               a if method == "adaptive" else None, fam)
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
         rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
-                          vertices=int(vertices), alpha=a)
+                          vertices=int(vertices), alpha=a, **({"family": fam} if fam is not None else {}))
         from harness.cache import refined_key
 
         cache = self._transfer_cache()
@@ -280,6 +298,14 @@ class SceneRun:
         self._variants[key] = v
         return v
 
+    def lighting_of(self, environment):
+        """``self.ctx.lighting(environment)`` held by the run (prt's own memo keeps 16 lightings; the
+        relighting experiment needs ~25-45 at once)."""
+        key = environment.key()
+        if key not in self._lights:
+            self._lights[key] = self.ctx.lighting(environment)
+        return self._lights[key]
+
     def pixel_truth(self, environment=None):
         """PRT at each pixel-centre hit point on the receiver (the limit of an infinitely fine mesh):
         ``(hits, sel (H*W,) bool receiver pixels, (n_sel, 3) radiance)``. The per-pixel transfer is
@@ -300,7 +326,7 @@ class SceneRun:
         env = environment or self.scene.environment
         key = env.key()
         if key not in self._truth:
-            light = self.ctx.lighting(env)
+            light = self.lighting_of(env)
             self._truth[key] = relight(T, light.kept, self.scene.objects[self.index].albedo).astype(np.float64)
         return hits, sel, self._truth[key]
 
@@ -357,26 +383,12 @@ class SceneRun:
         region has no pixel). SSIM and FLIP compare two images that agree off the receiver's pixels
         (both ``base_image (H, W, 3)`` there, default 0)."""
         from harness.evaluation import metrics
-        from harness.evaluation.agreement import mesh_at_hits, pixel_hits
 
         nan = float("nan")
-        _, sel0, truth = self.pixel_truth(environment)
-        hits = pixel_hits(v.scene, 1, self.cfg.seed)
-        mine = mesh_at_hits(v.scene, colors, hits)
-        both = sel0 & (hits["geom"] == self.index)
-        out = dict(mesh_rmse=nan, mesh_rel_rmse=nan, mesh_ssim=nan, mesh_flip=nan, near_mesh_rmse=nan,
-                   far_mesh_rmse=nan)
+        rm, mine, full, both = self._mesh_rmse(v, colors, environment)
+        out = dict(mesh_ssim=nan, mesh_flip=nan, **rm)
         if not both.any():
             return out
-        full = np.zeros_like(mine)
-        full[sel0] = truth
-        d2 = ((mine - full) ** 2).mean(axis=1)
-        r = float(np.sqrt(d2[both].mean()))
-        out.update(mesh_rmse=r, mesh_rel_rmse=r / float(np.mean(full[both])))
-        near = self.near_pixels()
-        for name, m in (("near_mesh_rmse", both & near), ("far_mesh_rmse", both & ~near)):
-            if m.any():
-                out[name] = float(np.sqrt(d2[m].mean()))
         H, W = self.scene.camera.height, self.scene.camera.width
         base = np.zeros((H * W, 3)) if base_image is None else np.asarray(base_image, np.float64).reshape(-1, 3)
         a, b = base.copy(), base.copy()
@@ -387,6 +399,61 @@ class SceneRun:
         f = metrics.flip(a, b, m2)
         out["mesh_flip"] = nan if f is None else f
         return out
+
+    def _mesh_hits(self, v: Variant) -> dict:
+        """The pixel-centre hits of ``v``'s scene (``geom, prim (H*W,) int32``, ``u, v (H*W,) float64``:
+        what :func:`harness.evaluation.agreement.mesh_at_hits` reads), memoised per variant."""
+        from harness.evaluation.agreement import pixel_hits
+
+        if not v.key:  # not made by :meth:`variant`: nothing to memoise it by
+            return pixel_hits(v.scene, 1, self.cfg.seed)
+        if v.key not in self._hits:
+            h = pixel_hits(v.scene, 1, self.cfg.seed)
+            self._hits[v.key] = {k: h[k] for k in ("geom", "prim", "u", "v")}
+        return self._hits[v.key]
+
+    def _mesh_rmse(self, v: Variant, colors, environment=None) -> tuple:
+        """``({mesh_rmse, mesh_rel_rmse, near_mesh_rmse, far_mesh_rmse}, mine (H*W, 3), truth (H*W, 3),
+        both (H*W,) bool)``: the RMSE part of :meth:`mesh_error` (NaN where a region has no pixel); ``mine``
+        the mesh's interpolated colours at the pixel centres, ``truth`` per-pixel PRT there (0 off the
+        receiver), ``both`` the pixels on the receiver in the scene and in ``v``'s mesh."""
+        from harness.evaluation.agreement import mesh_at_hits
+
+        nan = float("nan")
+        _, sel0, truth = self.pixel_truth(environment)
+        hits = self._mesh_hits(v)
+        mine = mesh_at_hits(v.scene, colors, hits)
+        both = sel0 & (hits["geom"] == self.index)
+        out = dict(mesh_rmse=nan, mesh_rel_rmse=nan, near_mesh_rmse=nan, far_mesh_rmse=nan)
+        full = np.zeros_like(mine)
+        full[sel0] = truth
+        if not both.any():
+            return out, mine, full, both
+        d2 = ((mine - full) ** 2).mean(axis=1)
+        r = float(np.sqrt(d2[both].mean()))
+        out.update(mesh_rmse=r, mesh_rel_rmse=r / float(np.mean(full[both])))
+        near = self.near_pixels()
+        for name, m in (("near_mesh_rmse", both & near), ("far_mesh_rmse", both & ~near)):
+            if m.any():
+                out[name] = float(np.sqrt(d2[m].mean()))
+        return out, mine, full, both
+
+    def mesh_rmse_under(self, v: Variant, environment) -> dict:
+        """Mesh error only (no render, no Mitsuba): ``{mesh_rmse, mesh_rel_rmse, near_mesh_rmse,
+        far_mesh_rmse}`` of ``v`` relit under ``environment``, as :meth:`mesh_error` measures them (the same
+        numbers for the same colours: the receiver's vertex colours ``relight(T, L.kept, albedo)``, the
+        other objects' are not needed on the receiver's pixels). Memoised per (variant, environment);
+        the mesh's hits are cached per variant, per-pixel PRT per environment (:meth:`pixel_truth`)."""
+        from prt.relight.product import relight
+
+        mkey = (v.key, environment.key())
+        if mkey not in self._mesh_only:
+            light = self.lighting_of(environment)
+            rec = v.receiver
+            colors = [np.zeros((o.n_vertices, 3), np.float32) for o in v.scene.objects]
+            colors[self.index] = relight(v.transfers[self.index], light.kept, rec.albedo)
+            self._mesh_only[mkey] = self._mesh_rmse(v, colors, environment)[0]
+        return dict(self._mesh_only[mkey])
 
     def lossy_bytes(self, v: Variant) -> tuple:
         """``(receiver bytes, every object's bytes)`` of ``v``'s transfers re-sparsified at
@@ -545,23 +612,11 @@ def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
     if "mitsuba_time" in exps:
         step("mitsuba time")
         run.mitsuba_curve = mitsuba_error_vs_time(run, [int(x) for x in cfg.list("spp_sweep")])
-    if "robustness" in exps:
-        step("robustness")
-        envs = list(getattr(run.scene, "extra_environments", []) or [])
-        base = run.scene.environment
-        if not envs:
-            for deg in (90.0, 180.0):
-                envs.append(dataclasses.replace(base, rotate_y=base.rotate_y + deg, name=f"{base.name} rotated {deg:g}"))
-        n = b.equal_count
-        for env in envs:
-            run.evaluate(run.variant("uniform", "-", n), "robustness", environment=env)
-            for c in criteria:
-                # refined under the scene's own environment, evaluated under another one
-                run.evaluate(run.variant("adaptive", c, n), "robustness", environment=env)
-            if "lighting" in criteria:
-                v = run.variant("adaptive", "lighting", n, lighting_env=env)
-                run.evaluate(_relabel(v, v.setting + " (refined under this environment)"), "robustness",
-                             environment=env)
+    if "relighting" in exps:
+        from harness.experiments.relighting import parse_families, run_relighting
+
+        step("relighting")
+        run_relighting(run, criteria, parse_families(cfg.families))
     run.release()
     return run
 

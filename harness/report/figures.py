@@ -106,3 +106,33 @@ def sweep_plot(path, series, *, xlabel, ylabel, title=None, logx=False, logy=Fal
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+def relighting_plot(path, series, *, windows=(), title=None, ylabel="mesh RMSE") -> None:
+    """Mesh error against rotation angle: lines of ``series = {label: (angles_deg, errors)}`` (sorted by
+    angle, markers at points), each family window ``(label, half-width in degrees)`` of ``windows``
+    shaded as ``[-w, +w]``."""
+    from prt.io import atomic_path
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.0, 3.6), dpi=110)
+    for i, (label, w) in enumerate(windows):
+        ax.axvspan(-float(w), float(w), color="tab:blue", alpha=0.10 + 0.05 * (i == 0), lw=0,
+                   label=f"window {label}")
+    for label, (x, y) in series.items():
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        o = np.argsort(x)
+        ax.plot(x[o], y[o], marker="o", ms=2.5, lw=1.1, label=label,
+                color="black" if label == "uniform" else None, ls="--" if label == "uniform" else "-")
+    ax.set_xlabel("rotation of the environment about +y (degrees)")
+    ax.set_ylabel(ylabel)
+    ax.set_xlim(-180, 180)
+    ax.set_xticks(range(-180, 181, 45))
+    if title:
+        ax.set_title(title, fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -9,10 +9,19 @@ import platform
 import numpy as np
 
 from harness.experiments import claims as _claims
+from harness.experiments import relighting as _relighting
 from harness.experiments.config import CSV_COLUMNS
 
 #: claims.csv's columns (defined with the claims)
 CLAIM_COLUMNS = list(_claims.CLAIM_COLUMNS)
+
+#: relighting.csv's columns (defined with the experiment)
+RELIGHTING_COLUMNS = list(_relighting.TABLE_COLUMNS)
+
+
+def relighting_table(run) -> list:
+    """The relighting experiment's table of one scene (:func:`harness.experiments.relighting.table`)."""
+    return _relighting.table(run)
 
 
 #: claims.csv's ``holds`` values -> (CSS class of a cell, legend text), in the legend's order
@@ -71,7 +80,7 @@ def claims_matrix(claims) -> dict:
 
 
 #: the files :func:`write_report` writes at the top of the output folder, beside one folder per scene
-REPORT_FILES = ("metrics.csv", "claims.csv", "index.html", "run.json", "verdict.md")
+REPORT_FILES = ("metrics.csv", "claims.csv", "relighting.csv", "index.html", "run.json", "verdict.md")
 
 
 def write_csv(path, rows, columns) -> None:
@@ -165,6 +174,31 @@ def scene_plots(run, out_dir) -> list:
     return plots
 
 
+def relighting_plots(run, out_dir) -> list:
+    """The relighting experiment's plot of one scene (mesh error against rotation angle, one curve per
+    mesh, the family windows shaded): ``[(title, relative path)]``, empty without the experiment."""
+    from harness.experiments.relighting import EXPERIMENT
+    from harness.paths import output_path, relative_name
+    from harness.report.figures import relighting_plot
+
+    rows = [r for r in run.rows if r["experiment"] == EXPERIMENT and r.get("rotation_deg", "") != ""]
+    if not rows:
+        return []
+    series = {}
+    for r in rows:
+        label = "uniform" if r["method"] == "uniform" else r["criterion"]
+        x, y = series.setdefault(label, ([], []))
+        x.append(float(r["rotation_deg"]))
+        y.append(float(r["mesh_rmse"]))
+    info = getattr(run, "relighting", {}) or {}
+    windows = list(zip(info.get("families", []), info.get("windows", [])))
+    name = run.scene.name
+    file = "plot_relighting_mesh_rmse_vs_rotation.png"
+    title = "mesh error against the environment's rotation (held-out and own lightings)"
+    relighting_plot(output_path(out_dir, name, file), series, windows=windows, title=f"{name}: {title}")
+    return [(title, relative_name(name, file))]
+
+
 def scene_images(run, out_dir, exr: bool = True) -> list:
     """Reference, PRT images, heat maps and wireframes of one scene: ``[dict]`` for the HTML."""
     from harness.evaluation import metrics
@@ -215,8 +249,11 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     os.makedirs(out_dir, exist_ok=True)
     all_rows = [r for run in runs for r in run.rows]
     all_claims = [c for run in runs for c in claims(run)]
+    relit = {run.scene.name: relighting_table(run) for run in runs}
     write_csv(os.path.join(out_dir, "metrics.csv"), all_rows, CSV_COLUMNS)
     write_csv(os.path.join(out_dir, "claims.csv"), all_claims, CLAIM_COLUMNS)
+    write_csv(os.path.join(out_dir, "relighting.csv"), [t for ts in relit.values() for t in ts],
+              RELIGHTING_COLUMNS)
     _write_run_json(os.path.join(out_dir, "run.json"), meta)
     _write_verdict(out_dir)
     scenes = []
@@ -225,13 +262,14 @@ def write_report(out_dir, runs, skipped, meta) -> str:
         ref, noise = r[0], r[1]
         converged = r[2] if len(r) > 2 else None
         scenes.append({"name": run.scene.name, "dir": relative_name(run.scene.name),
-                       "images": scene_images(run, out_dir, not run.cfg.no_exr), "plots": scene_plots(run, out_dir),
+                       "images": scene_images(run, out_dir, not run.cfg.no_exr),
+                       "plots": scene_plots(run, out_dir) + relighting_plots(run, out_dir),
                        "noise": noise, "converged": converged, "frame": getattr(ref, "frame_name", "scene"),
                        "regions_note": getattr(run, "regions_note", None), "budget_note": getattr(run, "budget_note", None),
                        "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
-                       "robust": [r for r in run.rows if r["experiment"] == "robustness"],
+                       "relighting": relit[run.scene.name], "relighting_info": getattr(run, "relighting", None),
                        "crossover": crossover(run), "skipped": run.skipped, "work": run.work})
     env = jinja2.Environment(loader=jinja2.PackageLoader("harness.report", "templates"),
                              autoescape=jinja2.select_autoescape(("html", "html.j2")), undefined=jinja2.StrictUndefined)

@@ -94,7 +94,7 @@ class Scene:
     path: str | None = None
     """the scene file it came from, if any"""
     extra_environments: list = field(default_factory=list)
-    """other Environments to test relighting robustness under"""
+    """other Environments: the relighting experiment's alternates (held-out lightings, or family members)"""
 
     def meshes(self):
         """``[(positions, faces), ...]`` of every object, in order (geometry id = index)."""

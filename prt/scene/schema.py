@@ -8,7 +8,7 @@ The format is documented in ``scenes/README.md``. In short::
     [environment]
     file = "${ASSETS}/envmaps/rooitou_park_1k.exr"   # or sky = { sun_elevation = 20, sun_azimuth = 40 }
     rotate_y = 0.0
-    [[environment.alternates]]              # other environments (relighting robustness)
+    [[environment.alternates]]              # other environments (relighting experiment)
     file = "..."
     [camera]
     origin = [0, 2, 3]  target = [0, 0, 0]  up = [0, 1, 0]  fov = 40  width = 256  height = 256

@@ -1,0 +1,153 @@
+"""The relighting experiment (harness/experiments/relighting.py, issue 13): its held-out set, its rows, its
+claims and its report section. Tiny settings: R = 4, 24 x 24 pixels, families of 3-5 rotations."""
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+import pytest
+
+from harness.experiments import relighting as rl
+from harness.experiments.config import ReproduceConfig
+from harness.experiments.run import SceneRun
+from prt.errors import InputError
+from prt.scene.model import default_scene
+
+
+def _cfg(tmp_path, **kw):
+    return ReproduceConfig(quick=True, R=4, width=24, spp=4, cache_dir=os.fspath(tmp_path), **kw).resolved()
+
+
+def _tests_by_kind(scene, families, fam):
+    return {k: [t for t in rl.lighting_set(scene, families) if rl.held_out_kind(t, fam) == k] for k in rl.HELD_OUT}
+
+
+def test_held_out_set_is_disjoint_from_the_family():
+    """Every in-between rotation is half-way between two members (so no member), inside the window; the
+    outside rotations lie beyond it; the own lighting is rotation 0; no rotation appears twice."""
+    scene = default_scene(grid_vertices=3, width=8, height=8)
+    fams = rl.parse_families("45:19,180:72")
+    tests = rl.lighting_set(scene, fams)
+    rots = [t.rotation_deg for t in tests if not t.alternate]
+    assert len(rots) == len({round(r, 6) for r in rots})
+    for fam in fams:
+        members = np.asarray(fam.angles(), np.float64)
+        step = float(np.diff(np.sort(members)).min())
+        by = _tests_by_kind(scene, fams, fam)
+        # the family's own in-between rotations are never members (only a fixed outside angle can be one:
+        # 180 is an end of a 360-degree family); other families' are "other" inside the window
+        assert all(t.rotation_deg in rl.OUTSIDE_ANGLES_DEG for t in by["member"])
+        assert all(not rl.is_member(fam, m) for m in rl._between(fam)) and len(by["inside"]) == len(rl._between(fam))
+        for t in by["inside"]:
+            assert np.abs(members - t.rotation_deg).min() >= step / 2 - 1e-9  # half-way: a full half step off
+            assert abs(t.rotation_deg) <= fam.window_deg
+        for t in by["outside"]:
+            assert abs(t.rotation_deg) > fam.window_deg
+        assert [t.rotation_deg for t in by["own"]] == [0.0]
+    narrow = _tests_by_kind(scene, fams, fams[0])
+    assert not narrow["member"]
+    # the +-45 / 19 family: its 18 midpoints (5 degrees apart) inside, the six outside angles outside
+    mids = sorted(t.rotation_deg for t in narrow["inside"])
+    assert np.allclose(mids, np.arange(-42.5, 45.0, 5.0))
+    assert set(rl.OUTSIDE_ANGLES_DEG) <= {t.rotation_deg for t in narrow["outside"]}  # + the wide family's
+
+
+def test_alternates_are_held_out_unless_the_family_includes_them():
+    scene = default_scene(grid_vertices=3, width=8, height=8)
+    alt = scene.environment.__class__(scene.environment.latlong * 0.5, 10.0, "dimmer")
+    scene.extra_environments = [alt]
+    plain, with_alt = rl.parse_families("45:19,45:19+alt")
+    t = [x for x in rl.lighting_set(scene, [plain]) if x.alternate]
+    assert len(t) == 1 and t[0].environment is alt and t[0].rotation_deg is None
+    assert rl.held_out_kind(t[0], plain) == "alternate" and rl.held_out_kind(t[0], with_alt) == "member"
+
+
+@pytest.mark.parametrize("text", ["", "45", "45:x", "45:19:3", "200:19", "45:0", "-5:3", "45:19,45:19", "nan:3"])
+def test_bad_families_are_one_line_errors(text):
+    with pytest.raises(InputError, match="^--families: "):
+        rl.parse_families(text)
+
+
+def test_families_parse():
+    a, b, c = rl.parse_families("45:19, 180:72+alt, alt")
+    assert (a.rotations, a.window_deg, a.alternates) == (19, 45.0, False)
+    assert (b.rotations, b.window_deg, b.alternates) == (72, 180.0, True)
+    assert c.alternates and list(c.angles()) == [0.0]
+
+
+@pytest.fixture(scope="module")
+def tiny_relit(tmp_path_factory):
+    """The experiment on the built-in scene at R = 4, 24 x 24, one family of 5 rotations over +-20 degrees
+    (no Mitsuba: the experiment needs no reference)."""
+    tmp = tmp_path_factory.mktemp("relit")
+    run = SceneRun(default_scene(), _cfg(tmp, families="20:5"))
+    info = rl.run_relighting(run, ["paper", "lighting"], rl.parse_families("20:5"))
+    return run, info
+
+
+def test_rows_cover_every_mesh_and_lighting_once(tiny_relit):
+    run, info = tiny_relit
+    rows = [r for r in run.rows if r["experiment"] == "relighting"]
+    assert len(rows) == info["meshes"] * info["lightings"] and info["meshes"] == 4
+    assert len({(r["criterion"], r["environment"]) for r in rows}) == len(rows)
+    assert {r["held_out"] for r in rows} <= set(rl.HELD_OUT)
+    assert all(np.isfinite(r["mesh_rmse"]) and r["mesh_rmse"] > 0 for r in rows)
+    print(f"relighting at R=4, 24 px: {info['lightings']} lightings x {info['meshes']} meshes in "
+          f"{info['evaluate_s']:.2f} s (refining {info['refine_s']:.2f} s)")
+
+
+def test_own_lighting_reproduces_fig2_mesh_rmse_exactly(tiny_relit, mitsuba_variant):
+    """Rotation 0 under the "own" set is the scene's environment: the same mesh's fig2 row (rendered,
+    relit through the pipeline, measured by SceneRun.mesh_error) has the very same mesh_rmse."""
+    run, _ = tiny_relit
+    n = run.budgets.equal_count
+    for method, crit in (("uniform", "-"), ("adaptive", "paper"), ("adaptive", "lighting")):
+        fig2 = run.evaluate(run.variant(method, crit, n), "fig2")
+        own = next(r for r in run.rows if r["experiment"] == "relighting" and r["criterion"] == crit
+                   and r["held_out"] == "own")
+        assert own["rotation_deg"] == 0.0 and own["environment"] == run.scene.environment.name
+        assert own["mesh_rmse"] == fig2["mesh_rmse"], (crit, own["mesh_rmse"], fig2["mesh_rmse"])
+
+
+def test_window_claim_agrees_with_the_rows(tiny_relit):
+    """"better than uniform under every held-out lighting of its window": yes exactly when no inside row's
+    mesh RMSE is at or above uniform's under the same lighting, with that count in the measured value."""
+    run, _ = tiny_relit
+    claims = rl.window_claims(run)
+    rows = [r for r in run.rows if r["experiment"] == "relighting"]
+    uni = {r["environment"]: r["mesh_rmse"] for r in rows if r["method"] == "uniform"}
+    assert {c["criterion"] for c in claims} == {r["criterion"] for r in rows if r["method"] == "adaptive"}
+    for c in claims:
+        inside = [r for r in rows if r["criterion"] == c["criterion"] and r["held_out"] == "inside"]
+        worse = sum(r["mesh_rmse"] >= uni[r["environment"]] for r in inside)
+        assert c["holds"] == ("yes" if worse == 0 else "no")
+        assert c["measured_value"].startswith(f"{c['holds']} ({worse} of {len(inside)} worse)")
+        t = next(t for t in rl.table(run) if t["criterion"] == c["criterion"])
+        assert t["inside_n"] == len(inside)
+        ratios = [r["mesh_rmse"] / uni[r["environment"]] for r in inside]
+        assert t["inside_mean"] == pytest.approx(np.mean(ratios), rel=1e-12)
+        assert t["inside_max"] == pytest.approx(np.max(ratios), rel=1e-12)
+
+
+def test_report_renders_the_table_the_csv_and_the_plot(tiny_relit, tmp_path):
+    from helpers import report_run
+
+    from harness.report.report import write_report
+
+    run, info = tiny_relit
+    fake = report_run("relit")
+    fake.rows = [dict(r, scene="relit") for r in run.rows if r["experiment"] == "relighting"]
+    fake.relighting = info
+    html = open(write_report(tmp_path, [fake], [], {"date": "d", "commit": "c", "seconds": 1.0, "versions": {},
+                                                   "variant": "scalar_rgb", "machine": "m", "python": "3",
+                                                   "config": {}})).read()
+    assert "Relighting: meshes under lightings they were not refined for" in html
+    assert (tmp_path / "relit" / "plot_relighting_mesh_rmse_vs_rotation.png").stat().st_size > 1000
+    with open(tmp_path / "relighting.csv") as f:
+        table = list(csv.DictReader(f))
+    assert {t["criterion"] for t in table} == {r["criterion"] for r in fake.rows if r["method"] == "adaptive"}
+    for t in table:
+        assert f"<td class=\"l\">{t['criterion']}</td>" in html
+    claims = open(tmp_path / "claims.csv").read()
+    assert "better than uniform under every held-out lighting of its window" in claims
