@@ -151,3 +151,11 @@ def test_report_renders_the_table_the_csv_and_the_plot(tiny_relit, tmp_path):
         assert f"<td class=\"l\">{t['criterion']}</td>" in html
     claims = open(tmp_path / "claims.csv").read()
     assert "better than uniform under every held-out lighting of its window" in claims
+
+
+def test_reproduce_paper_checks_families_before_any_work():
+    from harness.cli.reproduce import check_config
+
+    check_config(ReproduceConfig(families="45:19,180:72+alt,alt"))
+    with pytest.raises(InputError, match="^--families: expected WINDOW:COUNT"):
+        check_config(ReproduceConfig(families="45"))

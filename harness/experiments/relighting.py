@@ -377,7 +377,7 @@ def window_claims(run) -> list:
         holds = "yes" if not worse else "no"
         out.append({"scene": run.scene.name, "claim": "better than uniform under every held-out lighting of its window",
                     "criterion": crit, "region": "whole", "judged_by": MESH_ERROR,
-                    "paper_value": "- (issue 13: PRT relights; a mesh should hold up under the lighting it will see)",
+                    "paper_value": "- (not the paper's: issue 13; PRT relights, so a mesh should hold up when the light moves)",
                     "measured_value": f"{holds} ({len(worse)} of {n} worse); mesh RMSE ratio to uniform mean "
                                       f"{mean:.3g}, max {mx:.3g} over the {n} in-between rotations of {window}",
                     "decided_by": "mesh_rmse", "holds": holds, "at_least_paper": "-", "matches_paper": "-"})
