@@ -82,7 +82,9 @@ def tiny_relit(tmp_path_factory):
     (no Mitsuba: the experiment needs no reference)."""
     tmp = tmp_path_factory.mktemp("relit")
     run = SceneRun(default_scene(), _cfg(tmp, families="20:5"))
-    info = rl.run_relighting(run, ["paper", "lighting"], rl.parse_families("20:5"))
+    rows, info = rl.run_relighting(run, ["paper", "lighting"], rl.parse_families("20:5"))
+    run.rows.extend(rows)
+    run.relighting = info
     return run, info
 
 

@@ -247,19 +247,22 @@ def meshes(run, criteria, families) -> list:
     return out
 
 
-def run_relighting(run, criteria, families) -> dict:
-    """The experiment on one :class:`~harness.experiments.run.SceneRun`: rows appended to ``run.rows``
-    (``experiment = "relighting"``, ``environment`` the test lighting's name, ``rotation_deg``,
-    ``held_out``); returns ``{"meshes", "lightings", "refine_s", "projection_s", "evaluate_s", "families",
-    "windows"}`` (the seconds of making the meshes, of projecting the test lightings onto the cube map and
-    Haar basis, and of the mesh-error evaluations; the family labels and half-widths), also kept as
-    ``run.relighting``."""
+def run_relighting(run, criteria, families) -> tuple:
+    """The experiment on one :class:`~harness.experiments.run.SceneRun` (through its memoised meshes,
+    lightings and mesh errors): ``(rows, info)``. ``rows``: metrics.csv rows (``experiment =
+    "relighting"``, ``environment`` the test lighting's name, ``rotation_deg``, ``held_out``), one per
+    (mesh, test lighting); ``info``: ``{"meshes", "lightings", "refine_s", "projection_s", "evaluate_s",
+    "families", "windows"}`` (the seconds of making the meshes, of projecting the test lightings onto the
+    cube map's Haar basis and of the mesh-error evaluations; the family labels and half-widths).
+    :func:`harness.experiments.run.run_scene` appends the rows to ``run.rows`` and keeps ``info`` as
+    ``run.relighting`` (what the report reads)."""
     t0 = time.perf_counter()
     ms = meshes(run, criteria, families)
     t1 = time.perf_counter()
     tests = lighting_set(run.scene, families)
     primary = families[0]
     projection_s = 0.0
+    rows = []
     for t in tests:
         t2 = time.perf_counter()
         run.lighting_of(t.environment)  # the projection (held by the run): timed apart
@@ -276,13 +279,12 @@ def run_relighting(run, criteria, families) -> dict:
                    "precompute_s": float(m.variant.stats.get("total_s", 0.0)),
                    "rays": int(m.variant.stats.get("rays", 0)), "alpha": "" if m.variant.alpha is None else m.variant.alpha,
                    **me}
-            run.rows.append(row)
+            rows.append(row)
     info = {"meshes": len(ms), "lightings": len(tests), "refine_s": t1 - t0, "projection_s": projection_s,
             "evaluate_s": time.perf_counter() - t1 - projection_s,
             "families": [f.label() + (" +alt" if f.alternates else "") for f in families],
             "windows": [float(f.window_deg) for f in families]}
-    run.relighting = info
-    return info
+    return rows, info
 
 
 def _rows(run):
