@@ -61,25 +61,9 @@ DEFAULT_FAMILIES = "45:19"
 
 def _family_cls():
     """``prt.refine.config.Family`` (issue 13's prt side)."""
-    try:
-        from prt.refine.config import Family
-    except ImportError:  # SHIM until main's "Family criterion" is merged: remove then
-        return _ShimFamily
+    from prt.refine.config import Family
+
     return Family
-
-
-@dataclasses.dataclass(frozen=True)
-class _ShimFamily:  # SHIM: the interface of prt.refine.config.Family (issue 13), until it is merged
-    rotations: int = 19
-    window_deg: float = 45.0
-    alternates: bool = False
-    sun_elevations_deg: tuple = ()
-
-    def angles(self):
-        return np.linspace(-self.window_deg, self.window_deg, self.rotations)
-
-    def label(self):
-        return f"\u00b1{self.window_deg:g}\u00b0/{self.rotations}"
 
 
 def parse_families(text: str, option: str = "--families") -> list:
@@ -111,15 +95,16 @@ def parse_families(text: str, option: str = "--families") -> list:
         out.append(Family(rotations=count, window_deg=window, alternates=alt))
     if not out:
         raise InputError(f"{option}: expected at least one family (e.g. 45:19), got {text!r}")
-    labels = [f.label() + ("+alt" if f.alternates else "") for f in out]
+    labels = [f.label() for f in out]
     if len(set(labels)) != len(labels):
         raise InputError(f"{option}: the same family twice in {text!r}")
     return out
 
 
 def family_name(criterion: str, family) -> str:
-    """The criterion column of a family mesh: ``"family ±45°/19"`` (``+alt`` when it includes the alternates)."""
-    return f"{criterion} {family.label()}" + (" +alt" if family.alternates else "")
+    """The criterion column of a family mesh: ``"family ±45°/19"`` (``Family.label``: ``+alt`` when it
+    includes the alternates)."""
+    return f"{criterion} {family.label()}"
 
 
 class HeldOutLighting(NamedTuple):
@@ -238,10 +223,7 @@ def meshes(run, criteria, families) -> list:
             out.append(Mesh(run.variant("adaptive", c, n), c, None))
     for c in fam_crits:
         for fam in families:
-            if _family_cls() is _ShimFamily:  # SHIM until prt's family criterion is merged: a stand-in mesh
-                v = run.variant("adaptive", "lighting", n)
-            else:
-                v = run.variant("adaptive", c, n, family=fam)
+            v = run.variant("adaptive", c, n, family=fam)
             label = family_name(c, fam)
             out.append(Mesh(dataclasses.replace(v, criterion=label), label, fam))
     return out
@@ -282,7 +264,7 @@ def run_relighting(run, criteria, families) -> tuple:
             rows.append(row)
     info = {"meshes": len(ms), "lightings": len(tests), "refine_s": t1 - t0, "projection_s": projection_s,
             "evaluate_s": time.perf_counter() - t1 - projection_s,
-            "families": [f.label() + (" +alt" if f.alternates else "") for f in families],
+            "families": [f.label() for f in families],
             "windows": [float(f.window_deg) for f in families]}
     return rows, info
 

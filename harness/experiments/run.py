@@ -39,9 +39,10 @@ Columns (metrics.csv, :data:`harness.experiments.config.CSV_COLUMNS`):
   per lighting, so the columns against Mitsuba are empty): ``rotation_deg``, the test lighting's rotation
   about +y in degrees relative to the scene's environment (empty for an alternate map); ``held_out``,
   which set the lighting is in for that row's mesh: ``own`` (the scene's environment), ``inside`` /
-  ``outside`` the mesh's family window (the first family's for a mesh without one), ``alternate`` (one
-  of the scene's alternate environments) or ``member`` (a lighting the mesh was refined for). Empty in
-  the other experiments.
+  ``outside`` the mesh's family window (the first family's for a mesh without one; ``inside`` are the
+  rotations half-way between the family's members), ``alternate`` (one of the scene's alternate
+  environments), ``member`` (a lighting the mesh was refined for) or ``other`` (another family's
+  in-between rotation inside this mesh's window). Empty in the other experiments.
 """
 from __future__ import annotations
 
@@ -58,9 +59,6 @@ from harness.experiments.config import ReproduceConfig
 
 #: seed offset of the second, independent reference render (as harness.mitsuba.reference.reference_noise)
 SECOND_SEED_OFFSET = 1000003
-
-#: criteria whose mesh depends on the environment (a lighting prior): the variant memo keys them by it
-_PRIOR_CRITERIA = ("lighting", "family", "midpoint")
 
 #: Eq. 4's alpha values of the "alpha" experiment (issue 12: 0, the default, and two that weigh the
 #: normal-angle term)
@@ -246,25 +244,28 @@ class SceneRun:
                                     os.path.join(self.cfg.cache_dir, "reference"), frame=ref.frame)
         return img
 
-    def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None, *, family=None) -> Variant:
+    def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None, family=None,
+                priority="auto") -> Variant:
         """The receiver meshed uniformly (``vertices`` = N^2 for a grid, a midpoint level's count
         otherwise) or adaptively with ``criterion`` to exactly ``vertices`` (memoised); ``alpha``: Eq. 4's
-        constant (default ``cfg.alpha``; adaptive only); ``family``: the ``prt.refine.config.Family`` of a
-        family-prior criterion (``family``, ``midpoint``; default RefineConfig's)."""
+        constant (default ``cfg.alpha``; adaptive only); ``family``: the lighting family
+        (:class:`prt.refine.config.Family`, default its defaults) of the family and midpoint criteria,
+        over ``lighting_env`` (default the scene's environment); ``priority``: the face ranking."""
         from prt.refine.adaptive import refine_scene
-        from prt.refine.config import RefineConfig
+        from prt.refine.config import Family, RefineConfig
 
         env = lighting_env or self.scene.environment
         a = float(self.cfg.alpha if alpha is None else alpha)
-        prior = method == "adaptive" and criterion in _PRIOR_CRITERIA
-        fam = family if prior and criterion != "lighting" else None
+        prior = criterion in ("lighting", "family", "midpoint")
+        fam = (family or Family()) if criterion in ("family", "midpoint") else Family()
         key = (method, criterion, int(vertices), env.key() if prior else None,
-               a if method == "adaptive" else None, fam)
+               a if method == "adaptive" else None,
+               (fam, priority) if method == "adaptive" else None)
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
         rc = RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
-                          vertices=int(vertices), alpha=a, **({"family": fam} if fam is not None else {}))
+                          vertices=int(vertices), alpha=a, family=fam, priority=priority)
         from harness.cache import refined_key
 
         cache = self._transfer_cache()
@@ -284,7 +285,8 @@ class SceneRun:
             self.work["cache_hits"] = self.work.get("cache_hits", 0) + 1
         else:
             light = self.ctx.lighting(env)
-            res = refine_scene(self.scene, rc, self.prt, index=self.index, lighting=light)
+            base = dataclasses.replace(self.scene, environment=env)
+            res = refine_scene(base, rc, self.prt, index=self.index, lighting=light)
             T, new_scene, stats = res.transfer, res.scene, dict(res.stats)
             stats.setdefault("total_s", res.transfer.seconds)
             r = res.scene.objects[self.index]
