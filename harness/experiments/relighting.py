@@ -229,7 +229,7 @@ def meshes(run, criteria, families) -> list:
     return out
 
 
-def run_relighting(run, criteria, families) -> tuple:
+def run_relighting(run, criteria, families, *, step=None) -> tuple:
     """The experiment on one :class:`~harness.experiments.run.SceneRun` (through its memoised meshes,
     lightings and mesh errors): ``(rows, info)``. ``rows``: metrics.csv rows (``experiment =
     "relighting"``, ``environment`` the test lighting's name, ``rotation_deg``, ``held_out``), one per
@@ -237,7 +237,8 @@ def run_relighting(run, criteria, families) -> tuple:
     "families", "windows"}`` (the seconds of making the meshes, of projecting the test lightings onto the
     cube map's Haar basis and of the mesh-error evaluations; the family labels and half-widths).
     :func:`harness.experiments.run.run_scene` appends the rows to ``run.rows`` and keeps ``info`` as
-    ``run.relighting`` (what the report reads)."""
+    ``run.relighting`` (what the report reads). ``step(text)``, if given, is told the progress (the
+    reproduction's progress bar)."""
     t0 = time.perf_counter()
     ms = meshes(run, criteria, families)
     t1 = time.perf_counter()
@@ -245,7 +246,9 @@ def run_relighting(run, criteria, families) -> tuple:
     primary = families[0]
     projection_s = 0.0
     rows = []
-    for t in tests:
+    for i, t in enumerate(tests):
+        if step is not None:
+            step(f"relighting {i + 1}/{len(tests)}")
         t2 = time.perf_counter()
         run.lighting_of(t.environment)  # the projection (held by the run): timed apart
         projection_s += time.perf_counter() - t2

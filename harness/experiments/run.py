@@ -618,7 +618,7 @@ def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
         from harness.experiments.relighting import parse_families, run_relighting
 
         step("relighting")
-        rows, run.relighting = run_relighting(run, criteria, parse_families(cfg.families))
+        rows, run.relighting = run_relighting(run, criteria, parse_families(cfg.families), step=step)
         run.rows.extend(rows)
     run.release()
     return run
