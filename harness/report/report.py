@@ -269,8 +269,9 @@ def write_report(out_dir, runs, skipped, meta) -> str:
                        "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
-                       "relighting": relit[run.scene.name], "relighting_info": getattr(run, "relighting", None),
-                       "crossover": crossover(run), "skipped": run.skipped, "work": run.work})
+                       "robust": [r for r in run.rows if r["experiment"] == "robustness"],
+                       "crossover": crossover(run), "skipped": run.skipped, "work": run.work,
+                       "relighting": relit[run.scene.name], "relighting_info": getattr(run, "relighting", None)})
     env = jinja2.Environment(loader=jinja2.PackageLoader("harness.report", "templates"),
                              autoescape=jinja2.select_autoescape(("html", "html.j2")), undefined=jinja2.StrictUndefined)
     env.globals["holds_class"] = lambda h: HOLDS_CLASSES.get(str(h), ("other", ""))[0]

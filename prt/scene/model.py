@@ -123,7 +123,7 @@ class Scene:
     path: str | None = None
     """the scene file it came from, if any"""
     extra_environments: list = field(default_factory=list)
-    """other Environments: the relighting experiment's alternates (held-out lightings, or family members)"""
+    """other Environments to test relighting robustness under"""
 
     def meshes(self):
         """``[(positions, faces), ...]`` of every object, in order (geometry id = index)."""
