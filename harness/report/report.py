@@ -268,10 +268,10 @@ def write_report(out_dir, runs, skipped, meta) -> str:
                        "regions_note": getattr(run, "regions_note", None), "budget_note": getattr(run, "budget_note", None),
                        "spp": ref.spp, "variant": ref.variant, "ref_seconds": ref.seconds,
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
+                       "relighting": relit[run.scene.name], "relighting_info": getattr(run, "relighting", None),
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
                        "robust": [r for r in run.rows if r["experiment"] == "robustness"],
-                       "crossover": crossover(run), "skipped": run.skipped, "work": run.work,
-                       "relighting": relit[run.scene.name], "relighting_info": getattr(run, "relighting", None)})
+                       "crossover": crossover(run), "skipped": run.skipped, "work": run.work})
     env = jinja2.Environment(loader=jinja2.PackageLoader("harness.report", "templates"),
                              autoescape=jinja2.select_autoescape(("html", "html.j2")), undefined=jinja2.StrictUndefined)
     env.globals["holds_class"] = lambda h: HOLDS_CLASSES.get(str(h), ("other", ""))[0]
