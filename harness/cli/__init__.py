@@ -16,6 +16,8 @@ COMMANDS = [
     "harness.cli.reference",
     "harness.cli.compare",
     "harness.cli.reproduce",
+    "harness.cli.sweep",
+    "harness.cli.viewer",
 ]
 
 

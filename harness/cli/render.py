@@ -57,7 +57,7 @@ def run(args) -> int:
     refining = any(getattr(args, k, None) is not None for k in _REFINE_TRIGGERS)
     rr = None
     if refining:
-        rcfg = dataclass_from_args(RefineConfig, args)
+        rcfg = dataclass_from_args(RefineConfig, args, base=RefineConfig.for_scene(scene))  # options over [refine]
         from prt.errors import InputError
 
         if args.side is not None:
@@ -82,7 +82,8 @@ def run(args) -> int:
         rr = refine_scene(scene, rcfg, cfg, lighting=light, progress=True)
         scene = rr.scene
         caster = occluders(scene)
-        transfers = [rr.transfer if i == rr.index else
+        done = dict(zip(rr.indices, rr.transfers))  # every refined object (one budget)
+        transfers = [done[i] if i in done else
                      object_transfer(scene, i, cfg, caster=caster, progress=f"transfer {o.name}")
                      for i, o in enumerate(scene.objects)]
         t_pre = time.perf_counter() - t0
@@ -139,7 +140,8 @@ def check_render_memory(scene, cfg, rcfg, max_memory) -> None:
             change = ("--vertices" if rcfg.vertices is not None else "--max-vertices") + ", --R or --width"
         store = scene.receiver_index() if rcfg.method == "adaptive" else None
     memory.check_run(scene, cfg, memory.resolve_limit(max_memory), what=f"render {scene.path or scene.name}",
-                     change=change, vertices=vertices, store_index=store)
+                     change=change, vertices=vertices, store_index=store,
+                     probes=rcfg is not None and rcfg.method == "adaptive" and rcfg.criterion == "midpoint")
 
 
 def auto_exposure(render_result) -> float:
