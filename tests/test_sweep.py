@@ -48,14 +48,14 @@ def in_process(tmp_path_factory, mitsuba_variant):
 def test_planned_jobs_leave_run_scene_nothing_to_compute(tmp_path, mitsuba_variant):
     """After every planned job ran, run_scene renders no reference and computes no transfer, and no mesh
     but the equal-quality search's bisection steps (which budgets they are depends on the ladder's
-    evaluations: the client runs them): the plan covers Fig. 2, Fig. 3's ladder, the sweep and robustness
-    (with the lighting criterion's own meshes)."""
+    evaluations: the client runs them): the plan covers Fig. 2, Fig. 3's ladder, the sweep and the
+    relighting experiment (with its family mesh)."""
     from harness.experiments.plan import planned_jobs, run_job
     from harness.experiments.run import SceneRun, run_scene
     from harness.mitsuba import reference
 
-    cfg = _cfg(tmp_path, R=4, width=16, spp=4, experiments="fig2,fig3,sweep,robustness",
-               criteria="lighting", sweep_sides="21,41")
+    cfg = _cfg(tmp_path, R=4, width=16, spp=4, experiments="fig2,fig3,sweep,relighting",
+               criteria="lighting", sweep_sides="21,41", families="20:3")
     run = SceneRun(default_scene(), cfg)
     jobs = planned_jobs(run, mitsuba_variant[1])
     assert {j.kind for j in jobs} == {"reference", "transfer", "mesh"}
@@ -71,7 +71,7 @@ def test_planned_jobs_leave_run_scene_nothing_to_compute(tmp_path, mitsuba_varia
     assert out.work["variants"] == len(bisection)
     assert out.work["references"] == 0 and "transfers" not in out.work
     assert reference.render_count() == n0
-    assert {r["experiment"] for r in out.rows} == {"fig2", "fig3", "fig3_search", "sweep", "robustness"}
+    assert {r["experiment"] for r in out.rows} == {"fig2", "fig3", "fig3_search", "sweep", "relighting"}
 
 
 @pytest.mark.parametrize("scheduler", ["local:1", "local:2", "tcp"])

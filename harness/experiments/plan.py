@@ -11,8 +11,9 @@ dask.distributed before the in-process ``run_scene`` reads them back:
 * ``transfer``: the transfer of one object that is not refined (:func:`harness.cache.transfer_key`);
 * ``mesh``: one uniform or adaptive mesh of the receiver with its transfer
   (:meth:`SceneRun.refined_mesh`, :func:`harness.cache.refined_key`): every budget of the static ladders
-  (Fig. 2, Fig. 3's uniform high quality and the equal-quality search's ladder, the sweep, alpha,
-  robustness).
+  (Fig. 2, Fig. 3's uniform high quality and the equal-quality search's ladder, the sweep, alpha, the
+  relighting experiment's meshes: uniform, each criterion and one family mesh per ``--families`` family;
+  its held-out lightings need no reference).
 
 None of these depends on another (a mesh's refinement casts its own rays against the scene's geometry
 and needs no other object's transfer), so :attr:`Job.deps` is empty today; a job that needs another's
@@ -44,23 +45,12 @@ class Job(NamedTuple):
     key: str
     """its content-hash cache key (the graph's task key, with the kind)"""
     stage: str
-    """what the progress bar shows: "reference", "transfer", "fig2", "fig3", "sweep", "alpha", "robustness" """
+    """what the progress bar shows: "reference", "transfer", "fig2", "fig3", "sweep", "alpha", "relighting" """
     args: tuple
     """what :func:`run_job` needs beside the scene: (environment, Mitsuba variant) for a reference, (object index,) for a
     transfer, (RefineConfig, lighting environment) for a mesh"""
     deps: tuple = ()
     """``(kind, key)`` of the jobs whose cached results this one reads (none today)"""
-
-
-def robustness_environments(scene) -> list:
-    """The environments run_scene's robustness experiment evaluates under (the scene's alternates, else
-    its own rotated by 90 and 180 degrees)."""
-    envs = list(getattr(scene, "extra_environments", []) or [])
-    base = scene.environment
-    if not envs:
-        for deg in (90.0, 180.0):
-            envs.append(dataclasses.replace(base, rotate_y=base.rotate_y + deg, name=f"{base.name} rotated {deg:g}"))
-    return envs
 
 
 def _reference_job(run, env, variant, stage) -> Job:
@@ -72,12 +62,12 @@ def _reference_job(run, env, variant, stage) -> Job:
     return Job("reference", key, stage, (env, variant))
 
 
-def mesh_job(run, stage, method, criterion, vertices, lighting_env=None, alpha=None) -> Job:
+def mesh_job(run, stage, method, criterion, vertices, lighting_env=None, alpha=None, *, family=None) -> Job:
     from harness.cache import refined_key
 
     env = lighting_env or run.scene.environment
     a = float(run.cfg.alpha if alpha is None else alpha)
-    rc = run.refine_config(method, criterion, vertices, a)
+    rc = run.refine_config(method, criterion, vertices, a, family=family)
     return Job("mesh", refined_key(run.scene, run.index, rc, run.prt, env), stage, (rc, env))
 
 
@@ -106,14 +96,14 @@ def planned_jobs(run, variant: str) -> list:
         for n in b.sweep:
             jobs.append(mesh_job(run, "sweep", "uniform", "-", n))
             jobs += [mesh_job(run, "sweep", "adaptive", c, n) for c in criteria if n >= b.base]
-    if "robustness" in exps:
+    if "relighting" in exps:  # harness.experiments.relighting.meshes: no reference per held-out lighting
+        from harness.experiments.relighting import FAMILY_CRITERIA, parse_families
+
         n = b.equal_count
-        for env in robustness_environments(run.scene):
-            jobs.append(_reference_job(run, env, variant, "robustness"))
-            jobs.append(mesh_job(run, "robustness", "uniform", "-", n))
-            jobs += [mesh_job(run, "robustness", "adaptive", c, n) for c in criteria]
-            if "lighting" in criteria:
-                jobs.append(mesh_job(run, "robustness", "adaptive", "lighting", n, lighting_env=env))
+        jobs.append(mesh_job(run, "relighting", "uniform", "-", n))
+        jobs += [mesh_job(run, "relighting", "adaptive", c, n) for c in criteria if c not in FAMILY_CRITERIA]
+        for c in [c for c in criteria if c in FAMILY_CRITERIA] or ["family"]:
+            jobs += [mesh_job(run, "relighting", "adaptive", c, n, family=f) for f in parse_families(cfg.families)]
     seen, out = set(), []
     for j in jobs:
         if (j.kind, j.key) not in seen:

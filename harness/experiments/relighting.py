@@ -244,14 +244,15 @@ def run_relighting(run, criteria, families, *, step=None) -> tuple:
     t1 = time.perf_counter()
     tests = lighting_set(run.scene, families)
     primary = families[0]
-    projection_s = 0.0
+    if step is not None:
+        step(f"relighting: projecting {len(tests)} lightings")
+    run.lightings_of([t.environment for t in tests])  # the rotations of one map in one pass, held by the run
+    t2 = time.perf_counter()
+    projection_s = t2 - t1
     rows = []
     for i, t in enumerate(tests):
         if step is not None:
             step(f"relighting {i + 1}/{len(tests)}")
-        t2 = time.perf_counter()
-        run.lighting_of(t.environment)  # the projection (held by the run): timed apart
-        projection_s += time.perf_counter() - t2
         for m in ms:
             me = run.mesh_rmse_under(m.variant, t.environment)
             rec = m.variant.receiver
@@ -266,7 +267,7 @@ def run_relighting(run, criteria, families, *, step=None) -> tuple:
                    **me}
             rows.append(row)
     info = {"meshes": len(ms), "lightings": len(tests), "refine_s": t1 - t0, "projection_s": projection_s,
-            "evaluate_s": time.perf_counter() - t1 - projection_s,
+            "evaluate_s": time.perf_counter() - t2,
             "families": [f.label() for f in families],
             "windows": [float(f.window_deg) for f in families]}
     return rows, info

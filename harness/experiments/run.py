@@ -332,6 +332,15 @@ class SceneRun:
             self._lights[key] = self.ctx.lighting(environment)
         return self._lights[key]
 
+    def lightings_of(self, environments) -> list:
+        """:meth:`lighting_of` of each of ``environments``, the ones not held yet projected together
+        (``self.ctx.lightings``: the rotations of one map in one pass, the same bits as one call each)."""
+        todo = {e.key(): e for e in environments if e.key() not in self._lights}
+        if todo:
+            for k, light in zip(todo, self.ctx.lightings(list(todo.values()))):
+                self._lights[k] = light
+        return [self._lights[e.key()] for e in environments]
+
     def pixel_truth(self, environment=None):
         """PRT at each pixel-centre hit point on the receiver (the limit of an infinitely fine mesh):
         ``(hits, sel (H*W,) bool receiver pixels, (n_sel, 3) radiance)``. The per-pixel transfer is

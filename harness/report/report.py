@@ -270,7 +270,6 @@ def write_report(out_dir, runs, skipped, meta) -> str:
                        "rows": [r for r in run.rows if r["experiment"] in ("fig2", "fig3")],
                        "relighting": relit[run.scene.name], "relighting_info": getattr(run, "relighting", None),
                        "search": [(c, m, n, trail) for (c, m), (n, trail) in getattr(run, "fig3", {}).get("search", {}).items()],
-                       "robust": [r for r in run.rows if r["experiment"] == "robustness"],
                        "crossover": crossover(run), "skipped": run.skipped, "work": run.work,
                        "viewer": getattr(run, "viewer", None)})
     env = jinja2.Environment(loader=jinja2.PackageLoader("harness.report", "templates"),
