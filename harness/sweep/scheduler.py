@@ -160,8 +160,10 @@ def open_client(spec: SchedulerSpec, variant: str, *, threads_per_worker: int | 
     try:
         if spec.kind == "local":
             tpw = threads_per_worker or max(1, usable_cores() // spec.workers)
+            # workers log at CRITICAL only: a failed task reaches the client through its future (bad input
+            # as one line), and a worker's heartbeat racing the scheduler's shutdown is not an error
             cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=tpw, processes=True,
-                                   dashboard_address=":0" if dashboard else None, silence_logs=logging.ERROR,
+                                   dashboard_address=":0" if dashboard else None, silence_logs=logging.CRITICAL,
                                    env=worker_env(tpw))
             client = Client(cluster)
         else:
@@ -175,10 +177,26 @@ def open_client(spec: SchedulerSpec, variant: str, *, threads_per_worker: int | 
         try:
             yield client
         finally:
-            client.close()
+            with _quiet("distributed"):
+                client.close()
     finally:
         if cluster is not None:
-            cluster.close()
+            with _quiet("distributed"):  # the shutdown's connection races are logged with tracebacks
+                cluster.close()
+
+
+@contextmanager
+def _quiet(logger: str):
+    """This process's ``logger`` (and its children) at CRITICAL for the duration."""
+    import logging
+
+    lg = logging.getLogger(logger)
+    level = lg.level
+    lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        lg.setLevel(level)
 
 
 def has_gpu_workers(client) -> bool:
