@@ -49,7 +49,7 @@ from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_en
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
-from prt.transfer.compact import CompactRows
+from prt.transfer.compact import CompactRows, CompactRowStore
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer
 from prt.transfer.store import RowStore
@@ -303,7 +303,7 @@ class _RefinedRows:
         self.mat = self.store.view()
         self.sq = _sqnorms(T0) if criterion == "paper" else None
         self.rad = _radiance(m0, L) if L is not None else None
-        self.compact = [T0.stored] if T0.storage == "float16" else None
+        self.compact = CompactRowStore(T0.stored, rows_hint=rows_hint) if T0.storage == "float16" else None
 
     def appended(self, Tn: Transfer, rad=None) -> None:
         """Take in the rows ``Tn`` appended to :attr:`store` (``rad``: their ``T @ L`` when known)."""
@@ -317,10 +317,10 @@ class _RefinedRows:
             self.compact.append(Tn.stored)
 
     def final(self):
-        """The stored rows of the whole refined mesh: the float16 parts stacked (:class:`CompactRows`),
-        or the store's float32 matrix."""
+        """The stored rows of the whole refined mesh: the float16 rows (:class:`CompactRows`, views of
+        their growing buffers), or the store's float32 matrix."""
         if self.compact is not None:
-            return CompactRows.vstack(self.compact)
+            return self.compact.final()
         return self.store.final()
 
     def edge_terms(self, a, b) -> np.ndarray:

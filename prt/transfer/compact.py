@@ -196,3 +196,59 @@ class CompactRows:
         if len(c.indices) and int(c.indices.max()) >= M:
             raise ValueError("column index out of range")
         return c
+
+
+class CompactRowStore:
+    """:class:`CompactRows` appended pass by pass into buffers that grow by doubling (as
+    :class:`prt.transfer.store.RowStore` does for float32), so the refinement's final rows are views of
+    its buffers, not a concatenation of every pass's parts. ``rows_hint``: the expected final row count
+    (budget mode), so the first buffers are sized for it (1.25 x the first part's non-zeros per row;
+    untouched pages of ``np.empty`` hold no memory)."""
+
+    def __init__(self, first: CompactRows, rows_hint=None):
+        self.M = int(first.shape[1])
+        cap = first.nnz
+        rows = first.shape[0]
+        if rows_hint is not None and rows_hint > rows and rows:
+            cap = int(1.25 * first.nnz / rows * rows_hint) + first.nnz
+            rows = int(rows_hint)
+        self.codes = np.empty(cap, np.uint16)
+        self.indices = np.empty(cap, first.indices.dtype)
+        self.indptr = np.zeros(rows + 1, np.int64)
+        self.scale = np.empty(rows, np.float32)
+        self.n = self.nnz = 0
+        self.append(first)
+
+    def append(self, part: CompactRows) -> None:
+        """Append the rows of ``part`` (same M)."""
+        if part.shape[1] != self.M:
+            raise ValueError("CompactRowStore: column counts differ")
+        nnz, r = self.nnz + part.nnz, part.shape[0]
+        if nnz > len(self.codes):
+            cap = max(nnz, 2 * len(self.codes))
+            self.codes, self.indices = _grown(self.codes, cap, self.nnz), _grown(self.indices, cap, self.nnz)
+        if self.n + r > len(self.scale):
+            cap = max(self.n + r, 2 * len(self.scale))
+            self.scale = _grown(self.scale, cap, self.n)
+            self.indptr = _grown(self.indptr, cap + 1, self.n + 1)
+        self.codes[self.nnz:nnz] = part.codes
+        self.indices[self.nnz:nnz] = part.indices
+        self.indptr[self.n + 1:self.n + 1 + r] = part.indptr[1:] + self.nnz
+        self.scale[self.n:self.n + r] = part.scale
+        self.n += r
+        self.nnz = nnz
+
+    def final(self) -> CompactRows:
+        """The rows so far: views of the buffers (copies when less than half of a buffer is used)."""
+        def cut(a, k):
+            v = a[:k]
+            return v.copy() if k < len(a) // 2 else v
+
+        return CompactRows(cut(self.codes, self.nnz), cut(self.indices, self.nnz), cut(self.indptr, self.n + 1),
+                           cut(self.scale, self.n), (self.n, self.M))
+
+
+def _grown(a, cap, used):
+    out = np.empty(cap, a.dtype)
+    out[:used] = a[:used]
+    return out
