@@ -8,7 +8,8 @@ Every figure is printed beside a baseline measured in the same run on the same d
   different L (nothing reused between calls), also single-threaded and with the caches evicted before
   each call; the transfer bytes touched per relight / time against a numpy copy's bandwidth, with the
   fraction of it the goal needs and the rate that bandwidth bounds (bandwidth / bytes touched);
-- the adaptive refinement's bookkeeping share of its precompute (goal <= 15 %);
+- the adaptive refinement's bookkeeping share of its precompute (goal <= 15 %), and the family criterion's
+  with K = 1 and K = 72 lightings (goal <= 20 % at K = 72; the projections timed apart);
 - Mitsuba reference time per sample per pixel for the variant in use;
 - peak memory of a precompute (tracemalloc, in a subprocess) against its transfer's bytes (goal <= 3x);
 - the stored formats (:mod:`harness.bench_compact`): float16 against float32 in bytes read per
@@ -295,6 +296,40 @@ def bench_refine(quick: bool) -> dict:
               f"{float(s.get('transfer_s', 0.0)):.2f} s ({int(s.get('rays', 0)):,} rays), "
               f"{s.get('edges_evaluated')} edge terms; numba kernels loaded beforehand in {load:.2f} s "
               f"({100 * (book + load) / (total + load):.1f} % if counted)")
+    if not quick:
+        out.update(bench_family_refine(scene))
+    return out
+
+
+#: lighting-family sizes of the family-refinement bench: one lighting (the baseline) and a full turn of 72
+FAMILY_BENCH_K = (1, 72)
+
+
+def bench_family_refine(scene) -> dict:
+    """The ``family`` criterion's bookkeeping share at 10,201 vertices, R = 32, with K = 1 (baseline) and
+    K = 72 rotations over a full turn (issue 13's goal: <= 20 % with K = 72), the median of
+    :data:`REFINE_RUNS` runs each; the K lightings' projection timed apart (not counted)."""
+    from prt.config import PRTConfig
+    from prt.refine.adaptive import family_lightings, refine_scene
+    from prt.refine.config import Family, RefineConfig
+    from prt.transfer.context import PrecomputeContext
+
+    cfg, out = PRTConfig(R=32), {}
+    for K in FAMILY_BENCH_K:
+        rc = RefineConfig(criterion="family", vertices=10201,
+                          family=Family(rotations=K, window_deg=0.0 if K == 1 else 180.0))
+        t = time.perf_counter()
+        L = family_lightings(scene, rc, PrecomputeContext.for_scene(scene, cfg))
+        proj = time.perf_counter() - t
+        runs = [refine_scene(scene, rc, cfg, lightings=L).stats for _ in range(REFINE_RUNS)]
+        fr = np.array([r["bookkeeping_s"] / max(r["total_s"], 1e-30) for r in runs])
+        s = runs[int(np.argsort(fr)[len(fr) // 2])]
+        out[f"refine_family_bookkeeping_frac_k{K}"] = float(fr[np.argsort(fr)[len(fr) // 2]])
+        out[f"family_projection_s_k{K}"] = proj
+        _line(f"adaptive refinement (family, K = {K} lightings, R=32) to {s.get('vertices')} vertices: "
+              f"{s['total_s']:.2f} s, bookkeeping {s['bookkeeping_s']:.2f} s = {100 * out[f'refine_family_bookkeeping_frac_k{K}']:.1f} % "
+              f"(goal <= 20 % at K = 72; median of {len(runs)}, range {100 * fr.min():.1f}-{100 * fr.max():.1f} %); "
+              f"the K projections apart: {proj:.2f} s")
     return out
 
 
@@ -408,7 +443,9 @@ def run_bench(quick: bool = False) -> dict:
     _line(f"bench took {time.perf_counter() - t_start:.1f} s")
     keys = ["ray_ratio", "packet_ratio", "cores_busy", "precompute_s", "relight_per_s_k200", "relight_per_s_kall",
             "relight_bw_frac_k200", "relight_bw_frac_kall", "relight_cold_per_s_k200", "relight_cold_per_s_kall",
-            "relight_1thread_per_s_k200", "relight_1thread_per_s_kall", "copy_GBps", "refine_bookkeeping_frac_1681", "refine_bookkeeping_frac", "mitsuba_ns_per_sample",
+            "relight_1thread_per_s_k200", "relight_1thread_per_s_kall", "copy_GBps", "refine_bookkeeping_frac_1681", "refine_bookkeeping_frac",
+            "refine_family_bookkeeping_frac_k1", "refine_family_bookkeeping_frac_k72", "family_projection_s_k72",
+            "mitsuba_ns_per_sample",
             "memory_ratio", "scaling_exponent", "relight_nnz_exponent", "bytes_ratio_k200", "bytes_ratio_kall",
             "rate_ratio_k200", "rate_ratio_kall", "float16_relight_per_s_k200_chosen", "float16_relight_per_s_k200_1",
             "float16_relight_per_s_k200_2", "float32_relight_per_s_k200_chosen", "rss_ratio_float32", "rss_ratio_float16"]
