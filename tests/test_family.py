@@ -202,3 +202,18 @@ def test_rotations_projected_together_have_the_bits_of_one_each(backend):
     assert calls == []
     for x, y in zip(got, again):
         np.testing.assert_array_equal(x.coeffs, y.coeffs)
+
+
+def test_family_radiance_kernel_has_scipys_bits():
+    from prt import backends
+    from prt.refine.adaptive import _radiance
+
+    rng = np.random.default_rng(5)
+    T = sp.random(40, 96, density=0.3, format="csr", random_state=rng, dtype=np.float32)
+    L = rng.normal(size=(96, 7))
+    with backends.use():
+        want = _radiance(T, L)
+    np.testing.assert_array_equal(want, np.asarray(T @ L, np.float64))
+    if backends.available("numba"):
+        with backends.use("numba"):
+            np.testing.assert_array_equal(_radiance(T, L), want)

@@ -123,3 +123,19 @@ def sqnorms(indptr, data, out):
             x = np.float64(data[j])
             s += x * x
         out[r] = s
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def csr_times_dense(indptr, indices, data, L, out):
+    # out (n, K) float64 = CSR (n, M) @ L (M, K) float64, each row summed in index order from 0.0 with
+    # every value taken to float64 first: scipy's csr_matvecs (the same bits); rows in parallel
+    n = indptr.shape[0] - 1
+    K = L.shape[1]
+    for i in nb.prange(n):
+        for k in range(K):
+            out[i, k] = 0.0
+        for jj in range(indptr[i], indptr[i + 1]):
+            a = np.float64(data[jj])
+            j = indices[jj]
+            for k in range(K):
+                out[i, k] += a * L[j, k]

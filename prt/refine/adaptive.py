@@ -40,7 +40,9 @@ import math
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
+from prt import backends
 from prt.config import PRTConfig
 from prt.errors import InputError
 from prt.refine import criteria as _crit
@@ -52,7 +54,7 @@ from prt.transfer.context import PrecomputeContext, occluders
 from prt.transfer.compact import CompactRows, CompactRowStore
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer
-from prt.transfer.store import RowStore
+from prt.transfer.store import CSRView, RowStore
 
 
 # ----------------------------------------------------------------------------- eps of the current mesh
@@ -286,7 +288,19 @@ def _timed_transfer(positions, normals, ctx: PrecomputeContext, *, caster, store
 
 
 def _radiance(matrix, L) -> np.ndarray:
-    """``T @ L`` as float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for ``L (M, K)``."""
+    """``T @ L`` as float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for ``L (M, K)`` (a family: with the
+    ``numba`` backend its rows in parallel, :func:`prt.backends.edge_kernels.csr_times_dense`, the same bits
+    as scipy's)."""
+    if np.ndim(L) == 2 and backends.enabled("numba"):
+        m = matrix if isinstance(matrix, CSRView) else sp.csr_matrix(matrix)  # no copy of a CSR matrix
+        try:
+            from prt.backends.edge_kernels import csr_times_dense
+        except Exception:  # noqa: BLE001 - numba broken: scipy below
+            csr_times_dense = None
+        if csr_times_dense is not None:
+            out = np.empty((m.shape[0], L.shape[1]))
+            csr_times_dense(m.indptr, m.indices, m.data, np.ascontiguousarray(L, np.float64), out)
+            return out
     r = np.asarray(matrix @ L, np.float64)
     return r.ravel() if np.ndim(L) == 1 else r
 
