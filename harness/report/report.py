@@ -195,7 +195,8 @@ def relighting_plots(run, out_dir) -> list:
     name = run.scene.name
     file = "plot_relighting_mesh_rmse_vs_rotation.png"
     title = "mesh error against the environment's rotation (held-out and own lightings)"
-    relighting_plot(output_path(out_dir, name, file), series, windows=windows, title=f"{name}: {title}")
+    relighting_plot(output_path(out_dir, name, file), series, windows=windows,
+                    title=f"{name}: mesh error vs rotation")  # the caption (title) says the rest
     return [(title, relative_name(name, file))]
 
 
