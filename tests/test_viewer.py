@@ -14,7 +14,8 @@ import os
 import numpy as np
 import pytest
 
-from harness.viewer.export import ViewerConfig, build_viewer, read_export, relit_colors, ring_degrees, rotated
+from harness.viewer.export import ViewerConfig, build_viewer, read_export, relit_colors, ring_degrees
+from prt.scene.model import rotated
 from prt.config import PRTConfig
 from prt.scene.model import default_scene
 

@@ -149,16 +149,13 @@ def is_member(family, rotation_deg) -> bool:
     return any(abs(_wrap(r - a)) < SAME_ANGLE_DEG for a in np.asarray(family.angles(), np.float64))
 
 
-def rotation_name(base_name: str, deg: float) -> str:
-    """The environment column of a rotated environment: ``"<name> rotated +22.5°"``; the name itself at 0."""
-    return base_name if deg == 0 else f"{base_name} rotated {deg:+g}°"
-
-
 def lighting_set(scene, families) -> list:
     """The scene's test set (:class:`HeldOutLighting`, in this order): its own environment, each family's
     in-between rotations (:func:`_between`), :data:`OUTSIDE_ANGLES_DEG`, then its alternates; rotations
     unique modulo 360. Raises ``AssertionError`` if an in-between rotation were a member of the family it
     was made for (it cannot be: members are evenly spaced)."""
+    from prt.scene.model import rotated
+
     base = scene.environment
     angles = [0.0]
     for fam in families:
@@ -172,7 +169,7 @@ def lighting_set(scene, families) -> list:
         if any(abs(_wrap(w - s)) < SAME_ANGLE_DEG for s in seen):
             continue
         seen.append(w)
-        env = base if w == 0 else dataclasses.replace(base, rotate_y=base.rotate_y + w, name=rotation_name(base.name, w))
+        env = rotated(base, w)  # the base itself at 0; named "<name> rotated +22.5°"
         out.append(HeldOutLighting(env, w, False))
     for env in scene.extra_environments or []:
         out.append(HeldOutLighting(env, None, True))

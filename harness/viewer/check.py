@@ -109,10 +109,11 @@ def check_viewer(out_dir, scene, prt_cfg, *, screenshot=None, bench_vertices: in
     from harness.cli.render import auto_exposure
     from harness.evaluation.metrics import rel_rmse
     from harness.viewer.browser import chromium, serve
-    from harness.viewer.export import MANIFEST, _write_bytes, read_export, relit_colors, rotated
+    from harness.viewer.export import MANIFEST, _write_bytes, read_export, relit_colors
     from prt.io import tonemap
     from prt.pipeline import vertex_colors
     from prt.render.raster import render
+    from prt.scene.model import rotated
 
     with open(os.path.join(out_dir, MANIFEST)) as f:
         man = json.load(f)

@@ -84,11 +84,6 @@ def ring_degrees(rotations: int) -> np.ndarray:
     return 360.0 * np.arange(int(rotations)) / int(rotations)
 
 
-def rotated(env, degrees: float):
-    """``env`` turned by ``degrees`` about +y (its ``rotate_y`` plus ``degrees``; a copy)."""
-    return dataclasses.replace(env, rotate_y=float(env.rotate_y) + float(degrees))
-
-
 def ring_lighting(env, prt_cfg, degrees, *, progress=False) -> np.ndarray:
     """Truncated lighting of ``env`` at every ring rotation: ``(len(degrees), M, 3) float64`` (each
     rotation's own top-k terms, the others zero; M = 6 R^2), as the pipeline's lighting step gives it.
@@ -97,6 +92,7 @@ def ring_lighting(env, prt_cfg, degrees, *, progress=False) -> np.ndarray:
     from tqdm.auto import tqdm
 
     from prt.lighting.coefficients import lightings
+    from prt.scene.model import rotated
 
     degrees = [float(d) for d in degrees]
     out = []
