@@ -97,26 +97,17 @@ class SweepSpec(_Model):
 
 def read_sweep_spec(path) -> SweepSpec:
     """Read and validate a sweep file (no scene is loaded)."""
-    from prt.scene.parse import _describe, one_line
+    from prt.scene.parse import one_line, read_toml_text, validation_error
 
     where = os.fspath(path)
     try:
-        with open(where, "rb") as f:
-            data = tomllib.loads(f.read().decode("utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{where}: sweep file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{where}: is a directory, not a sweep file") from None
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{where}: not UTF-8 text (bad byte at offset {exc.start}); a sweep file is TOML") from None
+        data = tomllib.loads(read_toml_text(where, "sweep file"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(one_line(f"{where}: TOML syntax error: {exc}")) from None
     try:
         return SweepSpec.model_validate(data)
     except ValidationError as exc:
-        errs = exc.errors()
-        more = f" (and {len(errs) - 1} more problem{'s' if len(errs) > 2 else ''})" if len(errs) > 1 else ""
-        raise InputError(one_line(f"{where}: {_describe(errs[0])}{more}")) from None
+        raise validation_error(where, exc) from None
 
 
 def cell_config(spec: SweepSpec, R: int, cache_dir: str):

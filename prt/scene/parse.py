@@ -73,30 +73,40 @@ def parse_scene_text(text: str, where: str = "scene") -> SceneSpec:
     return validate_scene_dict(data, where)
 
 
+def validation_error(where: str, exc: ValidationError) -> InputError:
+    """One line naming ``where`` and the first problem of a pydantic ``exc`` (and how many more)."""
+    errs = exc.errors()
+    more = f" (and {len(errs) - 1} more problem{'s' if len(errs) > 2 else ''})" if len(errs) > 1 else ""
+    return InputError(one_line(f"{where}: {_describe(errs[0])}{more}"))
+
+
 def validate_scene_dict(data: dict, where: str = "scene") -> SceneSpec:
     """Validate an already parsed TOML document."""
     try:
         return SceneSpec.model_validate(data)
     except ValidationError as exc:
-        errs = exc.errors()
-        more = f" (and {len(errs) - 1} more problem{'s' if len(errs) > 2 else ''})" if len(errs) > 1 else ""
-        raise InputError(one_line(f"{where}: {_describe(errs[0])}{more}")) from None
+        raise validation_error(where, exc) from None
 
 
-def read_scene_spec(path) -> SceneSpec:
-    """Read and validate a scene file (its assets are not touched)."""
+def read_toml_text(path, what: str) -> str:
+    """The UTF-8 text of the TOML file ``path``; ``what`` (e.g. ``"scene file"``) names it in the one-line
+    InputError of an absent, unreadable or non-UTF-8 file."""
     where = os.fspath(path)
     try:
         with open(where, "rb") as f:
             raw = f.read()
     except FileNotFoundError:
-        raise InputError(f"{where}: scene file not found") from None
+        raise InputError(f"{where}: {what} not found") from None
     except IsADirectoryError:
-        raise InputError(f"{where}: is a directory, not a scene file") from None
+        raise InputError(f"{where}: is a directory, not a {what}") from None
     except OSError as exc:
-        raise InputError(one_line(f"{where}: cannot read scene file ({exc.strerror or exc})")) from None
+        raise InputError(one_line(f"{where}: cannot read {what} ({exc.strerror or exc})")) from None
     try:
-        text = raw.decode("utf-8")
+        return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InputError(f"{where}: not UTF-8 text (bad byte at offset {exc.start}); a scene file is TOML") from None
-    return parse_scene_text(text, where)
+        raise InputError(f"{where}: not UTF-8 text (bad byte at offset {exc.start}); a {what} is TOML") from None
+
+
+def read_scene_spec(path) -> SceneSpec:
+    """Read and validate a scene file (its assets are not touched)."""
+    return parse_scene_text(read_toml_text(path, "scene file"), os.fspath(path))
