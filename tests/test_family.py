@@ -206,7 +206,7 @@ def test_rotations_projected_together_have_the_bits_of_one_each(backend):
 
 def test_family_radiance_kernel_has_scipys_bits():
     from prt import backends
-    from prt.refine.adaptive import _radiance
+    from prt.refine.criteria import relit as _radiance
 
     rng = np.random.default_rng(5)
     T = sp.random(40, 96, density=0.3, format="csr", random_state=rng, dtype=np.float32)

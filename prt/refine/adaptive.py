@@ -40,9 +40,7 @@ import math
 import time
 
 import numpy as np
-import scipy.sparse as sp
 
-from prt import backends
 from prt.config import PRTConfig
 from prt.errors import InputError
 from prt.refine import criteria as _crit
@@ -54,7 +52,7 @@ from prt.transfer.context import PrecomputeContext, occluders
 from prt.transfer.compact import CompactRows, CompactRowStore
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer
-from prt.transfer.store import CSRView, RowStore
+from prt.transfer.store import RowStore
 
 
 # ----------------------------------------------------------------------------- eps of the current mesh
@@ -287,24 +285,6 @@ def _timed_transfer(positions, normals, ctx: PrecomputeContext, *, caster, store
     return T, time.perf_counter() - t
 
 
-def _radiance(matrix, L) -> np.ndarray:
-    """``T @ L`` as float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for ``L (M, K)`` (a family: with the
-    ``numba`` backend its rows in parallel, :func:`prt.backends.edge_kernels.csr_times_dense`, the same bits
-    as scipy's)."""
-    if np.ndim(L) == 2 and backends.enabled("numba"):
-        m = matrix if isinstance(matrix, CSRView) else sp.csr_matrix(matrix)  # no copy of a CSR matrix
-        try:
-            from prt.backends.edge_kernels import csr_times_dense
-        except Exception:  # noqa: BLE001 - numba broken: scipy below
-            csr_times_dense = None
-        if csr_times_dense is not None:
-            out = np.empty((m.shape[0], L.shape[1]))
-            csr_times_dense(m.indptr, m.indices, m.data, np.ascontiguousarray(L, np.float64), out)
-            return out
-    r = np.asarray(matrix @ L, np.float64)
-    return r.ravel() if np.ndim(L) == 1 else r
-
-
 class _RefinedRows:
     """The refined mesh's transfer as it grows (rows in a :class:`RowStore`, the vertex order) and what
     the criterion's edge terms read: squared row norms (paper) or the relit radiance ``T @ L``
@@ -316,7 +296,7 @@ class _RefinedRows:
         self.store = RowStore(m0, rows_hint=rows_hint)
         self.mat = self.store.view()
         self.sq = _sqnorms(T0) if criterion == "paper" else None
-        self.rad = _radiance(m0, L) if L is not None else None
+        self.rad = _crit.relit(m0, L) if L is not None else None
         self.compact = CompactRowStore(T0.stored, rows_hint=rows_hint) if T0.storage == "float16" else None
 
     def appended(self, Tn: Transfer, rad=None) -> None:
@@ -325,7 +305,7 @@ class _RefinedRows:
         if self.sq is not None:
             self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
         if self.rad is not None:
-            self.rad = np.concatenate([self.rad, _radiance(self.store.rows(self.store.n - Tn.n), self.L)
+            self.rad = np.concatenate([self.rad, _crit.relit(self.store.rows(self.store.n - Tn.n), self.L)
                                        if rad is None else rad])
         if self.compact is not None:
             self.compact.append(Tn.stored)
@@ -385,7 +365,7 @@ class _Probes:
             self.seconds += time.perf_counter() - t
             self.rays += Tp.rays
             base = len(self.rad)
-            self.rad = np.concatenate([self.rad, _radiance(Tp.matrix, self.L)])
+            self.rad = np.concatenate([self.rad, _crit.relit(Tp.matrix, self.L)])
             k_new = keys[new]
             allk = np.concatenate([self.keys, k_new])
             allr = np.concatenate([self.row, base + np.arange(len(k_new))])

@@ -234,7 +234,7 @@ def luminance_lighting(lighting) -> np.ndarray:
 def lighting_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
     """``|(T_a - T_b) . L_Y|`` per edge, ``(E,) float64`` (``radiance`` = precomputed ``T @ L_Y``)."""
     if radiance is None:
-        radiance = np.asarray(_csr(T).tocsr() @ luminance_lighting(lighting), np.float64).ravel()
+        radiance = relit(T, luminance_lighting(lighting))
     s = radiance
     return np.abs(s[np.asarray(a, np.int64)] - s[np.asarray(b, np.int64)])
 
@@ -252,11 +252,35 @@ def family_lighting(lightings) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
+def relit(T, L) -> np.ndarray:
+    """``T @ L`` in float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)``; the latter with
+    the ``numba`` backend by :func:`prt.backends.edge_kernels.csr_times_dense` (rows in parallel, the same
+    bits as scipy's ``csr_matvecs``). ``T`` as :func:`paper_edge_terms` takes it."""
+    m = _csr(T)
+    L = np.asarray(L, np.float64)
+    kern = _load_dense() if L.ndim == 2 and backends.enabled("numba") else None
+    if kern is not None:
+        out = np.empty((m.shape[0], L.shape[1]))
+        kern(m.indptr, m.indices, m.data, np.ascontiguousarray(L), out)
+        return out
+    r = np.asarray(m.tocsr() @ L, np.float64)
+    return r.ravel() if L.ndim == 1 else r
+
+
+@functools.cache
+def _load_dense():
+    """:func:`prt.backends.edge_kernels.csr_times_dense` once per process; ``None`` when numba fails."""
+    try:
+        return importlib.import_module("prt.backends.edge_kernels").csr_times_dense
+    except Exception:  # noqa: BLE001 - numba broken: scipy is the fallback
+        return None
+
+
 def family_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
     """``sqrt(mean_k ((T_a - T_b) . L_k)^2)`` per edge, ``(E,) float64``; ``lighting``: the family
-    (:func:`family_lighting`), or ``radiance (n, K)`` = ``T @ L`` precomputed."""
+    (:func:`family_lighting`), or ``radiance (n, K)`` = ``T @ L`` precomputed (:func:`relit`)."""
     if radiance is None:
-        radiance = np.asarray(_csr(T).tocsr() @ family_lighting(lighting), np.float64)
+        radiance = relit(T, family_lighting(lighting))
     d = radiance[np.asarray(a, np.int64)] - radiance[np.asarray(b, np.int64)]
     return np.sqrt(np.mean(d * d, axis=1))
 
