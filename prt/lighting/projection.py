@@ -39,14 +39,8 @@ def from_latlong(env, R: int = 32, rotate_y: float = 0.0, supersample: int = 8,
         return from_latlong_rotations(env, R, [rotate_y], supersample)[0]
     R = check_resolution(R)
     env = np.asarray(env, dtype=np.float32)
-    H, W = env.shape[:2]
-    # texel angular width ~ (pi/2)/R ; lat-long pixel width 2 pi / W
-    sub = max(1, int(np.ceil(supersample * (np.pi / 2 / R) / (2 * np.pi / W))))
-    n = R * sub
-    e = np.arange(n + 1) / n * 2 - 1
-    A = _corner_term(e[None, :], e[:, None])
-    w_sub = A[1:, 1:] - A[:-1, 1:] - A[1:, :-1] + A[:-1, :-1]  # (n, n) exact sub-texel solid angles
-    c = (np.arange(n) + 0.5) / n * 2 - 1
+    sub, c, w_sub = _quadrature(R, env.shape[1], supersample)
+    n = len(c)
     out = np.zeros((6, R, R, 3), dtype=np.float64)
     rows_per = max(1, max_samples // n)
     for f in range(6):
