@@ -166,7 +166,8 @@ def test_relight_paths_read_the_codes(backend):
 
 
 def test_float16_layout_reads_fewer_bytes():
-    """All terms read from the float16 layout: half the dense bytes, 4 of 6 bytes a sparse non-zero."""
+    """All terms read from the float16 layout: half the dense bytes, 4 of 6 bytes a sparse non-zero, the same
+    int32 pointers (every kept column's two ends, shared between neighbours: Ks + 1 a block)."""
     scene, g, caster, off = _small()
     ctx = PrecomputeContext(R=8, ray_offset=off)
     t32 = compute_transfer(g.positions, g.normals, ctx, caster=caster)
@@ -174,11 +175,14 @@ def test_float16_layout_reads_fewer_bytes():
     cols = np.arange(t32.stored.shape[1])
     a, b = t32.columns(), t16.columns()
     assert np.array_equal(a.dense_cols, b.dense_cols) and np.array_equal(a.sptr, b.sptr)
+    assert a.sptr.dtype == np.int32
     d = len(a.dense_cols) * t32.n
     s = int(a.counts[a.sparse_cols].sum())
-    ptr = len(a.sparse_cols) * a.n_blocks * 2 * 8
+    ptr = (len(a.sparse_cols) + 1) * a.n_blocks * 4
     assert t32.touched_bytes(cols) == 4 * d + 6 * s + ptr
     assert t16.touched_bytes(cols) == 2 * d + 4 * s + ptr + 4 * t16.n
+    one = a.sparse_cols[:1]  # a single sparse column: its two pointers a block
+    assert t32.touched_bytes(one) == 6 * int(a.counts[one].sum()) + 2 * a.n_blocks * 4
 
 
 # ----------------------------------------------------------------------------- files

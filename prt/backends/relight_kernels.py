@@ -51,7 +51,7 @@ def select(L, pos, spos):  # pragma: no cover - jitted
 def block_kernel(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, alb, out):  # pragma: no cover
     """Vertex blocks b0 .. b1-1 of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * alb.
 
-    D (Kd, n) f32; sptr (nb*Ks+1,) i64 (Ks sparse columns); srow (nnz,) u16; sval (nnz,) f32;
+    D (Kd, n) f32; sptr (nb*Ks+1,) int32 or int64 (Ks sparse columns); srow (nnz,) u16; sval (nnz,) f32;
     alb (1 or n, 3) f64. float64 accumulators in L1; dense columns four at a time into float32
     partial sums of ``F32_CHUNK`` columns; then the block's non-zeros of the kept sparse columns.
     """
@@ -121,63 +121,47 @@ def block_kernel(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, alb
 
 def dense_shift(dL) -> int:
     """The power of two ``S`` by which :func:`block_kernel_half` takes the dense lighting ``dL (kd, 3)
-    float32``: 112 (the codes are read as ``half * 2^-112``), lowered so that ``max |dL| * 2^S`` stays
-    below 2^127 (finite, with room for the float32 partial sums, which stay below 2^32 of it)."""
+    float32``: 0, lowered so that ``max |dL| * 2^S`` stays below 2^14. A code's half is below 2^15 (the
+    row's largest is scaled into [2^14, 2^15)), so every product stays below 2^29 and a float32 partial
+    sum of ``F32_CHUNK`` x 4 of them below 2^36: finite for any finite lighting. The products are those
+    of ``dL`` and the halves scaled by a power of two, so the sums are exact scalings of the unshifted
+    ones (the same bits after the shift is undone in float64)."""
     m = float(np.abs(dL).max(initial=0.0))
     if not np.isfinite(m):
         raise ValueError("lighting coefficients are not finite")
     e = int(np.frexp(m)[1]) if m > 0 else 0
-    return int(min(112, 126 - e))
-
-
-def half_table() -> np.ndarray:
-    """``(64,) float64``: entry ``h >> 10`` of a half's bits ``h`` (sign and exponent) is the factor
-    ``+-2^(e - 25)`` that turns its 11-bit significand ``(h & 0x3ff) | 0x400`` into its value; 0 for
-    exponent 0 (the format flushes subnormals, so that is only +-0). Exact for every normal half."""
-    e = np.arange(64) & 31
-    sign = np.where(np.arange(64) >= 32, -1.0, 1.0)
-    return np.where(e > 0, sign * np.ldexp(1.0, e - 25), 0.0)
+    return int(min(0, 14 - e))
 
 
 @intrinsic
-def _as_f32(typingctx, x):
-    """The float32 whose bits are the uint32 ``x`` (an LLVM bitcast: no instruction)."""
-    sig = types.float32(types.uint32)
+def _h2f(typingctx, x):
+    """The float32 value of the IEEE half whose bits are the uint16 ``x``: an LLVM ``fpext half to
+    float``, which the vectoriser turns into the SIMD half-to-float instruction (F16C ``vcvtph2ps``)
+    where the CPU has it. Exact for every half."""
+    sig = types.float32(types.uint16)
 
     def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.FloatType())
+        return builder.fpext(builder.bitcast(args[0], ir.HalfType()), ir.FloatType())
 
     return sig, codegen
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _hbits(r):  # pragma: no cover - jitted
-    """The float32 bits of ``half(r) * 2^-112`` (a uint16 code, normal or zero): sign to bit 31, exponent
-    and significand shifted by 13, by integer operations alone (fastmath cannot change them). For a
-    normal half the result is a normal float32 (2^-126 .. 2^-96); zero stays zero."""
-    h = np.uint32(r)
-    return ((h << np.uint32(16)) & np.uint32(0x80000000)) | ((h & np.uint32(0x7fff)) << np.uint32(13))
-
-
-
 @njit(fastmath=True, cache=True, nogil=True)
-def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale, tab, alb,
-                      out):  # pragma: no cover - jitted
-    """:func:`block_kernel` over the float16 storage: D (Kd, n) and sval (nnz,) uint16 half codes (normal or
-    zero), scale (n,) f32 per-vertex scales (applied once per vertex after the sum), tab = half_table().
-    dL (kd, 3) f32 is the dense lighting times ``2^shift`` (:func:`dense_shift`: exact, and the products
-    with the codes read as ``half * 2^-112`` stay in float32's normal range), undone in float64.
+def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale,
+                      alb, out):  # pragma: no cover - jitted
+    """:func:`block_kernel` over the float16 storage: D (Kd, n) and sval (nnz,) uint16 half codes,
+    scale (n,) f32 per-vertex scales (applied once per vertex after the sum). dL (kd, 3) f32 is the dense
+    lighting times ``2^shift`` (:func:`dense_shift`: exact), undone in float64.
 
-    Dense codes are turned into float32 in registers (:func:`_hbits`: two shifts, two masks, then a
-    bitcast);
-    sparse codes one at a time through ``tab``. Same accumulation order as :func:`block_kernel`.
+    Codes are turned into float32 in registers by :func:`_h2f` (the SIMD half-to-float instruction in
+    the dense loop), never into a decoded copy. Same accumulation order as :func:`block_kernel`.
     """
     n = out.shape[0]
     kd = dsel.shape[0]
     ks = ssel.shape[0]
     kd4 = kd - kd % 4
     per_vertex = alb.shape[0] > 1
-    down = 2.0 ** (112 - shift)  # float64: undoes 2^shift and 2^-112, exactly
+    down = 2.0 ** (-shift)  # float64: undoes 2^shift, exactly
     tail = 2.0 ** (-shift)
     for b in range(b0, b1):
         a = b * block
@@ -202,10 +186,10 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
                 l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
                 l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
                 for v in range(m):
-                    x0 = _as_f32(_hbits(r0[v]))
-                    x1 = _as_f32(_hbits(r1[v]))
-                    x2 = _as_f32(_hbits(r2[v]))
-                    x3 = _as_f32(_hbits(r3[v]))
+                    x0 = _h2f(r0[v])
+                    x1 = _h2f(r1[v])
+                    x2 = _h2f(r2[v])
+                    x3 = _h2f(r3[v])
                     t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
                     t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
                     t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
@@ -217,8 +201,7 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
             r0 = D[dsel[jj], a:a + m]
             l00, l01, l02 = np.float64(dL[jj, 0]) * tail, np.float64(dL[jj, 1]) * tail, np.float64(dL[jj, 2]) * tail
             for v in range(m):
-                h = np.int64(r0[v])
-                x0 = np.float64((h & 0x3ff) | 0x400) * tab[h >> 10]
+                x0 = np.float64(_h2f(r0[v]))
                 a0[v] += l00 * x0
                 a1[v] += l01 * x0
                 a2[v] += l02 * x0
@@ -228,8 +211,7 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
             l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
             for i in range(sptr[base + s], sptr[base + s + 1]):
                 r = np.int64(srow[i])
-                h = np.int64(sval[i])
-                x0 = np.float64((h & 0x3ff) | 0x400) * tab[h >> 10]
+                x0 = np.float64(_h2f(sval[i]))
                 a0[r] += l00 * x0
                 a1[r] += l01 * x0
                 a2[r] += l02 * x0

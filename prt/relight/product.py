@@ -40,7 +40,7 @@ MIN_WORK_PER_THREAD = 4 << 20
 
 
 def numba_kernel():
-    """The compiled relight kernels ``(select, block_kernel, block_kernel_half, half_table)`` when the ``numba`` backend is enabled
+    """The compiled relight kernels ``(select, block_kernel, block_kernel_half)`` when the ``numba`` backend is enabled
     (:mod:`prt.backends`) and they load (:func:`_load_kernel`), else None (then the numpy/scipy
     product is used)."""
     return _load_kernel() if backends.enabled("numba") else None
@@ -52,7 +52,7 @@ def _load_kernel():
     kernels now (:func:`_warm_up`), once per process; ``None`` when any of it fails."""
     try:
         k = importlib.import_module("prt.backends.relight_kernels")  # imports numba
-        kernel = (k.select, k.block_kernel, _HalfKernel(k.block_kernel_half, k.dense_shift), k.half_table())
+        kernel = (k.select, k.block_kernel, _HalfKernel(k.block_kernel_half, k.dense_shift))
         _warm_up(kernel)
     except Exception:  # noqa: BLE001 - numba broken: the scipy path is exact too
         return None
@@ -78,26 +78,28 @@ class _HalfKernel:
 def _warm_up(kernels) -> None:
     """Call the kernels once on a 2-vertex, 2-column problem with the argument types of real use (float32
     and float16 storage: codes of 1.0 and 2.0 with scales 1 and 0.5)."""
-    select, block_kernel, block_half, tab = kernels
+    select, block_kernel, block_half = kernels
     pos = np.array([0, -1], np.int64)
     spos = np.array([-1, 0], np.int64)
     dsel, dL, ssel, sL = select(np.ones((2, 3)), pos, spos)
     out = np.empty((2, 3), np.float32)
-    block_kernel(0, 1, np.ones((1, 2), np.float32), dsel, dL, np.array([0, 1], np.int64), np.zeros(1, np.uint16),
-                 np.ones(1, np.float32), ssel, sL, 1, 1024, np.ones((1, 3)), out)
+    ptr = np.array([0, 1], np.int32)
+    one = (ptr, np.zeros(1, np.uint16))  # one sparse non-zero, at row 0
+    block_kernel(0, 1, np.ones((1, 2), np.float32), dsel, dL, *one, np.ones(1, np.float32), ssel, sL, 1, 1024,
+                 np.ones((1, 3)), out)
     if not np.allclose(out, [[2, 2, 2], [1, 1, 1]]):
         raise RuntimeError(f"numba relight kernel self-check failed: {out.tolist()}")
     h = np.array([1.0, 2.0], np.float16).view(np.uint16)
     dLs, S = block_half.prepare(dL)
-    block_half(0, 1, h.reshape(1, 2), dsel, dLs, S, np.array([0, 1], np.int64), np.zeros(1, np.uint16), h[1:],
-               ssel, sL, 1, 1024, np.array([1.0, 0.5], np.float32), tab, np.ones((1, 3)), out)
+    block_half(0, 1, h.reshape(1, 2), dsel, dLs, S, *one, h[1:], ssel, sL, 1, 1024, np.array([1.0, 0.5], np.float32),
+               np.ones((1, 3)), out)
     if not np.allclose(out, [[3, 3, 3], [1, 1, 1]]):
         raise RuntimeError(f"numba float16 relight kernel self-check failed: {out.tolist()}")
     d4 = np.array([[1.0, -2.0]] * 4, np.float16).view(np.uint16)  # four dense columns: the vector path
     dLs, S = block_half.prepare(np.ones((4, 3), np.float32))
-    block_half(0, 1, d4, np.arange(4, dtype=np.int64), dLs, S, np.zeros(1, np.int64), np.zeros(0, np.uint16),
-               np.zeros(0, np.uint16), np.zeros(0, np.int64), np.zeros((0, 3)), 0, 1024,
-               np.array([1.0, 0.5], np.float32), tab, np.ones((1, 3)), out)
+    none = (np.zeros(1, np.int32), np.zeros(0, np.uint16))
+    block_half(0, 1, d4, np.arange(4, dtype=np.int64), dLs, S, *none, np.zeros(0, np.uint16), np.zeros(0, np.int64),
+               np.zeros((0, 3)), 0, 1024, np.array([1.0, 0.5], np.float32), np.ones((1, 3)), out)
     if not np.array_equal(out, np.array([[4, 4, 4], [-4, -4, -4]], np.float32)):
         raise RuntimeError(f"numba float16 relight kernel self-check failed: {out.tolist()}")
 
@@ -147,7 +149,7 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     kernels = numba_kernel()
     if kernels is None:
         raise RuntimeError("the numba backend is not available (pip install numba) or not enabled (prt.backends)")
-    select, block_kernel, block_half, tab = kernels
+    select, block_kernel, block_half = kernels
     n, M = layout.shape
     L = np.asarray(L)
     if L.shape != (M, 3):
@@ -157,14 +159,14 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     if n == 0:
         return out
     dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
+    sparse = (layout.sptr, layout.srow, layout.sval)
     if layout.scale is None:
-        args = (layout.dense, dsel, dL, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
-                layout.block, alb, out)
+        args = (layout.dense, dsel, dL, *sparse, ssel, sL, len(layout.sparse_cols), layout.block, alb, out)
     else:
         block_kernel = block_half
         dLs, S = block_half.prepare(dL)
-        args = (layout.dense, dsel, dLs, S, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
-                layout.block, layout.scale, tab, alb, out)
+        args = (layout.dense, dsel, dLs, S, *sparse, ssel, sL, len(layout.sparse_cols), layout.block, layout.scale,
+                alb, out)
     nb = -(-n // layout.block)
     if threads is None:
         threads = auto_threads(work_elements(layout, dsel, ssel))

@@ -74,7 +74,8 @@ class ColumnLayout:
         blk = rows // self.block
         order = np.argsort(blk, kind="stable")  # CSC order is (column, row): now (block, column, row)
         key = blk[order] * Ks + scol[order]
-        self.sptr = np.zeros(self.n_blocks * Ks + 1, dtype=np.int64)
+        ptr_dt = np.int32 if len(rows) < np.iinfo(np.int32).max else np.int64  # int32 while it fits: fewer bytes read
+        self.sptr = np.zeros(self.n_blocks * Ks + 1, dtype=ptr_dt)
         np.cumsum(np.bincount(key, minlength=self.n_blocks * Ks), out=self.sptr[1:])
         self.srow = (rows[order] - blk[order] * self.block).astype(np.uint16)
         self.sval = csc.data[mask][order]
@@ -87,14 +88,18 @@ class ColumnLayout:
         return int(self.dense.nbytes + self.sptr.nbytes + self.srow.nbytes + self.sval.nbytes + sc)
 
     def touched_bytes(self, cols) -> int:
-        """Bytes a relight over lighting columns ``cols`` reads: dense rows, sparse values + rows, pointers."""
-        cols = np.asarray(cols, dtype=np.int64)
+        """Bytes a relight over lighting columns ``cols`` reads: dense rows, sparse values + rows, and the
+        distinct pointer entries: per vertex block, ``sptr[s]`` and ``sptr[s + 1]`` of each kept sparse
+        column ``s`` (one entry shared where two kept columns are neighbours in ``sparse_cols``)."""
+        cols = np.unique(np.asarray(cols, dtype=np.int64))
         d = self.pos[cols] >= 0
         s = cols[~d]
         per_nz = self.sval.itemsize + self.srow.itemsize
         sc = 0 if self.scale is None else self.scale.nbytes
+        sp_ = self.spos[s]
+        entries = len(sp_) + int(np.count_nonzero(~np.isin(sp_ + 1, sp_)))
         return (int(d.sum()) * self.shape[0] * self.dense.itemsize + int(self.counts[s].sum()) * per_nz
-                + len(s) * self.n_blocks * 2 * self.sptr.itemsize + sc)
+                + entries * self.n_blocks * self.sptr.itemsize + sc)
 
     def sparse_csc(self):
         """The sparse columns as CSC over all M columns (for the scipy fallback), built once.
