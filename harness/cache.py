@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 #: bump when the layout of an entry changes
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 
 #: prt subpackages and modules whose code determines a transfer or a refinement (every .py under a

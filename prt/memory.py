@@ -2,8 +2,8 @@
 
 A run's peak memory is dominated by the sparse transfer: ``vertices x non-zeros per vertex x 8 bytes``
 (a float32 value and an int32 column index per non-zero, :attr:`prt.transfer.Transfer.nbytes` of the
-float32 storage; 4 bytes in the default float16 storage, :data:`STORAGE_BYTES`, with its own measured
-layout factors). The
+float32 storage; 2 bytes and a row's column mask in the default float16 storage, :data:`STORAGE_BYTES`,
+with its own measured layout factors). The
 non-zeros per vertex depend on the scene (a shadowed vertex needs more wavelets than a lit one), so
 they are measured: :func:`sample_object` runs the real precompute on :data:`SAMPLE_VERTICES` evenly
 spaced vertices of the object itself (a few milliseconds at R = 32), which also gives the share of
@@ -56,16 +56,20 @@ BYTES_PER_NONZERO = 8
 BYTES_PER_ROW = 4
 
 
-#: (bytes per non-zero, bytes per row) of each stored format (:mod:`prt.transfer.compact`): float32 as
-#: above; float16: half code + uint16 index, int64 row pointer + float32 scale
-STORAGE_BYTES = {"float32": (BYTES_PER_NONZERO, BYTES_PER_ROW), "float16": (4, 12)}
+#: (bytes per non-zero, bytes per row besides the column mask) of each stored format held in memory
+#: (:mod:`prt.transfer.compact`): float32 as above; float16: half code, int64 row pointer + float32
+#: scale, plus the row's column mask of ``ceil(M / 8)`` bytes (:func:`transfer_bytes`)
+STORAGE_BYTES = {"float32": (BYTES_PER_NONZERO, BYTES_PER_ROW), "float16": (2, 12)}
 
 
-#: :data:`TRANSFER_PEAK_FACTOR` and :data:`LAYOUT_SPARSE_FACTOR` of the float16 storage (peak / held
-#: bytes while its layout is built: the codes, their csc copy with int32 indices, the layout): measured
-#: by tracemalloc at R = 16 on the default scene, ground (sparse share 0.016) 3.75, sphere (0.337)
-#: 7.88, so 3.54 + 12.9 x share; rounded up (tests/test_compact.py::test_float16_layout_peak_factor)
-F16_PEAK_FACTORS = (3.6, 13.0)
+#: :data:`TRANSFER_PEAK_FACTOR` and :data:`LAYOUT_SPARSE_FACTOR` of the float16 storage (peak / stored
+#: bytes while its layout is built: the codes and masks, the column indices made from the masks, their
+#: csc copy with int32 indices, the layout): measured by tracemalloc at R = 16 on the default scene,
+#: ground (sparse share 0.016) 5.82, sphere (0.337) 12.70, so 5.48 + 21.4 x share; rounded up (at R = 32
+#: 5.54 at 0.028, 11.54 at 0.428) (tests/test_compact.py::test_float16_layout_peak_factor). Larger than
+#: float32's because the stored bytes are fewer (2 a non-zero against 8), not the peak: 8.9 against
+#: 16.4 KB a ground vertex at R = 16
+F16_PEAK_FACTORS = (5.5, 21.5)
 
 
 #: peak / held bytes of a transfer through precompute and relight when every column of its relight
@@ -186,10 +190,17 @@ def relight_peak_factor(sparse_share: float, storage: str = "float32") -> float:
     return a + b * float(sparse_share)
 
 
-def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32") -> int:
-    """Bytes of the transfer of ``vertices`` vertices with ``nnz_per_vertex`` non-zeros each in ``storage``
-    (:attr:`prt.transfer.Transfer.nbytes`: values, column indices, row pointers; :data:`STORAGE_BYTES`)."""
+def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32", *, columns: int | None = None) -> int:
+    """Bytes held in memory by the transfer of ``vertices`` vertices with ``nnz_per_vertex`` non-zeros each
+    in ``storage`` (:data:`STORAGE_BYTES`: values, column indices or masks, row pointers, scales; the
+    float16 rows hold ``ceil(columns / 8)`` mask bytes a row, so ``columns`` is needed there). The
+    stored size (:attr:`prt.transfer.Transfer.nbytes`) is the same for float32 and 8 bytes a row less
+    (no row pointers) for float16."""
     per_nz, per_row = STORAGE_BYTES[storage]
+    if storage == "float16":
+        if columns is None:
+            raise ValueError("transfer_bytes: float16 storage needs columns (its row masks)")
+        per_row += -(-int(columns) // 8)
     return int(math.ceil(vertices * (nnz_per_vertex * per_nz + per_row)))
 
 
@@ -328,7 +339,7 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
                     for x in (nnz if nnz is not None else [None] * len(scene.objects)))
     storage = getattr(cfg, "storage", "float32")
     for i, o in enumerate(scene.objects):
-        sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), samples[i].nnz, storage))
+        sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), samples[i].nnz, storage, columns=texels(R)))
     # every transfer gets its column layout when relit; the largest peak while one is being built counts
     peak = [(relight_peak_factor(samples[i].sparse, storage) - TRANSFER_HELD_FACTOR) * b for i, b in enumerate(sizes)]
     big = int(np.argmax(peak)) if sizes else -1
@@ -337,7 +348,8 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
         n = int(vertices.get(i, o.n_vertices))
         verts += n
         parts.append(Part(f"transfer of {o.name!r}", int(f * sizes[i]),
-                          f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {STORAGE_BYTES[storage][0]} B = "
+                          f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {STORAGE_BYTES[storage][0]} B"
+                          f"{' + row masks' if storage == 'float16' else ''} = "
                           f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:.2g} while relit"))
     if store_index is not None:  # float32 rows (decoded, for float16) while the refinement runs
         i = store_index

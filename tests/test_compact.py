@@ -119,9 +119,10 @@ def test_chunked_precompute_encodes_as_the_whole_matrix(backend, chunk):
                            caster=caster, chunk=chunk, threads=2)
     want = CompactRows.from_csr(t32.matrix)
     assert t16.storage == "float16" and t32.storage == "float32"
-    for a in CompactRows.PAYLOAD:
+    assert t16.stored.kind == want.kind
+    for a in want.payload_names:
         assert np.array_equal(getattr(t16.stored, a), getattr(want, a)), a
-    assert t16.stored.indices.dtype == np.uint16
+    assert t16.stored.indices_of().dtype == np.uint16
     assert np.array_equal(t16.sqnorms, row_sqnorms(t16.matrix))
     assert t16.nbytes < 0.55 * t32.nbytes  # 4 bytes a non-zero against 8
 
@@ -135,7 +136,8 @@ def test_subset_and_vstack_keep_the_codes():
     assert sub.storage == "float16"
     assert (sub.matrix != t.matrix[rows]).nnz == 0
     both = Transfer.vstack([t.subset(np.arange(10)), t.subset(np.arange(10, t.n))])
-    for a in CompactRows.PAYLOAD:
+    assert both.stored.kind == t.stored.kind
+    for a in t.stored.payload_names:
         assert np.array_equal(getattr(both.stored, a), getattr(t.stored, a)), a
 
 
@@ -194,7 +196,7 @@ def test_saved_file_holds_exactly_data_bytes(tmp_path):
                              caster=caster)
         p = tmp_path / f"{storage}.npz"
         t.save(p)
-        names = list(CompactRows.PAYLOAD) if storage == "float16" else ["data", "indices", "indptr"]
+        names = list(t.stored.payload_names) if storage == "float16" else ["data", "indices", "indptr"]
         with np.load(p) as z:
             assert sum(z[a].nbytes for a in names) == t.nbytes
         with zipfile.ZipFile(p) as zf:  # stored uncompressed: the payload is in the file as counted
@@ -218,7 +220,7 @@ def test_truncated_foreign_and_old_files_are_one_line_errors(tmp_path):
     old = tmp_path / "old.npz"
     np.savez(old, **{**t.to_arrays(), "version": np.array(1)})
     bad = tmp_path / "bad.npz"
-    np.savez(bad, **{**t.to_arrays(), "indptr": t.stored.indptr[:-1]})
+    np.savez(bad, **{**t.to_arrays(), "codes": t.stored.codes[:-1]})  # one code fewer than the mask has bits
     text = tmp_path / "text.npz"
     text.write_text("hello")
     for p in (cut, foreign, old, bad, text):
@@ -269,7 +271,8 @@ def test_refinement_stores_what_its_criteria_read():
     fresh = compute_transfer(r16.scene.objects[r16.index].positions, r16.scene.objects[r16.index].normals,
                              PrecomputeContext.for_scene(scene, PRTConfig(R=8, storage="float16")),
                              caster=scene_caster(scene))
-    for a in CompactRows.PAYLOAD:  # the refinement's rows are the precompute's of its vertices, bit for bit
+    assert T.stored.kind == fresh.stored.kind
+    for a in fresh.stored.payload_names:  # the refinement's rows are the precompute's of its vertices, bit for bit
         assert np.array_equal(getattr(T.stored, a), getattr(fresh.stored, a)), a
     print(f"float16 vs float32 refinement: {T.n} vs {r32.transfer.n} vertices, same positions: "
           f"{T.n == r32.transfer.n and np.array_equal(r16.scene.objects[0].positions, r32.scene.objects[0].positions)}")
@@ -300,7 +303,7 @@ def test_wide_index_above_65536_columns(backend, tmp_path):
     m = sp.random(6, M, density=0.01, format="csr", dtype=np.float32, random_state=1)
     m.data -= np.float32(0.5)
     t = Transfer(CompactRows.from_csr(m), 128, 0.0)
-    assert t.stored.indices.dtype == np.int32 and int(t.stored.indices.max()) > 65535
+    assert t.stored.indices_of().dtype == np.int32 and int(t.stored.indices_of().max()) > 65535
     t.save(tmp_path / "w.npz")
     back = Transfer.load(tmp_path / "w.npz")
     L = np.random.default_rng(4).normal(size=(M, 3))
@@ -321,7 +324,8 @@ def test_float16_layout_peak_factor():
     cfg = PRTConfig(R=16, storage="float16")
     for o, x, t in zip(s.objects, memory.sample_scene(s, cfg), scene_transfers(s, cfg)):
         held = t.nbytes
-        assert abs(held - memory.transfer_bytes(t.n, t.nnz / t.n, "float16")) <= 8  # n + 1 row pointers
+        # held in memory: the stored bytes plus n + 1 int64 row pointers
+        assert abs(held + 8 * (t.n + 1) - memory.transfer_bytes(t.n, t.nnz / t.n, "float16", columns=t.stored.shape[1])) <= 8
         tracemalloc.start()
         try:
             ColumnLayout(t.stored)
@@ -363,3 +367,39 @@ def test_run_estimate_bounds_a_float16_pipeline(backend):
     finally:
         tracemalloc.stop()
     assert measured <= est.total <= F16_PIPELINE_FACTOR["numba" in backend] * measured, (measured, est.describe(8))
+
+
+def test_column_kind_is_the_smaller_and_both_round_trip(tmp_path):
+    """The stored columns are a mask (2 bytes a non-zero + ceil(M/8) a row) or indices (uint16 + row
+    pointers), whichever is fewer bytes: a near-lossless transfer takes the mask, a lossy one (Ng-style
+    0.01) the indices; both save, load and decode to the same rows, and subset/vstack re-choose."""
+    from harness.experiments.datasize import resparsify
+    from prt.transfer.compact import mask_is_smaller, mask_width
+
+    scene, g, caster, off = _small()
+    t = compute_transfer(g.positions, g.normals, PrecomputeContext(R=8, ray_offset=off), caster=caster)
+    n, M = t.stored.shape
+    dense = CompactRows.from_csr(t.matrix)
+    lossy = CompactRows.from_csr(resparsify(t.matrix, 0.3))
+    assert dense.kind == "mask" and lossy.kind == "indices", (dense.nnz / n, lossy.nnz / n)
+    assert dense.nbytes == 2 * dense.nnz + n * (mask_width(M) + 4)
+    assert lossy.nbytes == 4 * lossy.nnz + 8 * (n + 1) + 4 * n
+    for c in (dense, lossy):
+        other = c.in_kind("indices" if c.kind == "mask" else "mask")
+        assert other.nbytes > c.nbytes and np.array_equal(other.indices_of(), c.indices_of())
+        assert (other.decoded() != c.decoded()).nnz == 0
+        assert mask_is_smaller(n, c.nnz, M) == (c.kind == "mask")
+        p = tmp_path / f"{c.kind}.npz"
+        Transfer(c, 8).save(p)
+        back = Transfer.load(p).stored
+        assert back.kind == c.kind and (back.decoded() != c.decoded()).nnz == 0
+        assert np.array_equal(back.indptr, c.indptr)
+        few = c.subset(np.arange(3))  # 3 rows: chosen anew
+        assert few.kind == ("mask" if mask_is_smaller(3, few.nnz, M) else "indices")
+        both = CompactRows.vstack([c.subset(np.arange(3)), c.subset(np.arange(3, n))])
+        assert both.kind == c.kind and np.array_equal(both.codes, c.codes)
+    bad = dict(dense.to_arrays())
+    bad["mask"] = bad["mask"].copy()
+    bad["mask"][0] = 0  # the first row's bits cleared: fewer bits than codes
+    with pytest.raises(ValueError):
+        CompactRows.from_arrays(bad, (n, M))

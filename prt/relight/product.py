@@ -391,7 +391,7 @@ def _simple_half(c, L32) -> np.ndarray:
         r1 = max(r0 + 1, int(np.searchsorted(c.indptr, c.indptr[r0] + _TILE_FLOATS, side="right")) - 1)
         r1 = min(r1, n)
         a, b = int(c.indptr[r0]), int(c.indptr[r1])
-        tile = sp.csr_matrix((c.codes[a:b].view(np.float16).astype(np.float32), c.indices[a:b].astype(np.int32),
+        tile = sp.csr_matrix((c.codes[a:b].view(np.float16).astype(np.float32), c.indices_of(r0, r1).astype(np.int32),
                               (c.indptr[r0:r1 + 1] - a).astype(np.int32)), shape=(r1 - r0, c.shape[1]))
         B[r0:r1] = np.asarray(tile @ L32, dtype=np.float64) * c.scale[r0:r1, None]
         r0 = r1

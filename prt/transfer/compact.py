@@ -1,4 +1,4 @@
-"""The compact stored transfer: float16 values scaled per vertex, with uint16 texel indices.
+"""The compact stored transfer: float16 values scaled per vertex, with each row's columns as a bit mask.
 
 Formats (:data:`Storage`, chosen by :attr:`prt.config.PRTConfig.storage`):
 
@@ -7,12 +7,15 @@ Formats (:data:`Storage`, chosen by :attr:`prt.config.PRTConfig.storage`):
     (8 bytes a non-zero).
 ``"float16"``
     :class:`CompactRows`: per vertex ``v`` a power-of-two scale ``scale[v] = 2^e`` that puts the row's
-    largest magnitude in ``[2^14, 2^15)`` (twice that scale where it would round up to 2^15), and per non-zero the IEEE half-precision bits of
-    ``value / scale[v]`` (``codes`` uint16, round to nearest even) at texel index ``indices`` (uint16
-    while ``6 R^2 <= 65536``, i.e. R <= 104; int32 above): 4 bytes a non-zero. Halves below the
+    largest magnitude in ``[2^14, 2^15)`` (twice that scale where it would round up to 2^15), per
+    non-zero the IEEE half-precision bits of ``value / scale[v]`` (``codes`` uint16, round to nearest
+    even), and per vertex a bit mask of its stored texels (``mask``, ``ceil(6 R^2 / 8)`` bytes: 768 at
+    R = 32): 2 bytes a non-zero and ``ceil(6 R^2 / 8) + 4`` a vertex. (uint16 texel indices cost 2 bytes
+    a non-zero instead of the mask; at the default threshold a vertex keeps about 2,000 of 6,144, so the
+    mask is the smaller: 4.95 against 8.38 KB a vertex on the default scene.) Halves below the
     smallest normal (2^-14, i.e. below 2^-28 of the row's largest) are flushed to zero, so every code is
-    a normal half or zero and decodes exactly with integer operations (the kernels never see a
-    subnormal). The decoded value ``float32(half(code)) * scale[v]`` is exact in float32.
+    a normal half or zero (the kernels never see a subnormal). The decoded value
+    ``float32(half(code)) * scale[v]`` is exact in float32.
 
 Measured on the default scene at R = 32 with all lighting terms (``scripts/compact_formats.py``; every
 suite scene: ``prt-harness bench --tradeoff``; tests/test_compact.py for the error floor): 8-bit codes with a per-vertex or per-face scale, and
@@ -100,22 +103,86 @@ def decode_values(codes, scale_of_row) -> np.ndarray:
     return np.asarray(codes, np.uint16).view(np.float16).astype(np.float32) * scale_of_row
 
 
+#: rows of the (rows, M) bool temporaries of :func:`mask_rows` and :meth:`CompactRows.indices_of` (at
+#: R = 32, 1.5 MB each, and 8 bytes a non-zero of the rows): bounded, whatever the row count
+MASK_CHUNK_ROWS = 256
+
+
+def mask_width(M: int) -> int:
+    """Bytes of one row's column mask for ``M`` columns: ``ceil(M / 8)``."""
+    return -(-int(M) // 8)
+
+
+def mask_rows(indices, counts, M: int) -> np.ndarray:
+    """The column masks ``(r, ceil(M / 8)) uint8`` of ``r`` rows given by their sorted column ``indices
+    (nnz,)`` and ``counts (r,)``: bit ``7 - j % 8`` of byte ``j // 8`` is set where column ``j`` is stored
+    (``np.packbits`` order; the bits past ``M`` stay 0)."""
+    counts = np.asarray(counts, np.int64)
+    r = len(counts)
+    out = np.empty((r, mask_width(M)), np.uint8)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    for a in range(0, r, MASK_CHUNK_ROWS):
+        b = min(r, a + MASK_CHUNK_ROWS)
+        dense = np.zeros((b - a, M), bool)
+        rows = np.repeat(np.arange(b - a), counts[a:b])
+        dense[rows, np.asarray(indices[starts[a]:starts[b]], np.int64)] = True
+        out[a:b] = np.packbits(dense, axis=1)
+    return out
+
+
+def mask_counts(mask) -> np.ndarray:
+    """Stored columns per row, ``(r,) int64``, of column masks ``(r, W) uint8``."""
+    return np.bitwise_count(np.asarray(mask, np.uint8)).sum(axis=1, dtype=np.int64)
+
+
+def mask_is_smaller(n: int, nnz: int, M: int) -> bool:
+    """Whether ``n`` rows of ``M`` columns with ``nnz`` non-zeros store fewer bytes with column masks
+    (``n * ceil(M/8)``) than with column indices and row pointers (``nnz * index bytes + 8 (n + 1)``);
+    ties go to the mask. A function of the three counts alone, so the stored kind (and size) depends on
+    the rows only, never on how they were computed or assembled."""
+    return int(n) * mask_width(M) <= int(nnz) * np.dtype(index_dtype(M)).itemsize + 8 * (int(n) + 1)
+
+
 @dataclass(frozen=True, eq=False)
 class CompactRows:
     """n rows of a transfer in the float16 format (see the module docstring).
 
-    codes : (nnz,) uint16 half bits; indices : (nnz,) uint16 (int32 when M > 65536), sorted within
-    rows; indptr : (n+1,) int64; scale : (n,) float32 powers of two; shape : (n, M)."""
+    codes : (nnz,) uint16 half bits, row after row and within a row in column order; indptr : (n+1,)
+    int64 row pointers into ``codes``; scale : (n,) float32 powers of two; shape : (n, M). The stored
+    columns are held in one of two kinds, whichever stores fewer bytes (:func:`mask_is_smaller`; the
+    constructors :meth:`from_parts`, :meth:`from_csr`, :meth:`subset`, :meth:`vstack` choose it):
+
+    - ``mask`` : (n, ceil(M/8)) uint8, each row's columns as bits (:func:`mask_rows`); ``indices`` None.
+      The row pointers are its running popcounts: held for slicing, not stored in a file.
+    - ``indices`` : (nnz,) uint16 (int32 when M > 65536) column indices; ``mask`` None.
+
+    :meth:`indices_of` gives the column indices of a range of rows in either kind. At R = 32 (M = 6,144)
+    the mask costs 768 bytes a row, fewer than uint16 indices above about 380 non-zeros a row (a lit
+    ground vertex keeps about 2,000 at the default threshold; the lossy threshold 0.01 about 70).
+    """
 
     codes: np.ndarray
-    indices: np.ndarray
     indptr: np.ndarray
     scale: np.ndarray
     shape: tuple
+    mask: np.ndarray | None = None
+    indices: np.ndarray | None = None
 
     storage = "float16"
-    #: the arrays whose bytes are the stored data (what :attr:`nbytes` counts and a saved file holds)
-    PAYLOAD = ("codes", "indices", "indptr", "scale")
+
+    def __post_init__(self):
+        if (self.mask is None) == (self.indices is None):
+            raise ValueError("CompactRows: give exactly one of mask and indices")
+
+    @property
+    def kind(self) -> str:
+        """``"mask"`` or ``"indices"``: how the stored columns are held."""
+        return "mask" if self.mask is not None else "indices"
+
+    @property
+    def payload_names(self) -> tuple:
+        """The arrays whose bytes are the stored data (what :attr:`nbytes` counts and a saved file holds)."""
+        return ("codes", "mask", "scale") if self.mask is not None else ("codes", "indices", "indptr", "scale")
 
     @property
     def nnz(self) -> int:
@@ -123,13 +190,26 @@ class CompactRows:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the stored data: codes + indices + row pointers + scales."""
-        return int(sum(getattr(self, a).nbytes for a in self.PAYLOAD))
+        """Bytes of the stored data: codes + column masks + scales, or codes + indices + row pointers +
+        scales."""
+        return int(sum(getattr(self, a).nbytes for a in self.payload_names))
 
     @staticmethod
     def empty(M: int) -> "CompactRows":
-        return CompactRows(np.zeros(0, np.uint16), np.zeros(0, index_dtype(M)), np.zeros(1, np.int64),
-                           np.zeros(0, np.float32), (0, int(M)))
+        return CompactRows(np.zeros(0, np.uint16), np.zeros(1, np.int64), np.zeros(0, np.float32), (0, int(M)),
+                           mask=np.zeros((0, mask_width(M)), np.uint8))
+
+    @staticmethod
+    def from_parts(codes, indices, counts, scale, M: int) -> "CompactRows":
+        """From rows given as codes ``(nnz,) uint16`` at sorted column ``indices (nnz,)``, ``counts (r,)``
+        and scales ``(r,) float32``, in the smaller kind. Pure: copies."""
+        counts = np.asarray(counts, np.int64)
+        indptr = np.zeros(len(counts) + 1, np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        codes, scale, shape = np.array(codes, np.uint16), np.array(scale, np.float32), (len(counts), int(M))
+        if mask_is_smaller(len(counts), len(codes), M):
+            return CompactRows(codes, indptr, scale, shape, mask=mask_rows(indices, counts, M))
+        return CompactRows(codes, indptr, scale, shape, indices=np.array(indices, index_dtype(M)))
 
     @staticmethod
     def from_csr(m) -> "CompactRows":
@@ -138,8 +218,37 @@ class CompactRows:
         m.sort_indices()
         counts = np.diff(m.indptr)
         codes, scale = encode(m.data, counts)
-        return CompactRows(codes, m.indices.astype(index_dtype(m.shape[1])), m.indptr.astype(np.int64), scale,
-                           tuple(m.shape))
+        return CompactRows.from_parts(codes, m.indices, counts, scale, m.shape[1])
+
+    def in_kind(self, kind: str) -> "CompactRows":
+        """These rows with their columns held as ``kind`` (``"mask"`` or ``"indices"``; self when already)."""
+        if kind == self.kind:
+            return self
+        n, M = self.shape
+        if kind == "mask":
+            return CompactRows(self.codes, self.indptr, self.scale, self.shape,
+                               mask=mask_rows(self.indices, np.diff(self.indptr), M))
+        return CompactRows(self.codes, self.indptr, self.scale, self.shape, indices=self.indices_of())
+
+    def smaller(self) -> "CompactRows":
+        """These rows in the kind that stores fewer bytes (:func:`mask_is_smaller`)."""
+        return self.in_kind("mask" if mask_is_smaller(self.shape[0], self.nnz, self.shape[1]) else "indices")
+
+    def indices_of(self, r0: int = 0, r1: int | None = None) -> np.ndarray:
+        """Column indices ``(indptr[r1] - indptr[r0],)`` (:func:`index_dtype`) of rows ``r0 .. r1 - 1`` (a
+        view of :attr:`indices`, or made from the mask)."""
+        n, M = self.shape
+        r1 = n if r1 is None else int(r1)
+        if self.indices is not None:
+            return self.indices[self.indptr[r0]:self.indptr[r1]]
+        out = np.empty(int(self.indptr[r1] - self.indptr[r0]), index_dtype(M))
+        at = 0
+        for a in range(int(r0), r1, MASK_CHUNK_ROWS):
+            b = min(r1, a + MASK_CHUNK_ROWS)
+            flat = np.flatnonzero(np.unpackbits(self.mask[a:b], axis=1, count=M))
+            out[at:at + len(flat)] = flat % M
+            at += len(flat)
+        return out
 
     def row_of_nz(self) -> np.ndarray:
         """Row of every non-zero, ``(nnz,) int64``."""
@@ -149,61 +258,86 @@ class CompactRows:
         """A float32 CSR copy of the decoded rows (for code that needs scipy; the relight never does)."""
         data = decode_values(self.codes, np.repeat(self.scale, np.diff(self.indptr)))
         idx = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
-        m = sp.csr_matrix((data, self.indices.astype(idx), self.indptr.astype(idx)), shape=self.shape, copy=False)
+        m = sp.csr_matrix((data, self.indices_of().astype(idx), self.indptr.astype(idx)), shape=self.shape,
+                          copy=False)
         m.has_sorted_indices = m.has_canonical_format = True
         return m
 
     def subset(self, rows) -> "CompactRows":
-        """The rows ``rows`` (indices or a boolean mask) in that order."""
+        """The rows ``rows`` (indices or a boolean mask) in that order, in the smaller kind."""
         rows = np.arange(self.shape[0])[rows]
         counts = np.diff(self.indptr)[rows]
         starts = self.indptr[:-1][rows]
         take = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(counts.sum())
         indptr = np.zeros(len(rows) + 1, np.int64)
         np.cumsum(counts, out=indptr[1:])
-        return CompactRows(self.codes[take], self.indices[take], indptr, self.scale[rows],
-                           (len(rows), self.shape[1]))
+        shape = (len(rows), self.shape[1])
+        if self.mask is not None:
+            part = CompactRows(self.codes[take], indptr, self.scale[rows], shape, mask=self.mask[rows])
+        else:
+            part = CompactRows(self.codes[take], indptr, self.scale[rows], shape, indices=self.indices[take])
+        return part.smaller()
 
     @staticmethod
     def vstack(parts) -> "CompactRows":
-        """The rows of ``parts`` (all with the same M) one after the other."""
+        """The rows of ``parts`` (all with the same M) one after the other, in the smaller kind."""
         parts = list(parts)
         M = parts[0].shape[1]
         if any(p.shape[1] != M for p in parts):
             raise ValueError("CompactRows.vstack: column counts differ")
+        n, nnz = sum(p.shape[0] for p in parts), sum(p.nnz for p in parts)
+        kind = "mask" if mask_is_smaller(n, nnz, M) else "indices"
+        parts = [p.in_kind(kind) for p in parts]
         offs = np.cumsum([0] + [p.nnz for p in parts])
         indptr = np.concatenate([[0]] + [p.indptr[1:] + o for p, o in zip(parts, offs)]).astype(np.int64)
-        return CompactRows(np.concatenate([p.codes for p in parts]), np.concatenate([p.indices for p in parts]),
-                           indptr, np.concatenate([p.scale for p in parts]), (int(sum(p.shape[0] for p in parts)), M))
+        cols = {kind: np.concatenate([getattr(p, kind) for p in parts])}
+        return CompactRows(np.concatenate([p.codes for p in parts]), indptr,
+                           np.concatenate([p.scale for p in parts]), (int(n), M), **cols)
 
     def to_arrays(self) -> dict:
         """The payload arrays by name (what :meth:`prt.transfer.Transfer.save` writes)."""
-        return {a: getattr(self, a) for a in self.PAYLOAD}
+        return {a: getattr(self, a) for a in self.payload_names}
 
     @staticmethod
     def from_arrays(z, shape) -> "CompactRows":
-        """From the payload arrays ``z[name]`` (checked: types, lengths, row pointers, index range); raises
-        ValueError when they are inconsistent."""
+        """From the payload arrays ``z[name]`` of either kind (checked: types, shapes, row pointers or mask
+        bits against the codes, index range, no mask bit past column M); raises ValueError when they are
+        inconsistent."""
         n, M = (int(s) for s in shape)
-        c = CompactRows(np.asarray(z["codes"]), np.asarray(z["indices"]), np.asarray(z["indptr"]),
-                        np.asarray(z["scale"]), (n, M))
-        if (c.codes.dtype != np.uint16 or c.indices.dtype != index_dtype(M) or c.indptr.dtype != np.int64
-                or c.scale.dtype != np.float32):
+        names = set(getattr(z, "files", z))
+        codes, scale = np.asarray(z["codes"]), np.asarray(z["scale"])
+        if codes.dtype != np.uint16 or scale.dtype != np.float32 or codes.ndim != 1 or scale.shape != (n,):
+            raise ValueError("codes or scales: types or shapes")
+        if "mask" in names:
+            mask = np.asarray(z["mask"])
+            if mask.dtype != np.uint8 or mask.shape != (n, mask_width(M)):
+                raise ValueError("mask: type or shape")
+            counts = mask_counts(mask)
+            if int(counts.sum()) != len(codes):
+                raise ValueError("mask bits and codes differ in number")
+            if M % 8 and n and np.any(mask[:, -1] & np.uint8((1 << (8 - M % 8)) - 1)):
+                raise ValueError("mask bit past the last column")
+            indptr = np.zeros(n + 1, np.int64)
+            np.cumsum(counts, out=indptr[1:])
+            return CompactRows(codes, indptr, scale, (n, M), mask=mask)
+        indices, indptr = np.asarray(z["indices"]), np.asarray(z["indptr"])
+        if indices.dtype != index_dtype(M) or indptr.dtype != np.int64:
             raise ValueError("array types")
-        if len(c.indptr) != n + 1 or len(c.scale) != n or len(c.indices) != len(c.codes) or c.indptr[0] != 0 \
-                or c.indptr[-1] != len(c.codes) or np.any(np.diff(c.indptr) < 0):
+        if len(indptr) != n + 1 or len(indices) != len(codes) or indptr[0] != 0 or indptr[-1] != len(codes) \
+                or np.any(np.diff(indptr) < 0):
             raise ValueError("array lengths")
-        if len(c.indices) and int(c.indices.max()) >= M:
+        if len(indices) and int(indices.max()) >= M:
             raise ValueError("column index out of range")
-        return c
+        return CompactRows(codes, indptr, scale, (n, M), indices=indices)
 
 
 class CompactRowStore:
     """:class:`CompactRows` appended pass by pass into buffers that grow by doubling (as
     :class:`prt.transfer.store.RowStore` does for float32), so the refinement's final rows are views of
-    its buffers, not a concatenation of every pass's parts. ``rows_hint``: the expected final row count
-    (budget mode), so the first buffers are sized for it (1.25 x the first part's non-zeros per row;
-    untouched pages of ``np.empty`` hold no memory)."""
+    its buffers, not a concatenation of every pass's parts. The columns are held as masks (parts in the
+    other kind are converted); :meth:`final` gives the smaller kind. ``rows_hint``: the expected final
+    row count (budget mode), so the first buffers are sized for it (1.25 x the first part's non-zeros per
+    row; untouched pages of ``np.empty`` hold no memory)."""
 
     def __init__(self, first: CompactRows, rows_hint=None):
         self.M = int(first.shape[1])
@@ -213,7 +347,7 @@ class CompactRowStore:
             cap = int(1.25 * first.nnz / rows * rows_hint) + first.nnz
             rows = int(rows_hint)
         self.codes = np.empty(cap, np.uint16)
-        self.indices = np.empty(cap, first.indices.dtype)
+        self.mask = np.empty((rows, mask_width(self.M)), np.uint8)
         self.indptr = np.zeros(rows + 1, np.int64)
         self.scale = np.empty(rows, np.float32)
         self.n = self.nnz = 0
@@ -223,32 +357,36 @@ class CompactRowStore:
         """Append the rows of ``part`` (same M)."""
         if part.shape[1] != self.M:
             raise ValueError("CompactRowStore: column counts differ")
+        part = part.in_kind("mask")
         nnz, r = self.nnz + part.nnz, part.shape[0]
         if nnz > len(self.codes):
-            cap = max(nnz, 2 * len(self.codes))
-            self.codes, self.indices = _grown(self.codes, cap, self.nnz), _grown(self.indices, cap, self.nnz)
+            self.codes = _grown(self.codes, max(nnz, 2 * len(self.codes)), self.nnz)
         if self.n + r > len(self.scale):
             cap = max(self.n + r, 2 * len(self.scale))
             self.scale = _grown(self.scale, cap, self.n)
+            self.mask = _grown(self.mask, cap, self.n)
             self.indptr = _grown(self.indptr, cap + 1, self.n + 1)
         self.codes[self.nnz:nnz] = part.codes
-        self.indices[self.nnz:nnz] = part.indices
+        self.mask[self.n:self.n + r] = part.mask
         self.indptr[self.n + 1:self.n + 1 + r] = part.indptr[1:] + self.nnz
         self.scale[self.n:self.n + r] = part.scale
         self.n += r
         self.nnz = nnz
 
     def final(self) -> CompactRows:
-        """The rows so far: views of the buffers (copies when less than half of a buffer is used)."""
+        """The rows so far, in the smaller kind: views of the buffers (copies when less than half of a
+        buffer is used)."""
         def cut(a, k):
             v = a[:k]
             return v.copy() if k < len(a) // 2 else v
 
-        return CompactRows(cut(self.codes, self.nnz), cut(self.indices, self.nnz), cut(self.indptr, self.n + 1),
-                           cut(self.scale, self.n), (self.n, self.M))
+        rows = CompactRows(cut(self.codes, self.nnz), cut(self.indptr, self.n + 1), cut(self.scale, self.n),
+                           (self.n, self.M), mask=cut(self.mask, self.n))
+        return rows.smaller()
 
 
 def _grown(a, cap, used):
-    out = np.empty(cap, a.dtype)
+    """``a`` with its first axis grown to ``cap`` (the first ``used`` entries kept)."""
+    out = np.empty((cap,) + a.shape[1:], a.dtype)
     out[:used] = a[:used]
     return out

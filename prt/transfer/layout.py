@@ -43,7 +43,7 @@ class ColumnLayout:
             raise InputError(f"block: must be in 1 .. 65536 (uint16 local rows), got {block}")
         self.scale = getattr(matrix, "scale", None)
         if self.scale is not None:  # float16 codes: moved as uint16, never decoded
-            csc = sp.csr_matrix((matrix.codes, matrix.indices.astype(np.int32), matrix.indptr),
+            csc = sp.csr_matrix((matrix.codes, matrix.indices_of().astype(np.int32), matrix.indptr),
                                 shape=matrix.shape).tocsc()
             vdt = np.uint16
         else:

@@ -41,7 +41,7 @@ def check_rel_threshold(rel_threshold, name: str = "rel_threshold") -> float:
 #: the file format of :meth:`Transfer.save` (``format`` entry) and its version; a file without them, or
 #: of another version, is not read (one-line :class:`InputError`)
 FILE_FORMAT = "prt-transfer"
-FILE_VERSION = 2
+FILE_VERSION = 3
 
 
 @dataclass
@@ -100,7 +100,8 @@ class Transfer:
     @property
     def nbytes(self) -> int:
         """Bytes of the stored data (the payload a saved file holds, :meth:`payload`): float32 values +
-        int32 column indices + row pointers, or float16 codes + uint16 indices + row pointers + scales."""
+        int32 column indices + row pointers, or float16 codes + per-row column masks (or column indices and row
+        pointers, whichever is smaller) + scales."""
         return int(sum(a.nbytes for a in self.payload().values()))
 
     @property

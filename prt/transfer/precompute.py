@@ -17,7 +17,7 @@ from prt import backends
 from prt.basis.cubemap import texel_directions
 from prt.basis.wavelet import haar_cube_f32
 from prt.transfer.context import RAY_OFFSET_FRACTION, PrecomputeContext, ray_offset
-from prt.transfer.compact import CompactRows, decode_values, encode, index_dtype
+from prt.transfer.compact import CompactRows, decode_values, encode, index_dtype, mask_rows, mask_width
 from prt.transfer.matrix import Transfer
 from prt.transfer.store import RowStore
 
@@ -297,11 +297,12 @@ def _chunk_worker(p, n, ctx: PrecomputeContext, *, caster, chunk: int, slots: in
 
 class _Assembly:
     """The rows of ``n`` rows of ``M`` columns assembled from consecutive chunks' pieces, in the stored
-    format: float32 values and int32 indices, or float16 codes, uint16 indices and per-row scales
-    (``compact``). Into arrays grown in place (ndarray.resize: realloc, so the old and new sizes are never
-    both held) to an estimate from the rows so far, trimmed at the end. With ``store`` (the refinement's
-    float32 rows) the chunks' float32 values (for float16: the decoded values) are appended there too;
-    float32 rows are then kept only there (no second copy)."""
+    format: float32 values and int32 indices, or float16 codes, per-row column masks and scales
+    (``compact``: :class:`CompactRows`; the mask ``(n, ceil(M/8))`` is allocated whole, its pages touched
+    chunk by chunk, and turned into column indices at the end where those store fewer bytes). Values (and float32 indices) go into arrays grown in place (ndarray.resize: realloc,
+    so the old and new sizes are never both held) to an estimate from the rows so far, trimmed at the end.
+    With ``store`` (the refinement's float32 rows) the chunks' float32 values (for float16: the decoded
+    values) are appended there too; float32 rows are then kept only there (no second copy)."""
 
     def __init__(self, n: int, M: int, store: "RowStore | None", compact: bool):
         if store is not None and store.shape1 != M:
@@ -312,8 +313,9 @@ class _Assembly:
         self.counts = np.zeros(n, dtype=np.int64)
         self.sqn = np.empty(n)
         self.scale = np.ones(n, np.float32) if compact else None
+        self.mask = np.empty((n, mask_width(M)), np.uint8) if compact and self.own else None
         self.data = np.empty(0, np.uint16 if compact else np.float32)
-        self.indices = np.empty(0, index_dtype(M) if compact else np.int32)
+        self.indices = None if compact else np.empty(0, np.int32)
         self.used = 0
 
     def add(self, s: int, piece) -> None:
@@ -327,15 +329,18 @@ class _Assembly:
             return
         if self.compact:
             self.scale[s:s + len(cnt)] = piece[4]
+            self.mask[s:s + len(cnt)] = mask_rows(idx, cnt, self.M)
         need = self.used + len(vals)
         if need > len(self.data):
             done = s + len(cnt)
             est = need if done >= self.n else int(need / done * self.n * 1.05) + 1
             cap = max(need, min(est, self.n * self.M))
             self.data.resize(cap, refcheck=False)
-            self.indices.resize(cap, refcheck=False)
+            if self.indices is not None:
+                self.indices.resize(cap, refcheck=False)
         self.data[self.used:need] = vals
-        self.indices[self.used:need] = idx
+        if self.indices is not None:
+            self.indices[self.used:need] = idx
         self.counts[s:s + len(cnt)] = cnt
         self.used = need
 
@@ -346,11 +351,11 @@ class _Assembly:
             return self.store.rows(self.row0)
         used = self.used
         self.data.resize(used, refcheck=False)
-        self.indices.resize(used, refcheck=False)
         if self.compact:
             indptr = np.zeros(self.n + 1, dtype=np.int64)
             np.cumsum(self.counts, out=indptr[1:])
-            return CompactRows(self.data, self.indices, indptr, self.scale, (self.n, self.M))
+            return CompactRows(self.data, indptr, self.scale, (self.n, self.M), mask=self.mask).smaller()
+        self.indices.resize(used, refcheck=False)
         idx_dtype = np.int32 if used < np.iinfo(np.int32).max else np.int64
         indptr = np.zeros(self.n + 1, dtype=idx_dtype)
         np.cumsum(self.counts, out=indptr[1:])
