@@ -29,6 +29,13 @@ __all__ = ["RAY_OFFSET_FRACTION", "VERTEX_CHUNK", "compute_transfer", "dense_tra
 #: measured alike (``prt-harness bench``), 64 keeps the scratch at 11 MB per worker
 VERTEX_CHUNK = 64
 
+#: the assembled values grow to the non-zeros the rows so far extrapolate to, times this: ndarray.resize
+#: zero-fills (touches) what it adds, so slack is resident memory until the final trim; too little only
+#: costs more resizes (realloc of a large block remaps pages: no copy). The float16 precompute's peak RSS
+#: at 10,201 vertices (R = 32) went from 1.52 to 1.48 x its stored bytes with 1.01 instead of 1.05
+#: (``prt-harness bench``, rss_ratio_float16)
+GROW_SLACK = 1.01
+
 
 def dense_transfer(positions, normals, R: int, *, caster=None, offset: float = 1e-4) -> tuple[np.ndarray, int]:
     """Pixel-domain transfer of a few vertices: ``(n, 6, R, R) float32`` and the rays cast.
@@ -333,7 +340,7 @@ class _Assembly:
         need = self.used + len(vals)
         if need > len(self.data):
             done = s + len(cnt)
-            est = need if done >= self.n else int(need / done * self.n * 1.05) + 1
+            est = need if done >= self.n else int(need / done * self.n * GROW_SLACK) + 1
             cap = max(need, min(est, self.n * self.M))
             self.data.resize(cap, refcheck=False)
             if self.indices is not None:
@@ -362,11 +369,11 @@ class _Assembly:
         return sp.csr_matrix((self.data, self.indices.astype(idx_dtype, copy=False), indptr), shape=(self.n, self.M))
 
 
-def _encoded(piece, M: int):
+def _encoded(piece, M: int, decoded: bool = True):
     """A chunk's float32 pieces ``(vals, idx, cnt, sq, rays)`` in the float16 format: ``(codes, idx uint16,
-    cnt, sq, scale, decoded float32, rays)``, with ``sq`` the squared norms of the decoded rows (as
-    :func:`prt.refine.criteria.row_sqnorms` sums them: float64 squares in index order). Copies (the
-    inputs may view a reused buffer)."""
+    cnt, sq, scale, decoded float32 (None unless ``decoded``: only a row store needs them), rays)``, with
+    ``sq`` the squared norms of the decoded rows (as :func:`prt.refine.criteria.row_sqnorms` sums them:
+    float64 squares in index order). Copies (the inputs may view a reused buffer)."""
     vals, idx, cnt, _, rays = piece
     cnt = np.array(cnt, np.int64)
     codes, scale = encode(vals, cnt)
@@ -374,7 +381,7 @@ def _encoded(piece, M: int):
     dec = decode_values(codes, scale[rows])
     d64 = dec.astype(np.float64)
     sq = np.bincount(rows, weights=d64 * d64, minlength=len(cnt))
-    return codes, idx.astype(index_dtype(M)), cnt, sq, scale, dec, rays
+    return codes, idx.astype(index_dtype(M)), cnt, sq, scale, dec if decoded else None, rays
 
 
 def _pipeline(work, items: int, *, threads: int, slots: int, consume) -> None:
@@ -444,7 +451,7 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
     compact = ctx.storage == "float16"
     if compact:  # each chunk is encoded by its worker as soon as it is computed
         raw, M = work, ctx.M
-        work = lambda i: _encoded(raw(i), M)  # noqa: E731
+        work = lambda i: _encoded(raw(i), M, decoded=store is not None)  # noqa: E731
     out = _Assembly(len(p), ctx.M, store, compact)
     rays = 0
     bar = None
