@@ -94,3 +94,18 @@ def test_matrix_cells_show_the_head_of_the_value():
     m = claims_matrix([{"scene": "s", "claim": "c", "criterion": "paper", "holds": "yes", "measured_value": v}])
     cell = m["rows"][0]["cells"][0]
     assert cell["short"] == "RMSE 0.1001 vs 0.0959" and v in cell["title"] and cell["value"] == v
+
+
+def test_the_stored_format_trade_off_shows_when_written_beside_the_report(tmp_path):
+    """index.html embeds compact_tradeoff.png and links its CSV when `bench --tradeoff --out` wrote both
+    into the report's folder, and has no such section otherwise."""
+    meta = {"date": "today", "commit": "c", "machine": "m", "python": "3", "seconds": 1.0,
+            "versions": {"numpy": "1"}, "variant": "scalar_rgb", "config": {}}
+    out = tmp_path / "out"
+    html = open(write_report(out, [report_run("s")], [], meta)).read()
+    assert 'id="storage"' not in html
+    (out / "compact_tradeoff.png").write_bytes(b"png")
+    (out / "compact_tradeoff.csv").write_text("scene\n")
+    html = open(write_report(out, [report_run("s")], [], meta)).read()
+    assert 'id="storage"' in html and '<img src="compact_tradeoff.png"' in html
+    assert '<a href="compact_tradeoff.csv">' in html

@@ -238,6 +238,10 @@ def scene_images(run, out_dir, exr: bool = True) -> list:
     return items
 
 
+#: files of the stored-format trade-off (harness/compact_tradeoff.py) the report shows when present
+TRADEOFF_NAME = "compact_tradeoff"
+
+
 def write_report(out_dir, runs, skipped, meta) -> str:
     """Write metrics.csv, claims.csv, images, plots and index.html; returns the HTML path."""
     import jinja2
@@ -278,7 +282,11 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     env.globals["holds_class"] = lambda h: HOLDS_CLASSES.get(str(h), ("other", ""))[0]
     env.filters["g"] = lambda v, p=4: (f"{v:.{p}g}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
     legend = [(cls, h, text) for h, (cls, text) in HOLDS_CLASSES.items()]
+    tradeoff = None  # the stored-format trade-off, when `prt-harness bench --tradeoff --out` wrote it here
+    if all(os.path.exists(os.path.join(out_dir, f"{TRADEOFF_NAME}.{e}")) for e in ("png", "csv")):
+        tradeoff = {"png": f"{TRADEOFF_NAME}.png", "csv": f"{TRADEOFF_NAME}.csv"}
     page = env.get_template("index.html.j2").render(scenes=scenes, claims=all_claims, skipped=skipped, meta=meta,
+                                            tradeoff=tradeoff,
                                             matrix=claims_matrix(all_claims), legend=legend,
                                             claim_columns=[c for c in CLAIM_COLUMNS],
                                             columns=["experiment", "method", "criterion", "vertices", "triangles",
