@@ -8,6 +8,9 @@ float32|float64`` of a canonical CSR matrix; ``a, b (E,) int64`` rows; ``out (E,
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 
 @nb.njit(cache=True, nogil=True)
@@ -136,6 +139,104 @@ def csr_times_dense(indptr, indices, data, L, out):
             out[i, k] = 0.0
         for jj in range(indptr[i], indptr[i + 1]):
             a = np.float64(data[jj])
+            j = indices[jj]
+            for k in range(K):
+                out[i, k] += a * L[j, k]
+
+
+# ----------------------------------------------------------------------------- the float16 storage
+# The same kernels over the compact rows (prt.transfer.compact): ``codes (nnz,) uint16`` half bits (normal or
+# zero: the format flushes subnormals) and ``scale (n,) float32`` powers of two per row. A value is decoded
+# where it is used, ``float32(half(code)) * scale[row]``, by integer operations (:func:`_half_f32`) and two
+# exact multiplications by powers of two: the very float32 the decoded CSR holds, so every result has the same
+# bits as the float32 kernels above on ``CompactRows.decoded()``.
+
+#: 2^112: float32 bits ``(code & 0x7fff) << 13`` hold the half times 2^-112 (exponent bias 127 against 15)
+_HALF_BIAS = np.float32(2.0 ** 112)
+
+
+@intrinsic
+def _bits_f32(typingctx, x):
+    """The float32 whose bits are the uint32 ``x`` (an LLVM bitcast: no instruction)."""
+    sig = types.float32(types.uint32)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.FloatType())
+
+    return sig, codegen
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _half_f32(code, s):
+    # float32(half(code)) * s for a normal or zero half code: sign to bit 31, exponent and significand
+    # shifted by 13 (a float32 of half * 2^-112, normal: 2^-126 and up), times 2^112, times the scale
+    h = np.uint32(code)
+    bits = ((h << np.uint32(16)) & np.uint32(0x80000000)) | ((h & np.uint32(0x7fff)) << np.uint32(13))
+    return (_bits_f32(bits) * _HALF_BIAS) * s
+
+
+@nb.njit(cache=True, nogil=True)
+def _dot_rows_half(indptr, indices, codes, scale, dense, rb, buf, ws_s, ws_n, ws_state, ws_val):
+    # dot_rows with row rb decoded where it is read
+    k = 0
+    s = scale[rb]
+    for j in range(indptr[rb], indptr[rb + 1]):
+        p = dense[indices[j]] * _half_f32(codes[j], s)
+        if p != 0:
+            buf[k] = p
+            k += 1
+    if k == 0:
+        return 0.0
+    if k == 1:
+        return np.float64(buf[0])
+    return np.float64(buf[0] + pairwise(buf, 1, k - 1, ws_s, ws_n, ws_state, ws_val))
+
+
+@nb.njit(cache=True, nogil=True)
+def edge_dots_half(indptr, indices, codes, scale, a, b, ncols, out):
+    """:func:`edge_dots` over float16 rows ``codes, scale`` (the same bits as on their decoded float32 rows)."""
+    buf = np.empty(ncols, np.float32)
+    dense = np.zeros(ncols, np.float32)
+    ws_s = np.empty(64, np.int64)
+    ws_n = np.empty(64, np.int64)
+    ws_state = np.empty(64, np.int64)
+    ws_val = np.empty(64, np.float32)
+    cur = a[0] if len(a) else a.dtype.type(0)
+    fresh = True
+    for e in range(len(a)):
+        if fresh or a[e] != cur:
+            fresh = False
+            dense[:] = 0
+            cur = a[e]
+            s = scale[cur]
+            for j in range(indptr[cur], indptr[cur + 1]):
+                dense[indices[j]] = _half_f32(codes[j], s)
+        out[e] = _dot_rows_half(indptr, indices, codes, scale, dense, b[e], buf, ws_s, ws_n, ws_state, ws_val)
+
+
+@nb.njit(cache=True, nogil=True)
+def sqnorms_half(indptr, codes, scale, out):
+    """:func:`sqnorms` over float16 rows."""
+    for r in range(len(out)):
+        s = 0.0
+        sc = scale[r]
+        for j in range(indptr[r], indptr[r + 1]):
+            x = np.float64(_half_f32(codes[j], sc))
+            s += x * x
+        out[r] = s
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def csr_times_dense_half(indptr, indices, codes, scale, L, out):
+    """:func:`csr_times_dense` over float16 rows (the same bits as on their decoded float32 rows)."""
+    n = indptr.shape[0] - 1
+    K = L.shape[1]
+    for i in nb.prange(n):
+        for k in range(K):
+            out[i, k] = 0.0
+        sc = scale[i]
+        for jj in range(indptr[i], indptr[i + 1]):
+            a = np.float64(_half_f32(codes[jj], sc))
             j = indices[jj]
             for k in range(K):
                 out[i, k] += a * L[j, k]

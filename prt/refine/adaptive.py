@@ -49,7 +49,7 @@ from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_en
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
-from prt.transfer.compact import CompactRows, CompactRowStore
+from prt.transfer.compact import CompactRowStore
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer
 from prt.transfer.store import RowStore
@@ -285,19 +285,26 @@ def _timed_transfer(positions, normals, ctx: PrecomputeContext, *, caster, store
     return T, time.perf_counter() - t
 
 
+def _row_store(T0: Transfer, rows_hint=None):
+    """A growing store of rows in ``T0``'s stored format, holding ``T0``'s rows: :class:`CompactRowStore`
+    (float16 codes) or :class:`RowStore` (float32). One buffer: the criteria read it as it is (their kernels
+    decode float16 on use) and :func:`compute_transfer` appends to it straight from its chunks."""
+    if T0.storage == "float16":
+        return CompactRowStore(T0.stored, rows_hint=rows_hint)
+    return RowStore(T0.stored, rows_hint=rows_hint)
+
+
 class _RefinedRows:
-    """The refined mesh's transfer as it grows (rows in a :class:`RowStore`, the vertex order) and what
-    the criterion's edge terms read: squared row norms (paper) or the relit radiance ``T @ L``
-    (``L (M,)`` luminance of one lighting, ``(M, K)`` of a family)."""
+    """The refined mesh's transfer as it grows (rows in their stored format in one :func:`_row_store`, the
+    vertex order) and what the criterion's edge terms read: the rows, squared row norms (paper) or the relit
+    radiance ``T @ L`` (``L (M,)`` luminance of one lighting, ``(M, K)`` of a family)."""
 
     def __init__(self, T0: Transfer, criterion: str, L, rows_hint):
         self.criterion, self.L = criterion, L
-        m0 = T0.matrix  # float32 rows (decoded from float16: the criteria see exactly the stored values)
-        self.store = RowStore(m0, rows_hint=rows_hint)
-        self.mat = self.store.view()
+        self.store = _row_store(T0, rows_hint)
+        self.mat = self.store.view()  # the stored rows: the criteria see exactly the stored values
         self.sq = _sqnorms(T0) if criterion == "paper" else None
-        self.rad = _crit.relit(m0, L) if L is not None else None
-        self.compact = CompactRowStore(T0.stored, rows_hint=rows_hint) if T0.storage == "float16" else None
+        self.rad = _crit.relit(self.mat, L) if L is not None else None
 
     def appended(self, Tn: Transfer, rad=None) -> None:
         """Take in the rows ``Tn`` appended to :attr:`store` (``rad``: their ``T @ L`` when known)."""
@@ -307,14 +314,10 @@ class _RefinedRows:
         if self.rad is not None:
             self.rad = np.concatenate([self.rad, _crit.relit(self.store.rows(self.store.n - Tn.n), self.L)
                                        if rad is None else rad])
-        if self.compact is not None:
-            self.compact.append(Tn.stored)
 
     def final(self):
-        """The stored rows of the whole refined mesh: the float16 rows (:class:`CompactRows`, views of
-        their growing buffers), or the store's float32 matrix."""
-        if self.compact is not None:
-            return self.compact.final()
+        """The stored rows of the whole refined mesh, views of the store's buffers: float16
+        (:class:`CompactRows`) or float32 (a CSR matrix)."""
         return self.store.final()
 
     def edge_terms(self, a, b) -> np.ndarray:
@@ -361,11 +364,11 @@ class _Probes:
             first = self.store is None
             Tp = compute_transfer(p, n, self.ctx, caster=self.caster, store=None if first else self.store)
             if first:
-                self.store = RowStore(Tp.matrix)
+                self.store = _row_store(Tp)
             self.seconds += time.perf_counter() - t
             self.rays += Tp.rays
             base = len(self.rad)
-            self.rad = np.concatenate([self.rad, _crit.relit(Tp.matrix, self.L)])
+            self.rad = np.concatenate([self.rad, _crit.relit(Tp, self.L)])
             k_new = keys[new]
             allk = np.concatenate([self.keys, k_new])
             allr = np.concatenate([self.row, base + np.arange(len(k_new))])
@@ -384,8 +387,8 @@ class _Probes:
             raise RuntimeError("midpoint: an edge to split was never probed")
         r = self.row[i]
         self.used[r] = True
-        M = self.store.csr()[r]  # float32 rows as stored (decoded, for float16)
-        stored = CompactRows.from_csr(M) if self.ctx.storage == "float16" else M  # re-encoding: the same values
+        store = self.store
+        stored = store.view().subset(r) if isinstance(store, CompactRowStore) else store.csr()[r]  # as stored
         return Transfer(stored, self.ctx.R, self.ctx.rel_threshold, 0, 0.0), self.rad[r]
 
     def unused_rays(self) -> int:
@@ -435,7 +438,7 @@ class _ObjectState:
             self.transfer_s += dt
         else:  # every split edge was probed: its row is the new vertex's (keys in id order)
             Tn, rad = self.probes.take(new_keys)
-            self.rows.store.append(Tn.matrix)
+            self.rows.store.append(Tn.stored)
             self.rows.appended(Tn, rad=rad)
         return len(ids)
 

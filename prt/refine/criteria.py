@@ -42,13 +42,14 @@ from __future__ import annotations
 
 import functools
 import importlib
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
 
 from prt import backends
 from prt.errors import InputError, check_choice
+from prt.transfer.compact import CompactRows
 from prt.transfer.store import CSRView
 
 #: the criteria (:data:`CRITERIA`): the one list of their names
@@ -76,6 +77,14 @@ def _threads() -> int:
     return default_threads()
 
 
+def _rows(T):
+    """The rows the kernels read: float16 rows as they are (:class:`CompactRows`, of ``T`` or of a
+    :class:`~prt.transfer.matrix.Transfer` storing them; the kernels decode each value where they read it),
+    else :func:`_csr`."""
+    s = getattr(T, "stored", T)
+    return s if isinstance(s, CompactRows) else _csr(T)
+
+
 def _csr(T):
     m = getattr(T, "matrix", T)
     if isinstance(m, CSRView):
@@ -86,9 +95,9 @@ def _csr(T):
 
 
 def _kernels():
-    """The numba kernels ``(row_sqnorms, edge_dots)`` when the ``numba`` backend is enabled
-    (:mod:`prt.backends`) and they load (:func:`_load_kernels`); else ``None`` (then the scipy code
-    runs, with the same bits).
+    """The numba kernels (:class:`_EdgeKernels`: row norms, edge dots, ``T @ L``, each also over float16 rows)
+    when the ``numba`` backend is enabled (:mod:`prt.backends`) and they load (:func:`_load_kernels`); else
+    ``None`` (then the scipy code runs, with the same bits; float16 rows are then decoded first).
 
     They reproduce the scipy code's arithmetic bit for bit, so that the refinement selects the
     same triangles with or without numba:
@@ -107,13 +116,26 @@ def _kernels():
     return _load_kernels() if backends.enabled("numba") else None
 
 
+class _EdgeKernels(NamedTuple):
+    """The kernels of :mod:`prt.backends.edge_kernels`: on float32/float64 CSR rows and on float16 rows."""
+
+    sqnorms: object
+    edge_dots: object
+    sqnorms_half: object
+    edge_dots_half: object
+    times_dense: object
+    times_dense_half: object
+
+
 @functools.cache
 def _load_kernels():
     """Import :mod:`prt.backends.edge_kernels` (compiled and cached on disk on first use), once per
-    process; ``None`` when that fails (numba broken: the scipy code is the fallback)."""
+    process: :class:`_EdgeKernels`, or ``None`` when that fails (numba broken: the scipy code is the
+    fallback)."""
     try:
         k = importlib.import_module("prt.backends.edge_kernels")  # imports numba
-        return (k.sqnorms, k.edge_dots)
+        return _EdgeKernels(k.sqnorms, k.edge_dots, k.sqnorms_half, k.edge_dots_half, k.csr_times_dense,
+                            k.csr_times_dense_half)
     except Exception:  # noqa: BLE001 - numba broken: the scipy code is the fallback
         return None
 
@@ -128,26 +150,40 @@ def warmup() -> float:
     k = _kernels()
     if k is None:
         return 0.0
-    z = np.zeros(2, np.float32)
-    k[0](np.zeros(2, np.int64), z, np.empty(1))
-    k[1](np.zeros(2, np.uint64), np.zeros(2, np.uint32), z, np.zeros(1, np.uint64), np.zeros(1, np.uint64), 1,
-         np.empty(1))
+    z, h = np.zeros(2, np.float32), np.zeros(2, np.uint16)
+    k.sqnorms(np.zeros(2, np.int64), z, np.empty(1))
+    k.edge_dots(np.zeros(2, np.uint64), np.zeros(2, np.uint32), z, np.zeros(1, np.uint64), np.zeros(1, np.uint64), 1,
+                np.empty(1))
+    # the float16 rows' kernels, with the types the refinement passes (uint16 indices and codes)
+    k.sqnorms_half(np.zeros(2, np.int64), h, np.ones(1, np.float32), np.empty(1))
+    k.edge_dots_half(np.zeros(2, np.uint64), h, h, np.ones(1, np.float32), np.zeros(1, np.uint64),
+                     np.zeros(1, np.uint64), 1, np.empty(1))
+    k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, np.zeros((1, 2)), np.empty((1, 2)))
+    k.times_dense_half(np.zeros(2, np.int64), h, h, np.ones(1, np.float32), np.zeros((1, 2)), np.empty((1, 2)))
     return time.perf_counter() - t
 
 
 def _fast_ok(m) -> bool:
-    """The numba path applies: float32/float64 CSR in canonical format (sorted, no duplicates)."""
+    """The numba path applies: float32/float64 CSR in canonical format (sorted, no duplicates), or float16
+    rows (:class:`CompactRows`: sorted within rows by construction)."""
+    if isinstance(m, CompactRows):
+        return _kernels() is not None
     return (m.data.dtype in (np.float32, np.float64) and m.has_canonical_format
             and _kernels() is not None)
 
 
 def row_sqnorms(T) -> np.ndarray:
-    """``(n,) float64`` squared L2 norms of the rows of a sparse matrix."""
-    m = _csr(T)
+    """``(n,) float64`` squared L2 norms of the rows of a sparse matrix (float16 rows: of their decoded values)."""
+    m = _rows(T)
     if _fast_ok(m):
         out = np.empty(m.shape[0])
-        _kernels()[0](m.indptr.astype(np.int64, copy=False), m.data, out)
+        if isinstance(m, CompactRows):
+            _kernels().sqnorms_half(m.indptr.astype(np.int64, copy=False), m.codes, m.scale, out)
+        else:
+            _kernels().sqnorms(m.indptr.astype(np.int64, copy=False), m.data, out)
         return out
+    if isinstance(m, CompactRows):
+        m = m.decoded()
     d = m.data.astype(np.float64)
     rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
     return np.bincount(rows, weights=d * d, minlength=m.shape[0])
@@ -160,8 +196,9 @@ def _unsigned(x: np.ndarray) -> np.ndarray:
 
 def edge_dots(T, a, b) -> np.ndarray:
     """``(E,) float64`` row dot products ``T_a . T_b`` per edge, as the scipy code computes them
-    (row sums of the elementwise product, summed in the matrix dtype); numba kernel when available."""
-    m = _csr(T)
+    (row sums of the elementwise product, summed in the matrix dtype); numba kernel when available. Float16
+    rows (:class:`CompactRows`) give the numbers of their decoded float32 rows (the kernel decodes on use)."""
+    m = _rows(T)
     a = np.asarray(a, np.int64)
     b = np.asarray(b, np.int64)
     if len(a) and _fast_ok(m):
@@ -170,9 +207,11 @@ def edge_dots(T, a, b) -> np.ndarray:
         out = np.empty(len(a))
         # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored,
         # all viewed unsigned (the kernel then skips numba's negative-index wraparound: 1.5 x faster)
-        args = (_unsigned(m.indptr.astype(np.int64, copy=False)), _unsigned(m.indices), m.data)
+        head = (_unsigned(m.indptr.astype(np.int64, copy=False)), _unsigned(m.indices))
+        half = isinstance(m, CompactRows)
+        args = head + ((m.codes, m.scale) if half else (m.data,))
         a, b = _unsigned(a), _unsigned(b)
-        kern = _kernels()[1]
+        kern = _kernels().edge_dots_half if half else _kernels().edge_dots
         # blocks of at most EDGE_BLOCK edges, at least two per thread when there are enough edges
         # (a refinement pass of a small mesh has only a block's worth: one thread would do it all)
         blk = int(min(EDGE_BLOCK, max(EDGE_MIN_BLOCK, -(-len(a) // (2 * _threads())))))
@@ -189,7 +228,7 @@ def edge_dots(T, a, b) -> np.ndarray:
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(run, starts))
         return out
-    return _edge_dots_scipy(m, a, b)
+    return _edge_dots_scipy(m.decoded() if isinstance(m, CompactRows) else m, a, b)
 
 
 def _edge_dots_scipy(m, a, b) -> np.ndarray:
@@ -215,7 +254,7 @@ def paper_edge_terms(T, a, b, lighting=None, sqnorms=None) -> np.ndarray:
     ``T`` may be a :class:`CSRView`.
     Its cancellation where a ~ b is at the float32 level of the stored coefficients (relative 1e-3
     of ||a|| at worst), far below the differences that decide a split."""
-    m = _csr(T)
+    m = _rows(T)
     a = np.asarray(a, np.int64)
     b = np.asarray(b, np.int64)
     sq = row_sqnorms(m) if sqnorms is None else sqnorms
@@ -255,25 +294,23 @@ def family_lighting(lightings) -> np.ndarray:
 def relit(T, L) -> np.ndarray:
     """``T @ L`` in float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)``; the latter with
     the ``numba`` backend by :func:`prt.backends.edge_kernels.csr_times_dense` (rows in parallel, the same
-    bits as scipy's ``csr_matvecs``). ``T`` as :func:`paper_edge_terms` takes it."""
-    m = _csr(T)
+    bits as scipy's ``csr_matvecs``). ``T`` as :func:`paper_edge_terms` takes it. Float16 rows
+    (:class:`CompactRows`) give the numbers of their decoded float32 rows: for ``L (M,)`` too, by the kernel
+    with one column (``csr_matvec``'s arithmetic: the same sum from 0.0 in index order, in float64)."""
+    m = _rows(T)
     L = np.asarray(L, np.float64)
-    kern = _load_dense() if L.ndim == 2 and backends.enabled("numba") else None
-    if kern is not None:
-        out = np.empty((m.shape[0], L.shape[1]))
-        kern(m.indptr, m.indices, m.data, np.ascontiguousarray(L), out)
-        return out
-    r = np.asarray(m.tocsr() @ L, np.float64)
+    half = isinstance(m, CompactRows)
+    k = _kernels() if L.ndim == 2 or half else None
+    if k is not None:
+        L2 = np.ascontiguousarray(L.reshape(len(L), -1))
+        out = np.empty((m.shape[0], L2.shape[1]))
+        if half:
+            k.times_dense_half(m.indptr, m.indices, m.codes, m.scale, L2, out)
+        else:
+            k.times_dense(m.indptr, m.indices, m.data, L2, out)
+        return out.ravel() if L.ndim == 1 else out
+    r = np.asarray((m.decoded() if half else m.tocsr()) @ L, np.float64)
     return r.ravel() if L.ndim == 1 else r
-
-
-@functools.cache
-def _load_dense():
-    """:func:`prt.backends.edge_kernels.csr_times_dense` once per process; ``None`` when numba fails."""
-    try:
-        return importlib.import_module("prt.backends.edge_kernels").csr_times_dense
-    except Exception:  # noqa: BLE001 - numba broken: scipy is the fallback
-        return None
 
 
 def family_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:

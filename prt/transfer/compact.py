@@ -203,7 +203,11 @@ class CompactRowStore:
     :class:`prt.transfer.store.RowStore` does for float32), so the refinement's final rows are views of
     its buffers, not a concatenation of every pass's parts. ``rows_hint``: the expected final row count
     (budget mode), so the first buffers are sized for it (1.25 x the first part's non-zeros per row;
-    untouched pages of ``np.empty`` hold no memory)."""
+    untouched pages of ``np.empty`` hold no memory).
+
+    It is the float16 refinement's one buffer of rows: :func:`prt.transfer.precompute.compute_transfer`
+    appends each chunk's codes to it straight from its workers (:meth:`append_pieces`), and the criteria
+    read :meth:`view` (their kernels decode on use), so the rows are written and first touched once."""
 
     def __init__(self, first: CompactRows, rows_hint=None):
         self.M = int(first.shape[1])
@@ -219,11 +223,22 @@ class CompactRowStore:
         self.n = self.nnz = 0
         self.append(first)
 
+    @property
+    def shape1(self) -> int:
+        """Columns of the rows (``M``; :class:`prt.transfer.store.RowStore`'s name)."""
+        return self.M
+
     def append(self, part: CompactRows) -> None:
         """Append the rows of ``part`` (same M)."""
         if part.shape[1] != self.M:
             raise ValueError("CompactRowStore: column counts differ")
-        nnz, r = self.nnz + part.nnz, part.shape[0]
+        self.append_pieces(part.codes, part.indices, np.diff(part.indptr), part.scale)
+
+    def append_pieces(self, codes, indices, counts, scale) -> None:
+        """Append ``len(counts)`` rows given as their concatenated ``codes (nnz,) uint16``, ``indices (nnz,)``
+        (sorted within rows), ``counts (r,)`` non-zeros per row and ``scale (r,) float32`` (what the
+        precompute's chunks give)."""
+        nnz, r = self.nnz + len(codes), len(counts)
         if nnz > len(self.codes):
             cap = max(nnz, 2 * len(self.codes))
             self.codes, self.indices = _grown(self.codes, cap, self.nnz), _grown(self.indices, cap, self.nnz)
@@ -231,12 +246,26 @@ class CompactRowStore:
             cap = max(self.n + r, 2 * len(self.scale))
             self.scale = _grown(self.scale, cap, self.n)
             self.indptr = _grown(self.indptr, cap + 1, self.n + 1)
-        self.codes[self.nnz:nnz] = part.codes
-        self.indices[self.nnz:nnz] = part.indices
-        self.indptr[self.n + 1:self.n + 1 + r] = part.indptr[1:] + self.nnz
-        self.scale[self.n:self.n + r] = part.scale
+        self.codes[self.nnz:nnz] = codes
+        self.indices[self.nnz:nnz] = indices
+        np.cumsum(counts, out=self.indptr[self.n + 1:self.n + 1 + r])
+        self.indptr[self.n + 1:self.n + 1 + r] += self.nnz
+        self.scale[self.n:self.n + r] = scale
         self.n += r
         self.nnz = nnz
+
+    def rows(self, r0: int, r1: int | None = None) -> CompactRows:
+        """Rows ``r0..r1-1`` as :class:`CompactRows` whose codes, indices and scales view the buffers (valid
+        until they grow; the row pointers are a rebased copy)."""
+        r1 = self.n if r1 is None else int(r1)
+        a, b = int(self.indptr[r0]), int(self.indptr[r1])
+        return CompactRows(self.codes[a:b], self.indices[a:b], self.indptr[r0:r1 + 1] - a, self.scale[r0:r1],
+                           (r1 - r0, self.M))
+
+    def view(self) -> CompactRows:
+        """All rows so far, viewing the buffers (no copy)."""
+        return CompactRows(self.codes[:self.nnz], self.indices[:self.nnz], self.indptr[:self.n + 1],
+                           self.scale[:self.n], (self.n, self.M))
 
     def final(self) -> CompactRows:
         """The rows so far: views of the buffers (copies when less than half of a buffer is used)."""

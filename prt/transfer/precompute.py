@@ -17,7 +17,7 @@ from prt import backends
 from prt.basis.cubemap import texel_directions
 from prt.basis.wavelet import haar_cube_f32
 from prt.transfer.context import RAY_OFFSET_FRACTION, PrecomputeContext, ray_offset
-from prt.transfer.compact import CompactRows, decode_values, encode, index_dtype
+from prt.transfer.compact import CompactRows, CompactRowStore, decode_values, encode, index_dtype
 from prt.transfer.matrix import Transfer
 from prt.transfer.store import RowStore
 
@@ -300,14 +300,18 @@ class _Assembly:
     format: float32 values and int32 indices, or float16 codes, uint16 indices and per-row scales
     (``compact``). Into arrays grown in place (ndarray.resize: realloc, so the old and new sizes are never
     both held) to an estimate from the rows so far, trimmed at the end. With ``store`` (the refinement's
-    float32 rows) the chunks' float32 values (for float16: the decoded values) are appended there too;
-    float32 rows are then kept only there (no second copy)."""
+    rows) the chunks' rows are appended there: to a :class:`RowStore` their float32 values (for float16: the
+    decoded values; the codes are then assembled here too), to a :class:`CompactRowStore` (float16 only) their
+    codes; rows in the stored format are then kept only in the store (no second copy)."""
 
-    def __init__(self, n: int, M: int, store: "RowStore | None", compact: bool):
+    def __init__(self, n: int, M: int, store: "RowStore | CompactRowStore | None", compact: bool):
         if store is not None and store.shape1 != M:
             raise ValueError(f"store: has {store.shape1} columns, the transfer {M}")
+        self.codes_store = isinstance(store, CompactRowStore)
+        if self.codes_store and not compact:
+            raise ValueError("store: a CompactRowStore takes float16 rows; the storage is float32")
         self.n, self.M, self.store, self.compact = n, M, store, compact
-        self.own = store is None or compact
+        self.own = store is None or (compact and not self.codes_store)
         self.row0 = store.n if store is not None else 0
         self.counts = np.zeros(n, dtype=np.int64)
         self.sqn = np.empty(n)
@@ -321,7 +325,9 @@ class _Assembly:
         ``(codes, idx, cnt, sq, scale, decoded)``."""
         vals, idx, cnt, sq = piece[:4]
         self.sqn[s:s + len(cnt)] = sq
-        if self.store is not None:
+        if self.codes_store:
+            self.store.append_pieces(vals, idx, cnt, piece[4])
+        elif self.store is not None:
             self.store.append_pieces(piece[5] if self.compact else vals, idx, cnt)
         if not self.own:
             return
@@ -340,8 +346,8 @@ class _Assembly:
         self.used = need
 
     def stored(self):
-        """The assembled rows: :class:`CompactRows`, a view into the store (float32 with a store), or a
-        ``csr_matrix (n, M) float32``."""
+        """The assembled rows: :class:`CompactRows`, a view into the store (with a :class:`CompactRowStore`, or
+        float32 with a :class:`RowStore`), or a ``csr_matrix (n, M) float32``."""
         if not self.own:
             return self.store.rows(self.row0)
         used = self.used
@@ -394,7 +400,7 @@ def _pipeline(work, items: int, *, threads: int, slots: int, consume) -> None:
 
 def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None, chunk: int = VERTEX_CHUNK,
                      progress: bool | str = False, threads: int | None = None,
-                     store: "RowStore | None" = None) -> Transfer:
+                     store: "RowStore | CompactRowStore | None" = None) -> Transfer:
     """Precompute the sparse wavelet transfer of vertices.
 
     Same numbers as ``sparsify(haar_forward(dense_transfer(...)))`` (to float32 rounding), but
@@ -422,7 +428,9 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
     threads : worker threads (default: the caster's, else all cores)
     store : a :class:`RowStore` (``M = 6 R^2`` columns) to append the float32 rows to (decoded, for the
         float16 storage), straight from the chunks; for float32 the returned matrix then views them in
-        the store (no second copy), for float16 the returned transfer holds its own codes
+        the store (no second copy), for float16 the returned transfer holds its own codes. Or, for the
+        float16 storage, a :class:`prt.transfer.compact.CompactRowStore` to append the codes to: the
+        returned rows then view them in the store (no second copy)
     """
     from prt.geometry.raytrace import default_threads
 
