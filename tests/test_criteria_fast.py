@@ -124,3 +124,30 @@ def test_without_numba_the_scipy_code_runs(monkeypatch):
         assert criteria._kernels() is None and criteria.warmup() == 0.0 and not criteria._fast_ok(m)
         np.testing.assert_allclose(criteria.paper_edge_terms(m, a, b), want, rtol=EDGE_RTOL, atol=EDGE_ATOL)
     assert criteria._load_kernels.__wrapped__() is None  # the uncached loader: the import fails
+
+
+@pytest.mark.parametrize("K", [None, 1, 7, 72])
+def test_float16_rows_give_the_bits_of_their_decoded_rows(backend, K):
+    """The criteria read float16 rows as stored (:class:`CompactRows`, decoded where the kernels use them):
+    row norms, edge dots and ``T @ L`` (one lighting ``L (M,)``, or K columns) have exactly the bits they
+    have on the decoded float32 rows, and those of scipy there. Rows of 0 to ~230 non-zeros: every remainder
+    of the kernels' four-at-a-time sums."""
+    from prt.transfer.compact import CompactRows
+
+    rng = np.random.default_rng(11)
+    m = _random_csr(rng, 120, 384)
+    c = CompactRows.from_csr(m)
+    d = c.decoded()
+    a, b = rng.integers(0, 120, 900), rng.integers(0, 120, 900)
+    if K is None:  # paper: norms and edge terms
+        np.testing.assert_array_equal(criteria.row_sqnorms(c), criteria.row_sqnorms(d))
+        np.testing.assert_array_equal(criteria.paper_edge_terms(c, a, b), criteria.paper_edge_terms(d, a, b))
+        with backends.use():
+            np.testing.assert_array_equal(criteria.paper_edge_terms(c, a, b), criteria.paper_edge_terms(d, a, b))
+        return
+    L = rng.normal(size=(384, K)) * np.exp(rng.normal(size=(384, 1)))
+    L = L[:, 0] if K == 1 else L  # K = 1: one lighting's luminance, (M,)
+    want = np.asarray(d.astype(np.float64) @ L, np.float64)  # scipy's csr_matvec(s)
+    np.testing.assert_array_equal(criteria.relit(c, L), want)
+    np.testing.assert_array_equal(criteria.relit(d, L), want)
+    assert np.abs(want).max() > 0 and len(set(np.diff(m.indptr) % 4)) == 4  # all remainders occur

@@ -343,3 +343,27 @@ def test_store_precompute_equals_plain(small, backend):
     assert np.shares_memory(few.data, store.data) and (few != plain.matrix[-3:]).nnz == 0
     with pytest.raises(ValueError, match="columns"):
         compute_transfer(g.positions[:3], g.normals[:3], _ctx(4, off), caster=caster, store=store)
+
+
+def test_compact_store_precompute_equals_plain(small, backend):
+    """compute_transfer(store=CompactRowStore) appends the very codes of the plain float16 call and returns
+    its rows as a view of the store (the refinement's one buffer); a float32 precompute refuses such a store."""
+    import dataclasses
+
+    from prt.transfer.compact import CompactRowStore
+
+    scene, g, caster, off, dense, rays = small
+    ctx = dataclasses.replace(_ctx(8, off), storage="float16")
+    plain = compute_transfer(g.positions, g.normals, ctx, caster=caster, chunk=9)
+    head = compute_transfer(g.positions[:20], g.normals[:20], ctx, caster=caster)
+    store = CompactRowStore(head.stored, rows_hint=len(g.positions) + 20)
+    tail = compute_transfer(g.positions, g.normals, ctx, caster=caster, chunk=9, store=store)
+    assert np.shares_memory(tail.stored.codes, store.codes)  # no second copy of the rows
+    for name in ("codes", "indices", "indptr", "scale"):
+        np.testing.assert_array_equal(getattr(tail.stored, name), getattr(plain.stored, name))
+        np.testing.assert_array_equal(getattr(store.rows(20), name), getattr(plain.stored, name))
+        np.testing.assert_array_equal(getattr(store.rows(0, 20), name), getattr(head.stored, name))
+    assert np.array_equal(tail.sqnorms, plain.sqnorms) and tail.rays == plain.rays
+    assert (store.view().decoded() != sp.vstack([head.matrix, plain.matrix]).tocsr()).nnz == 0
+    with pytest.raises(ValueError, match="float16"):
+        compute_transfer(g.positions[:3], g.normals[:3], _ctx(8, off), caster=caster, store=store)

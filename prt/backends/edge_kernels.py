@@ -130,18 +130,32 @@ def sqnorms(indptr, data, out):
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def csr_times_dense(indptr, indices, data, L, out):
-    # out (n, K) float64 = CSR (n, M) @ L (M, K) float64, each row summed in index order from 0.0 with
-    # every value taken to float64 first: scipy's csr_matvecs (the same bits); rows in parallel
+    """``out (n, K) float64 = CSR (n, M) @ L (M, K) float64``, each row summed in index order from 0.0 with
+    every value taken to float64 first: scipy's ``csr_matvecs`` (the same bits); rows in parallel.
+
+    Four non-zeros per sweep over the row's K sums, added one after the other in index order (so the same
+    sums, rounding for rounding): a quarter of the loads and stores of ``out``'s row, which bound the
+    one-at-a-time loop (measured: 0.17 s -> 0.115 s for K = 72 on the 20 M non-zeros of a 10,201-vertex
+    refined mesh at R = 32, 2 threads)."""
     n = indptr.shape[0] - 1
     K = L.shape[1]
     for i in nb.prange(n):
         for k in range(K):
             out[i, k] = 0.0
-        for jj in range(indptr[i], indptr[i + 1]):
-            a = np.float64(data[jj])
-            j = indices[jj]
+        jj, end = indptr[i], indptr[i + 1]
+        while jj + 4 <= end:
+            a0, j0 = np.float64(data[jj]), indices[jj]
+            a1, j1 = np.float64(data[jj + 1]), indices[jj + 1]
+            a2, j2 = np.float64(data[jj + 2]), indices[jj + 2]
+            a3, j3 = np.float64(data[jj + 3]), indices[jj + 3]
+            for k in range(K):
+                out[i, k] = (((out[i, k] + a0 * L[j0, k]) + a1 * L[j1, k]) + a2 * L[j2, k]) + a3 * L[j3, k]
+            jj += 4
+        while jj < end:
+            a, j = np.float64(data[jj]), indices[jj]
             for k in range(K):
                 out[i, k] += a * L[j, k]
+            jj += 1
 
 
 # ----------------------------------------------------------------------------- the float16 storage
@@ -235,8 +249,17 @@ def csr_times_dense_half(indptr, indices, codes, scale, L, out):
         for k in range(K):
             out[i, k] = 0.0
         sc = scale[i]
-        for jj in range(indptr[i], indptr[i + 1]):
-            a = np.float64(_half_f32(codes[jj], sc))
-            j = indices[jj]
+        jj, end = indptr[i], indptr[i + 1]
+        while jj + 4 <= end:
+            a0, j0 = np.float64(_half_f32(codes[jj], sc)), indices[jj]
+            a1, j1 = np.float64(_half_f32(codes[jj + 1], sc)), indices[jj + 1]
+            a2, j2 = np.float64(_half_f32(codes[jj + 2], sc)), indices[jj + 2]
+            a3, j3 = np.float64(_half_f32(codes[jj + 3], sc)), indices[jj + 3]
+            for k in range(K):
+                out[i, k] = (((out[i, k] + a0 * L[j0, k]) + a1 * L[j1, k]) + a2 * L[j2, k]) + a3 * L[j3, k]
+            jj += 4
+        while jj < end:
+            a, j = np.float64(_half_f32(codes[jj], sc)), indices[jj]
             for k in range(K):
                 out[i, k] += a * L[j, k]
+            jj += 1
