@@ -128,10 +128,12 @@ def sqnorms(indptr, data, out):
         out[r] = s
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def csr_times_dense(indptr, indices, data, L, out):
     """``out (n, K) float64 = CSR (n, M) @ L (M, K) float64``, each row summed in index order from 0.0 with
-    every value taken to float64 first: scipy's ``csr_matvecs`` (the same bits); rows in parallel.
+    every value taken to float64 first: scipy's ``csr_matvecs`` (the same bits). Serial and GIL-free:
+    :func:`prt.refine.criteria.relit` runs blocks of rows on a thread pool (``indptr`` the block's ``n + 1``
+    row pointers into the whole ``indices, data``).
 
     Four non-zeros per sweep over the row's K sums, added one after the other in index order (so the same
     sums, rounding for rounding): a quarter of the loads and stores of ``out``'s row, which bound the
@@ -139,7 +141,7 @@ def csr_times_dense(indptr, indices, data, L, out):
     refined mesh at R = 32, 2 threads)."""
     n = indptr.shape[0] - 1
     K = L.shape[1]
-    for i in nb.prange(n):
+    for i in range(n):
         for k in range(K):
             out[i, k] = 0.0
         jj, end = indptr[i], indptr[i + 1]
@@ -240,12 +242,13 @@ def sqnorms_half(indptr, codes, scale, out):
         out[r] = s
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def csr_times_dense_half(indptr, indices, codes, scale, L, out):
-    """:func:`csr_times_dense` over float16 rows (the same bits as on their decoded float32 rows)."""
+    """:func:`csr_times_dense` over float16 rows (the same bits as on their decoded float32 rows); ``scale``
+    the block's ``n`` row scales."""
     n = indptr.shape[0] - 1
     K = L.shape[1]
-    for i in nb.prange(n):
+    for i in range(n):
         for k in range(K):
             out[i, k] = 0.0
         sc = scale[i]

@@ -182,8 +182,9 @@ def fit_prefix_shared(rgs, leaves, prios, cap: int):
     leaves = [np.asarray(lv, np.int64) for lv in leaves]
     est = []
     for rg, lv in zip(rgs, leaves):  # each leaf's own unsplit edges, each edge counted once per object
-        E = face_edge_keys(rg.leaves[lv])
-        miss = rg.mids.get(E) < 0
+        keys, mids = rg.leaf_edges()
+        E = keys[lv]
+        miss = mids[lv] < 0
         owner = np.repeat(np.arange(len(lv)), 3).reshape(-1, 3)[miss]
         _, fi = np.unique(E[miss], return_index=True)
         est.append(np.bincount(owner[fi], minlength=len(lv)))
@@ -532,6 +533,7 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
 
         bar = tqdm(total=cap_total if cfg.vertices is not None else None, initial=nb, unit="vertex",
                    desc=progress if isinstance(progress, str) else "refine", leave=False)
+    views = None  # the views of the meshes as they are now (None once a pass has changed them)
     while len(added) < cfg.max_passes:
         views = [st.view(cfg.alpha, prio) for st in states]
         n_now = sum(rg.n_vertices for rg in rgs)
@@ -552,12 +554,14 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             stop = "stalled"
             break
         n_added = sum(st.apply(pl) for st, pl in zip(states, plans) if pl is not None)
+        views = None
         added.append(n_added)
         if bar is not None:
             bar.update(n_added)
     if bar is not None:
         bar.close()
-    eps_all = np.concatenate([st.view(cfg.alpha, prio)[2] for st in states])
+    views = views or [st.view(cfg.alpha, prio) for st in states]  # a pass that stopped saw the final meshes
+    eps_all = np.concatenate([v[2] for v in views])
     probes = [st.probes for st in states if st.probes is not None]
     extra = {}
     if probes:

@@ -71,6 +71,10 @@ EDGE_BLOCK = 1 << 11
 EDGE_MIN_BLOCK = 1 << 7
 
 
+#: products (non-zeros x lighting columns) per block of ``T @ L`` handed to a worker thread (~10 ms of work)
+RELIT_WORK = 1 << 25
+
+
 def _threads() -> int:
     from prt.geometry.raytrace import default_threads
 
@@ -212,23 +216,27 @@ def edge_dots(T, a, b) -> np.ndarray:
         args = head + ((m.codes, m.scale) if half else (m.data,))
         a, b = _unsigned(a), _unsigned(b)
         kern = _kernels().edge_dots_half if half else _kernels().edge_dots
-        # blocks of at most EDGE_BLOCK edges, at least two per thread when there are enough edges
-        # (a refinement pass of a small mesh has only a block's worth: one thread would do it all)
-        blk = int(min(EDGE_BLOCK, max(EDGE_MIN_BLOCK, -(-len(a) // (2 * _threads())))))
-        starts = range(0, len(a), blk)
-        threads = min(_threads(), len(starts))
-        if threads <= 1:
-            kern(*args, a, b, m.shape[1], out)
-            return out
-        from concurrent.futures import ThreadPoolExecutor
-
-        def run(s):  # the kernel releases the GIL; blocks are taken dynamically by the workers
-            kern(*args, a[s:s + blk], b[s:s + blk], m.shape[1], out[s:s + blk])
-
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(run, starts))
+        _in_blocks(len(a), EDGE_BLOCK, EDGE_MIN_BLOCK,
+                   lambda s, e: kern(*args, a[s:e], b[s:e], m.shape[1], out[s:e]))
         return out
     return _edge_dots_scipy(m.decoded() if isinstance(m, CompactRows) else m, a, b)
+
+
+def _in_blocks(count: int, block: int, min_block: int, run) -> None:
+    """``run(s, e)`` over ``[0, count)`` in blocks of at most ``block`` items, at least two per thread when
+    there are enough (but not below ``min_block``: a refinement pass of a small mesh has only a block's
+    worth, one thread would do it all); on a thread pool that takes the blocks dynamically (``run`` is a
+    GIL-free kernel: numba's static ``prange`` waited on descheduled threads on a busy 2-core machine)."""
+    blk = int(min(block, max(min_block, -(-count // (2 * _threads())))))
+    starts = range(0, count, blk)
+    threads = min(_threads(), len(starts))
+    if threads <= 1:
+        run(0, count)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda s: run(s, min(s + blk, count)), starts))
 
 
 def _edge_dots_scipy(m, a, b) -> np.ndarray:
@@ -304,10 +312,17 @@ def relit(T, L) -> np.ndarray:
     if k is not None:
         L2 = np.ascontiguousarray(L.reshape(len(L), -1))
         out = np.empty((m.shape[0], L2.shape[1]))
-        if half:
-            k.times_dense_half(m.indptr, m.indices, m.codes, m.scale, L2, out)
-        else:
-            k.times_dense(m.indptr, m.indices, m.data, L2, out)
+        p = m.indptr
+
+        def run(s, e):  # rows s..e-1 (the row pointers index the whole arrays)
+            if half:
+                k.times_dense_half(p[s:e + 1], m.indices, m.codes, m.scale[s:e], L2, out[s:e])
+            else:
+                k.times_dense(p[s:e + 1], m.indices, m.data, L2, out[s:e])
+
+        # blocks of about RELIT_WORK products (non-zeros x K)
+        rows = max(1, int(RELIT_WORK / max(1.0, m.nnz / max(m.shape[0], 1) * L2.shape[1])))
+        _in_blocks(m.shape[0], rows, max(1, rows // 16), run)
         return out.ravel() if L.ndim == 1 else out
     r = np.asarray((m.decoded() if half else m.tocsr()) @ L, np.float64)
     return r.ravel() if L.ndim == 1 else r

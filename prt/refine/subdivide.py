@@ -118,16 +118,34 @@ class RedGreenMesh:
         if len(self.positions) >= 2 ** 31:
             raise InputError("mesh: too many vertices for 32-bit edge keys")
         self.mids = _SortedMap()
+        self._edges = None  # (leaves, mid keys, leaf edge keys, leaf mids) of the state they were computed for
 
     @property
     def n_vertices(self) -> int:
         return len(self.positions)
 
     # -- hanging structure
+    def leaf_edges(self) -> tuple:
+        """The leaves' edges: ``(keys (L, 3) int64, mids (L, 3) int64)``, each edge's key
+        (:func:`face_edge_keys`) and its midpoint vertex (-1 where it is not split); read-only.
+
+        Computed once per state: a pass reads them several times (the conforming mesh, the plans, the safe
+        edges) between two changes, and :meth:`apply` replaces the leaves and the midpoint map (never
+        changed in place), which is what the held copy is checked against."""
+        e = self._edges
+        if e is None or e[0] is not self.leaves or e[1] is not self.mids.keys:
+            keys = face_edge_keys(self.leaves)
+            mids = self.mids.get(keys)
+            keys.setflags(write=False)
+            mids.setflags(write=False)
+            e = self._edges = (self.leaves, self.mids.keys, keys, mids)
+        return e[2], e[3]
+
     def _leaf_mids(self, leaves=None) -> np.ndarray:
         """``(L, 3) int64`` midpoint vertex of each leaf edge, -1 where the edge is not split."""
-        lv = self.leaves if leaves is None else leaves
-        return self.mids.get(face_edge_keys(lv))
+        if leaves is None:
+            return self.leaf_edges()[1]
+        return self.mids.get(face_edge_keys(leaves))
 
     def _hanging_halves(self, mids):
         """Keys of the two halves of every hanging leaf edge and the leaf owning it: ``(keys, leaf)``."""
@@ -159,9 +177,8 @@ class RedGreenMesh:
         refine = np.zeros(L, bool)
         refine[refine_leaves] = True
         extra = np.zeros(0, np.int64) if extra_edges is None else np.asarray(extra_edges, np.int64)
-        mids = self._leaf_mids()
+        keys, mids = self.leaf_edges()
         hk, hl = self._hanging_halves(mids)
-        keys = face_edge_keys(self.leaves)
         while True:
             e = keys[refine][mids[refine] < 0]
             new = np.unique(np.concatenate([e, extra]))
@@ -202,8 +219,7 @@ class RedGreenMesh:
     def safe_edges(self) -> np.ndarray:
         """Keys of leaf edges that can be split alone without breaking 1-irregularity (not yet split
         and not a half of a hanging edge): ``(k,) int64`` sorted."""
-        mids = self._leaf_mids()
-        keys = face_edge_keys(self.leaves)
+        keys, mids = self.leaf_edges()
         hk, _ = self._hanging_halves(mids)
         cand = np.unique(keys[mids < 0])
         return cand[~isin_sorted(cand, np.unique(hk))]
