@@ -151,3 +151,16 @@ def test_float16_rows_give_the_bits_of_their_decoded_rows(backend, K):
     np.testing.assert_array_equal(criteria.relit(c, L), want)
     np.testing.assert_array_equal(criteria.relit(d, L), want)
     assert np.abs(want).max() > 0 and len(set(np.diff(m.indptr) % 4)) == 4  # all remainders occur
+
+
+@pytest.mark.parametrize("K", [1, 7, 72, 200])
+def test_family_edge_terms_have_numpys_bits(backend, K):
+    """The family edge term ``sqrt(mean_k d_k^2)`` from its kernel has the bits of numpy's
+    ``np.sqrt(np.mean(d * d, axis=1))`` (its pairwise reduction over a row, blocks of 8 and 128 included)."""
+    rng = np.random.default_rng(K)
+    rad = rng.normal(size=(300, K)) * np.exp(3 * rng.normal(size=(300, 1)))
+    a, b = rng.integers(0, 300, 2000), rng.integers(0, 300, 2000)
+    d = rad[a] - rad[b]
+    want = np.sqrt(np.mean(d * d, axis=1))
+    np.testing.assert_array_equal(criteria.family_edge_terms(None, a, b, radiance=rad), want)
+    assert want.max() > 0

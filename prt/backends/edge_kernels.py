@@ -266,3 +266,22 @@ def csr_times_dense_half(indptr, indices, codes, scale, L, out):
             for k in range(K):
                 out[i, k] += a * L[j, k]
             jj += 1
+
+
+@nb.njit(cache=True, nogil=True)
+def rms_differences(rad, a, b, out):
+    """``out[e] = sqrt(mean_k (rad[a[e], k] - rad[b[e], k])^2)`` with numpy's bits for
+    ``np.sqrt(np.mean(d * d, axis=1))``: the squares summed as its reduction over a contiguous row does
+    (:func:`pairwise` over all K, K >= 1), divided by K, square root. ``rad (n, K) float64``; ``a, b (E,)``."""
+    K = rad.shape[1]
+    buf = np.empty(K, np.float64)
+    ws_s = np.empty(64, np.int64)
+    ws_n = np.empty(64, np.int64)
+    ws_state = np.empty(64, np.int64)
+    ws_val = np.empty(64, np.float64)
+    for e in range(len(a)):
+        ra, rb = a[e], b[e]
+        for k in range(K):
+            d = rad[ra, k] - rad[rb, k]
+            buf[k] = d * d
+        out[e] = np.sqrt(pairwise(buf, 0, K, ws_s, ws_n, ws_state, ws_val) / K)

@@ -129,6 +129,7 @@ class _EdgeKernels(NamedTuple):
     edge_dots_half: object
     times_dense: object
     times_dense_half: object
+    rms_differences: object
 
 
 @functools.cache
@@ -139,7 +140,7 @@ def _load_kernels():
     try:
         k = importlib.import_module("prt.backends.edge_kernels")  # imports numba
         return _EdgeKernels(k.sqnorms, k.edge_dots, k.sqnorms_half, k.edge_dots_half, k.csr_times_dense,
-                            k.csr_times_dense_half)
+                            k.csr_times_dense_half, k.rms_differences)
     except Exception:  # noqa: BLE001 - numba broken: the scipy code is the fallback
         return None
 
@@ -164,6 +165,7 @@ def warmup() -> float:
                      np.zeros(1, np.uint64), 1, np.empty(1))
     k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, np.zeros((1, 2)), np.empty((1, 2)))
     k.times_dense_half(np.zeros(2, np.int64), h, h, np.ones(1, np.float32), np.zeros((1, 2)), np.empty((1, 2)))
+    k.rms_differences(np.zeros((1, 2)), np.zeros(1, np.uint64), np.zeros(1, np.uint64), np.empty(1))
     return time.perf_counter() - t
 
 
@@ -333,7 +335,16 @@ def family_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
     (:func:`family_lighting`), or ``radiance (n, K)`` = ``T @ L`` precomputed (:func:`relit`)."""
     if radiance is None:
         radiance = relit(T, family_lighting(lighting))
-    d = radiance[np.asarray(a, np.int64)] - radiance[np.asarray(b, np.int64)]
+    a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+    rad = np.asarray(radiance, np.float64)
+    k = _kernels() if rad.ndim == 2 and rad.shape[1] and len(a) else None
+    if k is not None:  # the same bits, without the (E, K) temporaries
+        if a.min() < 0 or b.min() < 0:
+            raise IndexError("family_edge_terms: negative row index")
+        out = np.empty(len(a))
+        k.rms_differences(np.ascontiguousarray(rad), _unsigned(a), _unsigned(b), out)
+        return out
+    d = rad[a] - rad[b]
     return np.sqrt(np.mean(d * d, axis=1))
 
 
