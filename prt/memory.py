@@ -313,8 +313,9 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
         work; an upper bound for a first, free check);
     vertices : ``{object index: vertex count}`` for objects that will be re-meshed (a refinement
         budget), default: each object's own count;
-    store_index : the object refined adaptively, whose rows grow in a
-        :class:`prt.transfer.store.RowStore` (doubling: up to twice its final size, once);
+    store_index : the object refined adaptively, whose rows grow in the stored format in a
+        :class:`prt.transfer.store.RowStore` or :class:`prt.transfer.compact.CompactRowStore` (doubling: up
+        to twice its final size, once);
     probes : the ``midpoint`` criterion's side store of probed rows, one per edge of the mesh
         (:data:`PROBES_PER_VERTEX` per vertex).
     """
@@ -339,13 +340,13 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
         parts.append(Part(f"transfer of {o.name!r}", int(f * sizes[i]),
                           f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {STORAGE_BYTES[storage][0]} B = "
                           f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:.2g} while relit"))
-    if store_index is not None:  # float32 rows (decoded, for float16) while the refinement runs
+    if store_index is not None:  # the rows in the stored format while the refinement runs (one buffer)
         i = store_index
         parts.append(Part("refinement row store", transfer_bytes(int(vertices.get(i, scene.objects[i].n_vertices)),
-                                                                 samples[i].nnz), "doubling buffers, float32"))
+                                                                 samples[i].nnz, storage), f"doubling buffers, {storage}"))
         if probes:
-            parts.append(Part("midpoint probes", int(PROBES_PER_VERTEX * parts[-1].nbytes),
-                              f"{PROBES_PER_VERTEX:g} probed rows per vertex (one per edge), float32"))
+            parts.append(Part("midpoint probes", int(PROBES_PER_VERTEX * parts[-1].bytes),
+                              f"{PROBES_PER_VERTEX:g} probed rows per vertex (one per edge), {storage}"))
     parts.append(Part("meshes", verts * MESH_BYTES_PER_VERTEX, f"{verts:,} vertices"))
     parts.append(Part("precompute scratch", precompute_scratch_bytes(R, threads), f"{threads} threads"))
     cam = scene.camera

@@ -295,3 +295,18 @@ def test_sample_sparse_share_and_the_layout_peak():
         measured = (_peak(lambda: ColumnLayout(t.matrix)) + held) / held
         est = memory.relight_peak_factor(x.sparse)
         assert measured <= est <= 1.25 * measured, (o.name, x, measured, est)
+
+
+def test_run_estimate_counts_the_refinement_store_in_the_stored_format():
+    """The refinement holds its rows once, in the stored format (float16: the codes; no float32 copy beside
+    them), and the midpoint criterion's probes PROBES_PER_VERTEX times that."""
+    from prt.scene.model import default_scene
+
+    s = default_scene(41, 64, 48)
+    for storage in ("float32", "float16"):
+        cfg = PRTConfig(R=16, storage=storage)
+        e = memory.run_estimate(s, cfg, nnz=[100.0, 50.0], vertices={0: 10_000}, threads=2, store_index=0,
+                                probes=True)
+        parts = {p.label: p.bytes for p in e.parts}
+        assert parts["refinement row store"] == memory.transfer_bytes(10_000, 100.0, storage)
+        assert parts["midpoint probes"] == int(memory.PROBES_PER_VERTEX * parts["refinement row store"])
