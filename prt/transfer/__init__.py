@@ -6,7 +6,8 @@ Haar basis, sparsified.
 :func:`~prt.transfer.precompute.compute_transfer` computes it; :mod:`~prt.transfer.context` holds what a
 precompute needs besides the vertices (:class:`~prt.transfer.context.PrecomputeContext`, and the
 occluders' caster, :func:`~prt.transfer.context.occluders`); :class:`~prt.transfer.layout.ColumnLayout`
-and :class:`~prt.transfer.store.RowStore` are its layouts for relighting and for growing refinements."""
+and :class:`~prt.transfer.store.RowStore` (float32) / :class:`~prt.transfer.compact.CompactRowStore` (float16)
+are its layouts for relighting and for growing refinements."""
 from prt.transfer.context import PrecomputeContext, can_occlude, occluders, ray_offset, scene_caster
 from prt.transfer.layout import ColumnLayout
 from prt.transfer.matrix import DEFAULT_REL_THRESHOLD, Transfer, sparsify
