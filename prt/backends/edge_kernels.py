@@ -137,8 +137,7 @@ def csr_times_dense(indptr, indices, data, L, out):
 
     Four non-zeros per sweep over the row's K sums, added one after the other in index order (so the same
     sums, rounding for rounding): a quarter of the loads and stores of ``out``'s row, which bound the
-    one-at-a-time loop (measured: 0.17 s -> 0.115 s for K = 72 on the 20 M non-zeros of a 10,201-vertex
-    refined mesh at R = 32, 2 threads)."""
+    one-at-a-time loop (bench's family refinement times it in place)."""
     n = indptr.shape[0] - 1
     K = L.shape[1]
     for i in range(n):
