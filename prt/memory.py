@@ -58,7 +58,8 @@ BYTES_PER_ROW = 4
 
 #: (bytes per non-zero, bytes per row besides the column mask) of each stored format held in memory
 #: (:mod:`prt.transfer.compact`): float32 as above; float16: half code, int64 row pointer + float32
-#: scale, plus the row's column mask of ``ceil(M / 8)`` bytes (:func:`transfer_bytes`)
+#: scale, plus the row's column mask of ``ceil(M / 8)`` bytes or 2 bytes a non-zero of column index
+#: (:func:`transfer_bytes`)
 STORAGE_BYTES = {"float32": (BYTES_PER_NONZERO, BYTES_PER_ROW), "float16": (2, 12)}
 
 
@@ -192,15 +193,18 @@ def relight_peak_factor(sparse_share: float, storage: str = "float32") -> float:
 
 def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32", *, columns: int | None = None) -> int:
     """Bytes held in memory by the transfer of ``vertices`` vertices with ``nnz_per_vertex`` non-zeros each
-    in ``storage`` (:data:`STORAGE_BYTES`: values, column indices or masks, row pointers, scales; the
-    float16 rows hold ``ceil(columns / 8)`` mask bytes a row, so ``columns`` is needed there). The
-    stored size (:attr:`prt.transfer.Transfer.nbytes`) is the same for float32 and 8 bytes a row less
-    (no row pointers) for float16."""
+    in ``storage`` (:data:`STORAGE_BYTES`: values, column indices or masks, row pointers, scales). For
+    float16, with ``columns`` the rows' column masks (``ceil(columns / 8)`` bytes a row, as a transfer
+    holds them); without, uint16 column indices (2 bytes a non-zero, as the refinement's
+    :class:`prt.transfer.compact.CompactRowStore` holds them). The stored size
+    (:attr:`prt.transfer.Transfer.nbytes`) is the same for float32 and 8 bytes a row less (no row
+    pointers) for float16 masks."""
     per_nz, per_row = STORAGE_BYTES[storage]
     if storage == "float16":
         if columns is None:
-            raise ValueError("transfer_bytes: float16 storage needs columns (its row masks)")
-        per_row += -(-int(columns) // 8)
+            per_nz += 2
+        else:
+            per_row += -(-int(columns) // 8)
     return int(math.ceil(vertices * (nnz_per_vertex * per_nz + per_row)))
 
 
@@ -324,8 +328,9 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
         work; an upper bound for a first, free check);
     vertices : ``{object index: vertex count}`` for objects that will be re-meshed (a refinement
         budget), default: each object's own count;
-    store_index : the object refined adaptively, whose rows grow in a
-        :class:`prt.transfer.store.RowStore` (doubling: up to twice its final size, once);
+    store_index : the object refined adaptively, whose rows grow in the stored format in a
+        :class:`prt.transfer.store.RowStore` or :class:`prt.transfer.compact.CompactRowStore` (doubling: up
+        to twice its final size, once);
     probes : the ``midpoint`` criterion's side store of probed rows, one per edge of the mesh
         (:data:`PROBES_PER_VERTEX` per vertex).
     """
@@ -351,13 +356,13 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
                           f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {STORAGE_BYTES[storage][0]} B"
                           f"{' + row masks' if storage == 'float16' else ''} = "
                           f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:.2g} while relit"))
-    if store_index is not None:  # float32 rows (decoded, for float16) while the refinement runs
+    if store_index is not None:  # the rows in the stored format while the refinement runs (one buffer)
         i = store_index
         parts.append(Part("refinement row store", transfer_bytes(int(vertices.get(i, scene.objects[i].n_vertices)),
-                                                                 samples[i].nnz), "doubling buffers, float32"))
+                                                                 samples[i].nnz, storage), f"doubling buffers, {storage}"))
         if probes:
-            parts.append(Part("midpoint probes", int(PROBES_PER_VERTEX * parts[-1].nbytes),
-                              f"{PROBES_PER_VERTEX:g} probed rows per vertex (one per edge), float32"))
+            parts.append(Part("midpoint probes", int(PROBES_PER_VERTEX * parts[-1].bytes),
+                              f"{PROBES_PER_VERTEX:g} probed rows per vertex (one per edge), {storage}"))
     parts.append(Part("meshes", verts * MESH_BYTES_PER_VERTEX, f"{verts:,} vertices"))
     parts.append(Part("precompute scratch", precompute_scratch_bytes(R, threads), f"{threads} threads"))
     cam = scene.camera

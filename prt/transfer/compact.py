@@ -334,10 +334,15 @@ class CompactRows:
 class CompactRowStore:
     """:class:`CompactRows` appended pass by pass into buffers that grow by doubling (as
     :class:`prt.transfer.store.RowStore` does for float32), so the refinement's final rows are views of
-    its buffers, not a concatenation of every pass's parts. The columns are held as masks (parts in the
-    other kind are converted); :meth:`final` gives the smaller kind. ``rows_hint``: the expected final
-    row count (budget mode), so the first buffers are sized for it (1.25 x the first part's non-zeros per
-    row; untouched pages of ``np.empty`` hold no memory)."""
+    its buffers, not a concatenation of every pass's parts. ``rows_hint``: the expected final row count
+    (budget mode), so the first buffers are sized for it (1.25 x the first part's non-zeros per row;
+    untouched pages of ``np.empty`` hold no memory).
+
+    It is the float16 refinement's one buffer of rows: :func:`prt.transfer.precompute.compute_transfer`
+    appends each chunk's codes to it straight from its workers (:meth:`append_pieces`), and the criteria
+    read :meth:`view` (their kernels decode on use), so the rows are written and first touched once.
+    The columns are held as indices (what the criteria's kernels read; parts held as masks are
+    converted); :meth:`final` gives the kind that stores fewer bytes."""
 
     def __init__(self, first: CompactRows, rows_hint=None):
         self.M = int(first.shape[1])
@@ -347,41 +352,65 @@ class CompactRowStore:
             cap = int(1.25 * first.nnz / rows * rows_hint) + first.nnz
             rows = int(rows_hint)
         self.codes = np.empty(cap, np.uint16)
-        self.mask = np.empty((rows, mask_width(self.M)), np.uint8)
+        self.indices = np.empty(cap, index_dtype(self.M))
         self.indptr = np.zeros(rows + 1, np.int64)
         self.scale = np.empty(rows, np.float32)
         self.n = self.nnz = 0
         self.append(first)
 
+    @property
+    def shape1(self) -> int:
+        """Columns of the rows (``M``; :class:`prt.transfer.store.RowStore`'s name)."""
+        return self.M
+
     def append(self, part: CompactRows) -> None:
         """Append the rows of ``part`` (same M)."""
         if part.shape[1] != self.M:
             raise ValueError("CompactRowStore: column counts differ")
-        part = part.in_kind("mask")
-        nnz, r = self.nnz + part.nnz, part.shape[0]
+        self.append_pieces(part.codes, part.indices_of(), np.diff(part.indptr), part.scale)
+
+    def append_pieces(self, codes, indices, counts, scale) -> None:
+        """Append ``len(counts)`` rows given as their concatenated ``codes (nnz,) uint16``, ``indices (nnz,)``
+        (sorted within rows), ``counts (r,)`` non-zeros per row and ``scale (r,) float32`` (what the
+        precompute's chunks give)."""
+        nnz, r = self.nnz + len(codes), len(counts)
         if nnz > len(self.codes):
-            self.codes = _grown(self.codes, max(nnz, 2 * len(self.codes)), self.nnz)
+            cap = max(nnz, 2 * len(self.codes))
+            self.codes, self.indices = _grown(self.codes, cap, self.nnz), _grown(self.indices, cap, self.nnz)
         if self.n + r > len(self.scale):
             cap = max(self.n + r, 2 * len(self.scale))
             self.scale = _grown(self.scale, cap, self.n)
-            self.mask = _grown(self.mask, cap, self.n)
             self.indptr = _grown(self.indptr, cap + 1, self.n + 1)
-        self.codes[self.nnz:nnz] = part.codes
-        self.mask[self.n:self.n + r] = part.mask
-        self.indptr[self.n + 1:self.n + 1 + r] = part.indptr[1:] + self.nnz
-        self.scale[self.n:self.n + r] = part.scale
+        self.codes[self.nnz:nnz] = codes
+        self.indices[self.nnz:nnz] = indices
+        np.cumsum(counts, out=self.indptr[self.n + 1:self.n + 1 + r])
+        self.indptr[self.n + 1:self.n + 1 + r] += self.nnz
+        self.scale[self.n:self.n + r] = scale
         self.n += r
         self.nnz = nnz
 
+    def rows(self, r0: int, r1: int | None = None) -> CompactRows:
+        """Rows ``r0..r1-1`` as :class:`CompactRows` (indices kind) whose codes, indices and scales view the
+        buffers (valid until they grow; the row pointers are a rebased copy)."""
+        r1 = self.n if r1 is None else int(r1)
+        a, b = int(self.indptr[r0]), int(self.indptr[r1])
+        return CompactRows(self.codes[a:b], self.indptr[r0:r1 + 1] - a, self.scale[r0:r1], (r1 - r0, self.M),
+                           indices=self.indices[a:b])
+
+    def view(self) -> CompactRows:
+        """All rows so far (indices kind), viewing the buffers (no copy)."""
+        return CompactRows(self.codes[:self.nnz], self.indptr[:self.n + 1], self.scale[:self.n], (self.n, self.M),
+                           indices=self.indices[:self.nnz])
+
     def final(self) -> CompactRows:
-        """The rows so far, in the smaller kind: views of the buffers (copies when less than half of a
-        buffer is used)."""
+        """The rows so far, in the kind that stores fewer bytes: views of the buffers (copies when less than
+        half of a buffer is used; the mask is made anew)."""
         def cut(a, k):
             v = a[:k]
             return v.copy() if k < len(a) // 2 else v
 
         rows = CompactRows(cut(self.codes, self.nnz), cut(self.indptr, self.n + 1), cut(self.scale, self.n),
-                           (self.n, self.M), mask=cut(self.mask, self.n))
+                           (self.n, self.M), indices=cut(self.indices, self.nnz))
         return rows.smaller()
 
 
