@@ -67,6 +67,10 @@ def test_family_members_angles_and_alternates():
     assert len(dataclasses.replace(f, alternates=True).members(env, [alt])) == 6
     assert Family(rotations=1).members(env) == [env]
     assert f.label() == "±30°/5" and Family(alternates=True).label() == "±45°/19+alt"
+    turn = Family(rotations=72, window_deg=180.0).angles()  # a full turn: -180 and +180 are one lighting
+    assert turn[0] == -180.0 and turn[-1] == 175.0 and np.allclose(np.diff(turn), 5.0)
+    assert len(np.unique(np.mod(turn, 360.0))) == 72 and 0.0 in turn
+    assert np.allclose(Family(rotations=3, window_deg=180.0).angles(), [-120.0, 0.0, 120.0])
     for bad, msg in ((Family(rotations=0), "family.rotations"), (Family(window_deg=200.0), "family.window_deg"),
                      (Family(sun_elevations_deg=(95.0,)), "family.sun_elevations_deg")):
         with pytest.raises(InputError, match=msg):

@@ -123,6 +123,8 @@ def _between(family) -> np.ndarray:
     a = np.sort(np.asarray(family.angles(), np.float64))
     if len(a) < 2:
         return np.zeros(0)
+    if getattr(family, "full_turn", False):  # the last member's neighbour is the first, a turn later
+        a = np.append(a, a[0] + 360.0)
     mid = 0.5 * (a[:-1] + a[1:])
     if len(mid) > MAX_BETWEEN_PER_FAMILY:
         mid = mid[np.unique(np.round(np.linspace(0, len(mid) - 1, MAX_BETWEEN_PER_FAMILY)).astype(int))]

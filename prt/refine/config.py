@@ -34,7 +34,8 @@ class Family:
     """A family of lightings a mesh is refined for (the prior of the ``family`` and ``midpoint``
     criteria): the scene's environment rotated about the up axis (+y) by ``rotations`` angles evenly
     spaced over ``[-window_deg, +window_deg]`` (endpoints included; one rotation is the environment
-    itself), optionally with the sun's elevation varied (procedural skies only) and the scene's
+    itself; a full turn, ``window_deg = 180``, has ``rotations`` members ``360 / rotations`` apart, 0 one of
+    them, so +180 and -180, one lighting, are not both counted), optionally with the sun's elevation varied (procedural skies only) and the scene's
     alternate environments added.
 
     A rotation family cannot move a sun up or down, or change its colour or size: a day's arc needs
@@ -50,10 +51,19 @@ class Family:
     """procedural sky only: sun elevations in degrees to combine with every rotation (empty: the sky's own)"""
 
     def angles(self) -> np.ndarray:
-        """``(rotations,) float64`` rotation angles in degrees (evenly over the window)."""
+        """``(rotations,) float64`` rotation angles in degrees (evenly over the window; over a full turn
+        without its repeated end, so no lighting is counted twice)."""
         if self.rotations == 1:
             return np.zeros(1)
-        return np.linspace(-float(self.window_deg), float(self.window_deg), int(self.rotations))
+        w, k = float(self.window_deg), int(self.rotations)
+        if self.full_turn:  # k steps of 360 / k, centred so that 0 (the environment itself) is one
+            return (np.arange(k) - k // 2) * (360.0 / k)
+        return np.linspace(-w, w, k)
+
+    @property
+    def full_turn(self) -> bool:
+        """True when the window is the whole circle (``window_deg = 180``)."""
+        return float(self.window_deg) >= 180.0
 
     def label(self) -> str:
         """Short name, e.g. ``"±45°/19"`` (``+alt`` with alternates, ``+sun`` with elevations)."""
