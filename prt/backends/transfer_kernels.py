@@ -328,3 +328,17 @@ def trace_rays8(scene, args, o, d, codes, ray, valid):
             codes[s + j] = 0 if ray[64 + j] < np.float32(0.0) else -1
     for j in range(8):
         valid[j] = -1
+
+
+@nb.njit(cache=True, nogil=True)
+def mask_bits(indices, counts, out):  # pragma: no cover - jitted
+    """Column masks of rows given by their column ``indices (nnz,)`` and ``counts (r,)`` into ``out (r, W)
+    uint8`` (zeroed here): bit ``7 - j % 8`` of byte ``j // 8`` set for column ``j`` (``np.packbits``
+    order), the bits :func:`prt.transfer.compact.mask_rows` sets."""
+    out[:] = 0
+    k = 0
+    for r in range(counts.shape[0]):
+        for _ in range(counts[r]):
+            j = np.int64(indices[k])
+            out[r, j >> 3] |= np.uint8(128 >> (j & 7))
+            k += 1

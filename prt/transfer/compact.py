@@ -120,6 +120,10 @@ def mask_rows(indices, counts, M: int) -> np.ndarray:
     counts = np.asarray(counts, np.int64)
     r = len(counts)
     out = np.empty((r, mask_width(M)), np.uint8)
+    kernel = _mask_kernel()
+    if kernel is not None:
+        kernel(np.asarray(indices), counts, out)
+        return out
     starts = np.concatenate([[0], np.cumsum(counts)])
     for a in range(0, r, MASK_CHUNK_ROWS):
         b = min(r, a + MASK_CHUNK_ROWS)
@@ -128,6 +132,20 @@ def mask_rows(indices, counts, M: int) -> np.ndarray:
         dense[rows, np.asarray(indices[starts[a]:starts[b]], np.int64)] = True
         out[a:b] = np.packbits(dense, axis=1)
     return out
+
+
+def _mask_kernel():
+    """:func:`prt.backends.transfer_kernels.mask_bits` when the ``numba`` backend is enabled and it loads
+    (the same bits as the numpy path, ten times faster), else None."""
+    from prt import backends
+
+    if not backends.enabled("numba"):
+        return None
+    try:
+        from prt.backends.transfer_kernels import mask_bits
+    except Exception:  # noqa: BLE001 - numba broken: the numpy path gives the same bits
+        return None
+    return mask_bits
 
 
 def mask_counts(mask) -> np.ndarray:
@@ -342,7 +360,8 @@ class CompactRowStore:
     appends each chunk's codes to it straight from its workers (:meth:`append_pieces`), and the criteria
     read :meth:`view` (their kernels decode on use), so the rows are written and first touched once.
     The columns are held as indices (what the criteria's kernels read; parts held as masks are
-    converted); :meth:`final` gives the kind that stores fewer bytes."""
+    converted) and as masks, each written as its rows arrive (inside the precompute, as a plain one
+    writes its masks), so :meth:`final` gives the kind that stores fewer bytes without a conversion."""
 
     def __init__(self, first: CompactRows, rows_hint=None):
         self.M = int(first.shape[1])
@@ -353,6 +372,7 @@ class CompactRowStore:
             rows = int(rows_hint)
         self.codes = np.empty(cap, np.uint16)
         self.indices = np.empty(cap, index_dtype(self.M))
+        self.mask = np.empty((rows, mask_width(self.M)), np.uint8)
         self.indptr = np.zeros(rows + 1, np.int64)
         self.scale = np.empty(rows, np.float32)
         self.n = self.nnz = 0
@@ -380,9 +400,11 @@ class CompactRowStore:
         if self.n + r > len(self.scale):
             cap = max(self.n + r, 2 * len(self.scale))
             self.scale = _grown(self.scale, cap, self.n)
+            self.mask = _grown(self.mask, cap, self.n)
             self.indptr = _grown(self.indptr, cap + 1, self.n + 1)
         self.codes[self.nnz:nnz] = codes
         self.indices[self.nnz:nnz] = indices
+        self.mask[self.n:self.n + r] = mask_rows(indices, counts, self.M)
         np.cumsum(counts, out=self.indptr[self.n + 1:self.n + 1 + r])
         self.indptr[self.n + 1:self.n + 1 + r] += self.nnz
         self.scale[self.n:self.n + r] = scale
@@ -403,15 +425,18 @@ class CompactRowStore:
                            indices=self.indices[:self.nnz])
 
     def final(self) -> CompactRows:
-        """The rows so far, in the kind that stores fewer bytes: views of the buffers (copies when less than
-        half of a buffer is used; the mask is made anew)."""
+        """The rows so far, in the kind that stores fewer bytes (:func:`mask_is_smaller`): views of the
+        buffers (copies when less than half of a buffer is used)."""
         def cut(a, k):
             v = a[:k]
             return v.copy() if k < len(a) // 2 else v
 
-        rows = CompactRows(cut(self.codes, self.nnz), cut(self.indptr, self.n + 1), cut(self.scale, self.n),
-                           (self.n, self.M), indices=cut(self.indices, self.nnz))
-        return rows.smaller()
+        if mask_is_smaller(self.n, self.nnz, self.M):
+            cols = {"mask": cut(self.mask, self.n)}
+        else:
+            cols = {"indices": cut(self.indices, self.nnz)}
+        return CompactRows(cut(self.codes, self.nnz), cut(self.indptr, self.n + 1), cut(self.scale, self.n),
+                           (self.n, self.M), **cols)
 
 
 def _grown(a, cap, used):
