@@ -79,6 +79,31 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
         _line(f"  k={k}: float16 / float32 (same run): bytes read {b16 / b32:.3f} x (goal <= 0.5 at all terms), "
               f"rate {r16['chosen'] / r32['chosen']:.2f} x at the chosen threads (goal >= 1.8 at all terms), "
               f"{r16['1'] / r32['1']:.2f} x at 1 thread")
+    out.update(_split_rates(tr16, light.coeffs, obj.albedo, out["float32_relight_per_s_kall_2"], rep, min_t))
+    return out
+
+
+def _split_rates(tr16, coeffs, albedo, rate32, rep: int, min_t: float) -> dict:
+    """All-terms float16 relights/s at 2 threads over its dense columns alone and its sparse columns alone
+    (the lighting of the other columns zeroed), and the ratio to float32's all-terms ``rate32`` that the
+    dense part alone would allow: where the time of the float16 relight goes."""
+    from prt.relight.product import relight
+
+    lay = tr16.columns()
+    Ls = _lighting_variants(coeffs, "all")
+    dense_only, sparse_only = [L.copy() for L in Ls], [L.copy() for L in Ls]
+    for a, b in zip(dense_only, sparse_only):
+        a[lay.sparse_cols] = 0
+        b[lay.dense_cols] = 0
+    out = {}
+    for key, LL in (("dense", dense_only), ("sparse", sparse_only)):
+        t = float(_batch_times(lambda L: relight(tr16, L, albedo, layout=True, threads=2), LL, rep, min_t).min())
+        out[f"float16_relight_ms_kall_{key}_only"] = 1e3 * t
+    d, s = out["float16_relight_ms_kall_dense_only"], out["float16_relight_ms_kall_sparse_only"]
+    out["rate_ratio_kall_dense_bound"] = 1e3 / d / rate32
+    _line(f"  float16 all terms at 2 threads, split: dense columns alone {d:.2f} ms, sparse columns alone {s:.2f} ms; "
+          f"float32 all terms {1e3 / rate32:.2f} ms, so the dense part alone bounds the rate ratio at "
+          f"{out['rate_ratio_kall_dense_bound']:.2f} x")
     return out
 
 
