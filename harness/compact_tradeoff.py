@@ -10,7 +10,8 @@ terms, the scene's environment, albedo applied) against the reference's. Bytes a
 format's (:attr:`prt.transfer.Transfer.nbytes`).
 
 ``prt-harness bench --tradeoff [--out DIR] [--readme README.md] [--quick]`` writes
-``DIR/compact_tradeoff.csv`` and ``DIR/compact_tradeoff.png`` (default DIR ``reports/latest``) and,
+``DIR/compact_tradeoff.csv``, ``DIR/compact_tradeoff.png`` and ``DIR/compact_tradeoff.json`` (the commit
+and transfer file version it was measured with; default DIR ``reports/latest``) and,
 with ``--readme``, the table between ``<!-- compact:begin -->`` and ``<!-- compact:end -->`` of that
 file, generated from the CSV (:func:`readme_table`).
 """
@@ -70,6 +71,20 @@ def scene_rows(name: str, scene, R: int, *, progress: bool = True) -> list:
                              nnz_per_vertex=f"{t.nnz / max(t.n, 1):.1f}", kb_per_vertex=f"{t.nbytes / max(t.n, 1) / 1e3:.3f}",
                              added_rel_rmse=f"{_rel_rmse(relight(t, L, obj.albedo), want):.3e}"))
     return rows
+
+
+def _write_meta(path, R: int) -> None:
+    """The trade-off's provenance beside its CSV: the commit and transfer file format it was measured
+    with (the report shows the trade-off only for its own format version)."""
+    import json
+
+    from harness.report.report import git_commit
+    from prt.io import atomic_path
+    from prt.transfer.matrix import FILE_VERSION
+
+    with atomic_path(path, suffix=".json") as tmp:
+        with open(tmp, "w") as f:
+            json.dump({"commit": git_commit(), "file_version": FILE_VERSION, "R": R}, f)
 
 
 def write_csv(rows, path) -> None:
@@ -179,6 +194,7 @@ def run_tradeoff(out_dir="reports/latest", *, readme=None, quick: bool = False) 
     os.makedirs(out_dir, exist_ok=True)
     write_csv(rows, Path(out_dir) / "compact_tradeoff.csv")
     plot(rows, Path(out_dir) / "compact_tradeoff.png")
+    _write_meta(Path(out_dir) / "compact_tradeoff.json", R)
     print(readme_table(rows))
     if readme is not None:
         write_readme(readme, rows)

@@ -24,7 +24,7 @@ class PRTConfig:
     rel_threshold: float = DEFAULT_REL_THRESHOLD
     """transfer sparsification: drop coefficients below this fraction of the vertex's largest"""
     storage: Storage = DEFAULT_STORAGE
-    """stored transfer format: "float16" (half-precision values scaled per vertex, uint16 texel indices: 4 bytes a non-zero) or "float32" (the reference: 8 bytes)"""
+    """stored transfer format: "float16" (half-precision values scaled per vertex, 2 bytes a non-zero, and a per-vertex bit mask of its texels or uint16 texel indices, whichever is smaller) or "float32" (the reference: 8 bytes a non-zero)"""
     spp_side: int = 2
     """renderer supersampling: spp_side^2 jittered samples per pixel, box filtered"""
     env_supersample: int = 8

@@ -58,7 +58,7 @@ BYTES_PER_ROW = 4
 
 #: (bytes per non-zero, bytes per row besides the column mask) of each stored format held in memory
 #: (:mod:`prt.transfer.compact`): float32 as above; float16: half code, int64 row pointer + float32
-#: scale, plus the row's column mask of ``ceil(M / 8)`` bytes or 2 bytes a non-zero of column index
+#: scale, plus the row's column mask of ``ceil(M / 8)`` bytes or 2 (4) bytes a non-zero of column index
 #: (:func:`transfer_bytes`)
 STORAGE_BYTES = {"float32": (BYTES_PER_NONZERO, BYTES_PER_ROW), "float16": (2, 12)}
 
@@ -191,20 +191,30 @@ def relight_peak_factor(sparse_share: float, storage: str = "float32") -> float:
     return a + b * float(sparse_share)
 
 
-def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32", *, columns: int | None = None) -> int:
+def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32", *, columns: int | None = None,
+                   store: bool = False) -> int:
     """Bytes held in memory by the transfer of ``vertices`` vertices with ``nnz_per_vertex`` non-zeros each
-    in ``storage`` (:data:`STORAGE_BYTES`: values, column indices or masks, row pointers, scales). For
-    float16, with ``columns`` the rows' column masks (``ceil(columns / 8)`` bytes a row, as a transfer
-    holds them); without, uint16 column indices (2 bytes a non-zero, as the refinement's
-    :class:`prt.transfer.compact.CompactRowStore` holds them). The stored size
+    in ``storage`` (:data:`STORAGE_BYTES`: values, column indices or masks, row pointers, scales).
+
+    float16 needs ``columns`` (M): a transfer holds its columns as row masks (``ceil(M / 8)`` bytes a row)
+    or as column indices (2 bytes a non-zero, 4 when M > 65536), whichever
+    :func:`prt.transfer.compact.mask_is_smaller` picks for rows of this size; the refinement's
+    :class:`prt.transfer.compact.CompactRowStore` (``store``) holds both. The stored size
     (:attr:`prt.transfer.Transfer.nbytes`) is the same for float32 and 8 bytes a row less (no row
     pointers) for float16 masks."""
     per_nz, per_row = STORAGE_BYTES[storage]
     if storage == "float16":
+        from prt.transfer.compact import index_dtype, mask_is_smaller, mask_width
+
         if columns is None:
-            per_nz += 2
+            raise ValueError("transfer_bytes: float16 storage needs columns (M) for its masks or indices")
+        W, isz = mask_width(columns), np.dtype(index_dtype(columns)).itemsize
+        if store:
+            per_nz, per_row = per_nz + isz, per_row + W
+        elif mask_is_smaller(1, int(math.ceil(nnz_per_vertex)), columns):
+            per_row += W
         else:
-            per_row += -(-int(columns) // 8)
+            per_nz += isz
     return int(math.ceil(vertices * (nnz_per_vertex * per_nz + per_row)))
 
 
@@ -354,12 +364,13 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
         verts += n
         parts.append(Part(f"transfer of {o.name!r}", int(f * sizes[i]),
                           f"{n:,} vertices x {samples[i].nnz:,.0f} non-zeros x {STORAGE_BYTES[storage][0]} B"
-                          f"{' + row masks' if storage == 'float16' else ''} = "
+                          f"{' + row masks or indices' if storage == 'float16' else ''} = "
                           f"{format_size(sizes[i])}{', dense bound' if nnz is None else ''}, x{f:.2g} while relit"))
     if store_index is not None:  # the rows in the stored format while the refinement runs (one buffer)
         i = store_index
         parts.append(Part("refinement row store", transfer_bytes(int(vertices.get(i, scene.objects[i].n_vertices)),
-                                                                 samples[i].nnz, storage), f"doubling buffers, {storage}"))
+                                                                 samples[i].nnz, storage, columns=texels(R), store=True),
+                          f"doubling buffers, {storage}"))
         if probes:
             parts.append(Part("midpoint probes", int(PROBES_PER_VERTEX * parts[-1].bytes),
                               f"{PROBES_PER_VERTEX:g} probed rows per vertex (one per edge), {storage}"))

@@ -124,7 +124,7 @@ def test_chunked_precompute_encodes_as_the_whole_matrix(backend, chunk):
         assert np.array_equal(getattr(t16.stored, a), getattr(want, a)), a
     assert t16.stored.indices_of().dtype == np.uint16
     assert np.array_equal(t16.sqnorms, row_sqnorms(t16.matrix))
-    assert t16.nbytes < 0.55 * t32.nbytes  # 4 bytes a non-zero against 8
+    assert t16.nbytes < 0.55 * t32.nbytes  # 2 bytes a non-zero + a row's mask against 8 bytes a non-zero
 
 
 def test_subset_and_vstack_keep_the_codes():
@@ -401,5 +401,17 @@ def test_column_kind_is_the_smaller_and_both_round_trip(tmp_path):
     bad = dict(dense.to_arrays())
     bad["mask"] = bad["mask"].copy()
     bad["mask"][0] = 0  # the first row's bits cleared: fewer bits than codes
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="mask: .* bits set for"):
         CompactRows.from_arrays(bad, (n, M))
+    row = int(np.argmax(np.diff(lossy.indptr) >= 2))  # a row with two indices or more
+    a0 = int(lossy.indptr[row])
+    swapped = dict(lossy.to_arrays(), indices=lossy.indices.copy())
+    swapped["indices"][[a0, a0 + 1]] = swapped["indices"][[a0 + 1, a0]]
+    inf = dict(lossy.to_arrays(), codes=lossy.codes.copy())
+    inf["codes"][0] = 0x7c00
+    for z, msg in ((swapped, "indices: not strictly increasing"), (inf, "codes: an infinite or NaN"),
+                   (dict(lossy.to_arrays(), scale=lossy.scale.astype(np.float64)), "scale: expected float32")):
+        with pytest.raises(ValueError, match=msg):
+            CompactRows.from_arrays(z, (n, M))
+    with pytest.raises(ValueError, match="repeats a column"):
+        CompactRows.from_parts(np.zeros(2, np.uint16), np.array([3, 3]), [2], np.ones(1, np.float32), 64)

@@ -308,5 +308,29 @@ def test_run_estimate_counts_the_refinement_store_in_the_stored_format():
         e = memory.run_estimate(s, cfg, nnz=[100.0, 50.0], vertices={0: 10_000}, threads=2, store_index=0,
                                 probes=True)
         parts = {p.label: p.bytes for p in e.parts}
-        assert parts["refinement row store"] == memory.transfer_bytes(10_000, 100.0, storage)
+        assert parts["refinement row store"] == memory.transfer_bytes(10_000, 100.0, storage, columns=6 * 16 * 16,
+                                                                      store=True)
         assert parts["midpoint probes"] == int(memory.PROBES_PER_VERTEX * parts["refinement row store"])
+
+
+def test_float16_byte_model_matches_real_rows_and_a_real_store():
+    """transfer_bytes counts what float16 rows hold (masks or indices, the smaller) and what the refinement's
+    CompactRowStore holds (both), to the byte, for dense-ish and sparse rows."""
+    import numpy as np
+    import scipy.sparse as sp
+
+    from prt.transfer.compact import CompactRows, CompactRowStore
+
+    rng = np.random.default_rng(3)
+    M = 6 * 16 * 16
+    for per_row in (300, 12):  # masks win, indices win
+        n = 50
+        cols = np.stack([np.sort(rng.choice(M, per_row, replace=False)) for _ in range(n)]).ravel()
+        m = sp.csr_matrix((rng.random(n * per_row).astype(np.float32) + 0.5, cols, np.arange(n + 1) * per_row),
+                          shape=(n, M))
+        c = CompactRows.from_csr(m)
+        held = sum(a.nbytes for a in (c.codes, c.indptr, c.scale)) + getattr(c, c.kind).nbytes
+        assert memory.transfer_bytes(n, per_row, "float16", columns=M) == held - 8, c.kind  # n of n + 1 row pointers
+        st = CompactRowStore(c)
+        buffers = sum(a.nbytes for a in (st.codes, st.indices, st.mask, st.indptr[1:], st.scale))
+        assert memory.transfer_bytes(n, per_row, "float16", columns=M, store=True) == buffers

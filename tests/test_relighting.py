@@ -53,6 +53,18 @@ def test_held_out_set_is_disjoint_from_the_family():
     assert set(rl.OUTSIDE_ANGLES_DEG) <= {t.rotation_deg for t in narrow["outside"]}  # + the wide family's
 
 
+def test_full_turn_in_between_rotations_go_round_the_circle():
+    """A full turn's in-between rotations include the one across +-180 and are picked evenly around the
+    circle (no two picks closer than the others)."""
+    from prt.refine.config import Family
+
+    assert np.allclose(rl._between_all(Family(rotations=3, window_deg=180.0)), [-60.0, 60.0, 180.0])
+    mids = rl._between_all(Family(rotations=72, window_deg=180.0))
+    assert len(mids) == rl.MAX_BETWEEN_PER_FAMILY
+    gaps = np.diff(np.sort(np.append(mids, mids.min() + 360.0)))
+    assert gaps.max() - gaps.min() <= 5.0 + 1e-9, gaps  # at most one member step uneven (72 / 18 = 4 steps)
+
+
 def test_alternates_are_held_out_unless_the_family_includes_them():
     scene = default_scene(grid_vertices=3, width=8, height=8)
     alt = scene.environment.__class__(scene.environment.latlong * 0.5, 10.0, "dimmer")

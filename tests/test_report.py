@@ -97,15 +97,24 @@ def test_matrix_cells_show_the_head_of_the_value():
 
 
 def test_the_stored_format_trade_off_shows_when_written_beside_the_report(tmp_path):
-    """index.html embeds compact_tradeoff.png and links its CSV when `bench --tradeoff --out` wrote both
-    into the report's folder, and has no such section otherwise."""
+    """index.html embeds compact_tradeoff.png and links its CSV, with the commit they were measured at, when
+    `bench --tradeoff --out` wrote them into the report's folder for this file format, and has no such
+    section otherwise."""
     meta = {"date": "today", "commit": "c", "machine": "m", "python": "3", "seconds": 1.0,
             "versions": {"numpy": "1"}, "variant": "scalar_rgb", "config": {}}
     out = tmp_path / "out"
     html = open(write_report(out, [report_run("s")], [], meta)).read()
     assert 'id="storage"' not in html
+    import json
+
+    from prt.transfer.matrix import FILE_VERSION
+
     (out / "compact_tradeoff.png").write_bytes(b"png")
     (out / "compact_tradeoff.csv").write_text("scene\n")
+    (out / "compact_tradeoff.json").write_text(json.dumps({"commit": "abc1234", "file_version": FILE_VERSION - 1}))
+    html = open(write_report(out, [report_run("s")], [], meta)).read()
+    assert 'id="storage"' not in html  # measured for another file format: stale, not shown
+    (out / "compact_tradeoff.json").write_text(json.dumps({"commit": "abc1234", "file_version": FILE_VERSION}))
     html = open(write_report(out, [report_run("s")], [], meta)).read()
     assert 'id="storage"' in html and '<img src="compact_tradeoff.png"' in html
-    assert '<a href="compact_tradeoff.csv">' in html
+    assert '<a href="compact_tradeoff.csv">' in html and "<code>abc1234</code>" in html

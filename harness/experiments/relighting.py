@@ -123,11 +123,13 @@ def _between(family) -> np.ndarray:
     a = np.sort(np.asarray(family.angles(), np.float64))
     if len(a) < 2:
         return np.zeros(0)
-    if getattr(family, "full_turn", False):  # the last member's neighbour is the first, a turn later
+    turn = bool(getattr(family, "full_turn", False))
+    if turn:  # the last member's neighbour is the first, a turn later
         a = np.append(a, a[0] + 360.0)
     mid = 0.5 * (a[:-1] + a[1:])
-    if len(mid) > MAX_BETWEEN_PER_FAMILY:
-        mid = mid[np.unique(np.round(np.linspace(0, len(mid) - 1, MAX_BETWEEN_PER_FAMILY)).astype(int))]
+    if len(mid) > MAX_BETWEEN_PER_FAMILY:  # evenly along the window, or around the circle for a full turn
+        pick = np.linspace(0, len(mid) - (0 if turn else 1), MAX_BETWEEN_PER_FAMILY, endpoint=not turn)
+        mid = mid[np.unique(np.round(pick).astype(int) % len(mid))]
     return mid
 
 

@@ -242,6 +242,39 @@ def scene_images(run, out_dir, exr: bool = True) -> list:
 TRADEOFF_NAME = "compact_tradeoff"
 
 
+def git_commit() -> str:
+    """The checkout's short commit hash, or "unknown" (no git, not a checkout)."""
+    import subprocess
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__)))).stdout.strip()
+    except OSError:
+        commit = ""
+    return commit or "unknown"
+
+
+def tradeoff_files(out_dir) -> dict | None:
+    """The trade-off's plot and CSV in ``out_dir`` with the commit they were measured at, when
+    ``prt-harness bench --tradeoff --out`` wrote them there in this transfer file format (its
+    ``compact_tradeoff.json``); None when absent or written for another format version (stale)."""
+    import json
+
+    from prt.transfer.matrix import FILE_VERSION
+
+    meta = os.path.join(out_dir, f"{TRADEOFF_NAME}.json")
+    if not all(os.path.exists(os.path.join(out_dir, f"{TRADEOFF_NAME}.{e}")) for e in ("png", "csv", "json")):
+        return None
+    try:
+        with open(meta) as f:
+            m = json.load(f)
+    except (OSError, ValueError):
+        return None
+    if m.get("file_version") != FILE_VERSION:
+        return None
+    return {"png": f"{TRADEOFF_NAME}.png", "csv": f"{TRADEOFF_NAME}.csv", "commit": str(m.get("commit", "unknown"))}
+
+
 def write_report(out_dir, runs, skipped, meta) -> str:
     """Write metrics.csv, claims.csv, images, plots and index.html; returns the HTML path."""
     import jinja2
@@ -282,9 +315,7 @@ def write_report(out_dir, runs, skipped, meta) -> str:
     env.globals["holds_class"] = lambda h: HOLDS_CLASSES.get(str(h), ("other", ""))[0]
     env.filters["g"] = lambda v, p=4: (f"{v:.{p}g}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
     legend = [(cls, h, text) for h, (cls, text) in HOLDS_CLASSES.items()]
-    tradeoff = None  # the stored-format trade-off, when `prt-harness bench --tradeoff --out` wrote it here
-    if all(os.path.exists(os.path.join(out_dir, f"{TRADEOFF_NAME}.{e}")) for e in ("png", "csv")):
-        tradeoff = {"png": f"{TRADEOFF_NAME}.png", "csv": f"{TRADEOFF_NAME}.csv"}
+    tradeoff = tradeoff_files(out_dir)  # the stored-format trade-off, when `bench --tradeoff --out` wrote it here
     page = env.get_template("index.html.j2").render(scenes=scenes, claims=all_claims, skipped=skipped, meta=meta,
                                             tradeoff=tradeoff,
                                             matrix=claims_matrix(all_claims), legend=legend,
@@ -338,16 +369,10 @@ def run_metadata(cfg, seconds, variant) -> dict:
             vers[p] = md.version(p)
         except md.PackageNotFoundError:
             vers[p] = "absent"
-    import subprocess
-
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__)))).stdout.strip()
-    except OSError:
-        commit = ""
+    commit = git_commit()
     import datetime
 
-    return {"date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "commit": commit or "unknown",
+    return {"date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "commit": commit,
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}", "cores": os.cpu_count(),
             "python": platform.python_version(), "versions": vers, "variant": variant,
             "seconds": seconds, "config": {k: v for k, v in vars(cfg).items()}}

@@ -162,7 +162,6 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
     kd4 = kd - kd % 4
     per_vertex = alb.shape[0] > 1
     down = 2.0 ** (-shift)  # float64: undoes 2^shift, exactly
-    tail = 2.0 ** (-shift)
     for b in range(b0, b1):
         a = b * block
         m = min(n, a + block) - a
@@ -199,7 +198,7 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
                 a2[v] += np.float64(t2[v]) * down
         for jj in range(kd4, kd):
             r0 = D[dsel[jj], a:a + m]
-            l00, l01, l02 = np.float64(dL[jj, 0]) * tail, np.float64(dL[jj, 1]) * tail, np.float64(dL[jj, 2]) * tail
+            l00, l01, l02 = np.float64(dL[jj, 0]) * down, np.float64(dL[jj, 1]) * down, np.float64(dL[jj, 2]) * down
             for v in range(m):
                 x0 = np.float64(_h2f(r0[v]))
                 a0[v] += l00 * x0

@@ -44,7 +44,7 @@ class Family:
     rotations: int = 19
     """count of rotations about the up axis in the window (1: the environment alone)"""
     window_deg: float = 45.0
-    """half-width of the rotation window in degrees (rotations cover -window..+window)"""
+    """half-width of the rotation window in degrees (rotations cover -window..+window; 180: a full turn, rotations 360/rotations apart with 0 among them)"""
     alternates: bool = False
     """also refine for the scene's alternate environments ([[environment.alternates]])"""
     sun_elevations_deg: tuple = ()

@@ -63,7 +63,7 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 EDGE_CHUNK = 1 << 14
 
 
-#: edges per block of the numba kernel handed to a worker thread (~10 ms of work at 2,000 non-zeros)
+#: edges per block of the numba kernel handed to a worker thread
 EDGE_BLOCK = 1 << 11
 
 
@@ -71,7 +71,7 @@ EDGE_BLOCK = 1 << 11
 EDGE_MIN_BLOCK = 1 << 7
 
 
-#: products (non-zeros x lighting columns) per block of ``T @ L`` handed to a worker thread (~10 ms of work)
+#: products (non-zeros x lighting columns) per block of ``T @ L`` handed to a worker thread
 RELIT_WORK = 1 << 25
 
 

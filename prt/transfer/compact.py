@@ -10,9 +10,10 @@ Formats (:data:`Storage`, chosen by :attr:`prt.config.PRTConfig.storage`):
     largest magnitude in ``[2^14, 2^15)`` (twice that scale where it would round up to 2^15), per
     non-zero the IEEE half-precision bits of ``value / scale[v]`` (``codes`` uint16, round to nearest
     even), and per vertex a bit mask of its stored texels (``mask``, ``ceil(6 R^2 / 8)`` bytes: 768 at
-    R = 32): 2 bytes a non-zero and ``ceil(6 R^2 / 8) + 4`` a vertex. (uint16 texel indices cost 2 bytes
-    a non-zero instead of the mask; at the default threshold a vertex keeps about 2,000 of 6,144, so the
-    mask is the smaller: 4.95 against 8.38 KB a vertex on the default scene.) Halves below the
+    R = 32): 2 bytes a non-zero and ``ceil(6 R^2 / 8) + 4`` a vertex, or, where the rows are so sparse
+    that it stores fewer bytes, uint16 texel indices (2 bytes a non-zero) and row pointers instead
+    (:func:`mask_is_smaller`; the bytes a vertex of every suite scene: the README's trade-off table,
+    ``prt-harness bench --tradeoff``). Halves below the
     smallest normal (2^-14, i.e. below 2^-28 of the row's largest) are flushed to zero, so every code is
     a normal half or zero (the kernels never see a subnormal). The decoded value
     ``float32(half(code)) * scale[v]`` is exact in float32.
@@ -136,7 +137,7 @@ def mask_rows(indices, counts, M: int) -> np.ndarray:
 
 def _mask_kernel():
     """:func:`prt.backends.transfer_kernels.mask_bits` when the ``numba`` backend is enabled and it loads
-    (the same bits as the numpy path, ten times faster), else None."""
+    (the same bits as the numpy path, without its dense (rows, M) temporaries), else None."""
     from prt import backends
 
     if not backends.enabled("numba"):
@@ -148,9 +149,17 @@ def _mask_kernel():
     return mask_bits
 
 
+#: set bits of every byte value (numpy < 2 has no bitwise_count)
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+
+
 def mask_counts(mask) -> np.ndarray:
     """Stored columns per row, ``(r,) int64``, of column masks ``(r, W) uint8``."""
-    return np.bitwise_count(np.asarray(mask, np.uint8)).sum(axis=1, dtype=np.int64)
+    mask = np.asarray(mask, np.uint8)
+    out = np.zeros(len(mask), np.int64)
+    for a in range(0, len(mask), MASK_CHUNK_ROWS):  # bounded (rows, W) temporaries
+        out[a:a + MASK_CHUNK_ROWS] = _POPCOUNT[mask[a:a + MASK_CHUNK_ROWS]].sum(axis=1, dtype=np.int64)
+    return out
 
 
 def mask_is_smaller(n: int, nnz: int, M: int) -> bool:
@@ -225,15 +234,20 @@ class CompactRows:
         indptr = np.zeros(len(counts) + 1, np.int64)
         np.cumsum(counts, out=indptr[1:])
         codes, scale, shape = np.array(codes, np.uint16), np.array(scale, np.float32), (len(counts), int(M))
+        if len(indices) != len(codes) or indptr[-1] != len(codes):
+            raise ValueError("CompactRows.from_parts: codes, indices and counts differ in number")
         if mask_is_smaller(len(counts), len(codes), M):
-            return CompactRows(codes, indptr, scale, shape, mask=mask_rows(indices, counts, M))
+            mask = mask_rows(indices, counts, M)
+            if int(mask_counts(mask).sum()) != len(codes):
+                raise ValueError("CompactRows.from_parts: a row repeats a column (its indices must be unique)")
+            return CompactRows(codes, indptr, scale, shape, mask=mask)
         return CompactRows(codes, indptr, scale, shape, indices=np.array(indices, index_dtype(M)))
 
     @staticmethod
     def from_csr(m) -> "CompactRows":
         """Encode a CSR matrix ``(n, M)`` (sorted indices)."""
         m = sp.csr_matrix(m, dtype=np.float32)
-        m.sort_indices()
+        m.sum_duplicates()  # canonical: sorted, one entry a column
         counts = np.diff(m.indptr)
         codes, scale = encode(m.data, counts)
         return CompactRows.from_parts(codes, m.indices, counts, scale, m.shape[1])
@@ -300,6 +314,8 @@ class CompactRows:
     def vstack(parts) -> "CompactRows":
         """The rows of ``parts`` (all with the same M) one after the other, in the smaller kind."""
         parts = list(parts)
+        if not parts:
+            raise ValueError("CompactRows.vstack: no parts (the column count is unknown)")
         M = parts[0].shape[1]
         if any(p.shape[1] != M for p in parts):
             raise ValueError("CompactRows.vstack: column counts differ")
@@ -318,35 +334,51 @@ class CompactRows:
 
     @staticmethod
     def from_arrays(z, shape) -> "CompactRows":
-        """From the payload arrays ``z[name]`` of either kind (checked: types, shapes, row pointers or mask
-        bits against the codes, index range, no mask bit past column M); raises ValueError when they are
-        inconsistent."""
+        """From the payload arrays ``z[name]`` of either kind, checked: types and shapes, no infinite or NaN
+        code, mask bits against the codes and no bit past column M, or indices in range and strictly
+        increasing within each row with consistent row pointers. Raises ValueError naming the array and
+        what is wrong."""
         n, M = (int(s) for s in shape)
         names = set(getattr(z, "files", z))
         codes, scale = np.asarray(z["codes"]), np.asarray(z["scale"])
-        if codes.dtype != np.uint16 or scale.dtype != np.float32 or codes.ndim != 1 or scale.shape != (n,):
-            raise ValueError("codes or scales: types or shapes")
+        _expect("codes", codes, np.uint16, None)
+        _expect("scale", scale, np.float32, (n,))
+        if len(codes) and np.any((codes & 0x7c00) == 0x7c00):
+            raise ValueError("codes: an infinite or NaN half (the encoder writes finite ones only)")
         if "mask" in names:
             mask = np.asarray(z["mask"])
-            if mask.dtype != np.uint8 or mask.shape != (n, mask_width(M)):
-                raise ValueError("mask: type or shape")
+            _expect("mask", mask, np.uint8, (n, mask_width(M)))
             counts = mask_counts(mask)
             if int(counts.sum()) != len(codes):
-                raise ValueError("mask bits and codes differ in number")
+                raise ValueError(f"mask: {int(counts.sum())} bits set for {len(codes)} codes")
             if M % 8 and n and np.any(mask[:, -1] & np.uint8((1 << (8 - M % 8)) - 1)):
-                raise ValueError("mask bit past the last column")
+                raise ValueError(f"mask: a bit set past the last column ({M})")
             indptr = np.zeros(n + 1, np.int64)
             np.cumsum(counts, out=indptr[1:])
             return CompactRows(codes, indptr, scale, (n, M), mask=mask)
         indices, indptr = np.asarray(z["indices"]), np.asarray(z["indptr"])
-        if indices.dtype != index_dtype(M) or indptr.dtype != np.int64:
-            raise ValueError("array types")
-        if len(indptr) != n + 1 or len(indices) != len(codes) or indptr[0] != 0 or indptr[-1] != len(codes) \
-                or np.any(np.diff(indptr) < 0):
-            raise ValueError("array lengths")
-        if len(indices) and int(indices.max()) >= M:
-            raise ValueError("column index out of range")
+        _expect("indices", indices, index_dtype(M), (len(codes),))
+        _expect("indptr", indptr, np.int64, (n + 1,))
+        if indptr[0] != 0 or indptr[-1] != len(codes) or np.any(np.diff(indptr) < 0):
+            raise ValueError(f"indptr: not row pointers from 0 to {len(codes)} that never decrease")
+        if len(indices):
+            ix = indices.astype(np.int64)
+            if int(ix.min()) < 0 or int(ix.max()) >= M:
+                raise ValueError(f"indices: a column outside 0 .. {M - 1}")
+            step = np.diff(ix)
+            starts = np.zeros(len(ix), bool)
+            starts[indptr[1:-1][indptr[1:-1] < len(ix)]] = True  # the first entry of each row (but row 0's)
+            if np.any((step <= 0) & ~starts[1:]):
+                raise ValueError("indices: not strictly increasing within a row")
         return CompactRows(codes, indptr, scale, (n, M), indices=indices)
+
+
+def _expect(name: str, a, dtype, shape) -> None:
+    """ValueError naming array ``name`` unless it has ``dtype`` and ``shape`` (None: any 1-D shape)."""
+    want = f"{np.dtype(dtype).name} {'1-D' if shape is None else shape}"
+    got = f"{a.dtype.name} {a.shape}"
+    if a.dtype != dtype or (a.ndim != 1 if shape is None else a.shape != tuple(shape)):
+        raise ValueError(f"{name}: expected {want}, found {got}")
 
 
 class CompactRowStore:

@@ -89,8 +89,9 @@ class ColumnLayout:
 
     def touched_bytes(self, cols) -> int:
         """Bytes a relight over lighting columns ``cols`` reads: dense rows, sparse values + rows, and the
-        distinct pointer entries: per vertex block, ``sptr[s]`` and ``sptr[s + 1]`` of each kept sparse
-        column ``s`` (one entry shared where two kept columns are neighbours in ``sparse_cols``)."""
+        pointer entries: per vertex block, ``sptr[s]`` and ``sptr[s + 1]`` of each kept sparse column ``s``
+        (one entry shared where two kept columns are neighbours in ``sparse_cols``; the entry that ends a
+        block's last column and starts the next block's first is counted in both blocks)."""
         cols = np.unique(np.asarray(cols, dtype=np.int64))
         d = self.pos[cols] >= 0
         s = cols[~d]

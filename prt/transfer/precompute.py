@@ -444,7 +444,9 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
         float16 storage), straight from the chunks; for float32 the returned matrix then views them in
         the store (no second copy), for float16 the returned transfer holds its own codes. Or, for the
         float16 storage, a :class:`prt.transfer.compact.CompactRowStore` to append the codes to: the
-        returned rows then view them in the store (no second copy)
+        returned rows then view them in the store (no second copy), with their column indices (the
+        store's kind, whatever :func:`prt.transfer.compact.mask_is_smaller` says: the store's ``final``
+        rows take the smaller kind)
     """
     from prt.geometry.raytrace import default_threads
 
