@@ -47,80 +47,8 @@ def select(L, pos, spos):  # pragma: no cover - jitted
                 ks += 1
     return dsel, dL, ssel, sL
 
-@njit(fastmath=True, cache=True, nogil=True)
-def block_kernel(b0, b1, D, dsel, dL, sptr, srow, sval, ssel, sL, Ks, block, alb, out):  # pragma: no cover
-    """Vertex blocks b0 .. b1-1 of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * alb.
-
-    D (Kd, n) f32; sptr (nb*Ks+1,) int32 or int64 (Ks sparse columns); srow (nnz,) u16; sval (nnz,) f32;
-    alb (1 or n, 3) f64. float64 accumulators in L1; dense columns four at a time into float32
-    partial sums of ``F32_CHUNK`` columns; then the block's non-zeros of the kept sparse columns.
-    """
-    n = out.shape[0]
-    kd = dsel.shape[0]
-    ks = ssel.shape[0]
-    kd4 = kd - kd % 4
-    per_vertex = alb.shape[0] > 1
-    for b in range(b0, b1):
-        a = b * block
-        m = min(n, a + block) - a
-        a0 = np.zeros(m, np.float64)
-        a1 = np.zeros(m, np.float64)
-        a2 = np.zeros(m, np.float64)
-        t0 = np.empty(m, np.float32)
-        t1 = np.empty(m, np.float32)
-        t2 = np.empty(m, np.float32)
-        for c0 in range(0, kd4, F32_CHUNK):
-            t0[:] = 0.0
-            t1[:] = 0.0
-            t2[:] = 0.0
-            for jj in range(c0, min(c0 + F32_CHUNK, kd4), 4):
-                r0 = D[dsel[jj], a:a + m]
-                r1 = D[dsel[jj + 1], a:a + m]
-                r2 = D[dsel[jj + 2], a:a + m]
-                r3 = D[dsel[jj + 3], a:a + m]
-                l00, l01, l02 = dL[jj, 0], dL[jj, 1], dL[jj, 2]
-                l10, l11, l12 = dL[jj + 1, 0], dL[jj + 1, 1], dL[jj + 1, 2]
-                l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
-                l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
-                for v in range(m):
-                    x0 = r0[v]
-                    x1 = r1[v]
-                    x2 = r2[v]
-                    x3 = r3[v]
-                    t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
-                    t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
-                    t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
-            for v in range(m):
-                a0[v] += t0[v]
-                a1[v] += t1[v]
-                a2[v] += t2[v]
-        for jj in range(kd4, kd):
-            r0 = D[dsel[jj], a:a + m]
-            l00, l01, l02 = np.float64(dL[jj, 0]), np.float64(dL[jj, 1]), np.float64(dL[jj, 2])
-            for v in range(m):
-                x0 = np.float64(r0[v])
-                a0[v] += l00 * x0
-                a1[v] += l01 * x0
-                a2[v] += l02 * x0
-        base = b * Ks
-        for jj in range(ks):
-            s = ssel[jj]
-            l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
-            for i in range(sptr[base + s], sptr[base + s + 1]):
-                r = np.int64(srow[i])
-                x0 = np.float64(sval[i])
-                a0[r] += l00 * x0
-                a1[r] += l01 * x0
-                a2[r] += l02 * x0
-        for v in range(m):
-            q = a + v if per_vertex else 0
-            out[a + v, 0] = np.float32(a0[v] * alb[q, 0])
-            out[a + v, 1] = np.float32(a1[v] * alb[q, 1])
-            out[a + v, 2] = np.float32(a2[v] * alb[q, 2])
-
-
 def dense_shift(dL) -> int:
-    """The power of two ``S`` by which :func:`block_kernel_half` takes the dense lighting ``dL (kd, 3)
+    """The power of two ``S`` by which :func:`block_kernel` takes the dense lighting ``dL (kd, 3)
     float32``: 0, lowered so that ``max |dL| * 2^S`` stays below 2^14. A code's half is below 2^15 (the
     row's largest is scaled into [2^14, 2^15)), so every product stays below 2^29 and a float32 partial
     sum of ``F32_CHUNK`` x 4 of them below 2^36: finite for any finite lighting. The products are those
@@ -135,32 +63,40 @@ def dense_shift(dL) -> int:
 
 @intrinsic
 def _h2f(typingctx, x):
-    """The float32 value of the IEEE half whose bits are the uint16 ``x``: an LLVM ``fpext half to
-    float``, which the vectoriser turns into the SIMD half-to-float instruction (F16C ``vcvtph2ps``)
-    where the CPU has it. Exact for every half."""
-    sig = types.float32(types.uint16)
+    """A stored transfer value as float32: a float32 as it is, or the IEEE half whose bits are the uint16
+    ``x`` by an LLVM ``fpext half to float``, which the vectoriser turns into the SIMD half-to-float
+    instruction (F16C ``vcvtph2ps``) where the CPU has it. Exact for every half. So one kernel reads both
+    stored formats, each compiled for its own value type."""
+    if x == types.float32:
+        return types.float32(x), lambda context, builder, signature, args: args[0]
+    if x != types.uint16:
+        return None
 
     def codegen(context, builder, signature, args):
         return builder.fpext(builder.bitcast(args[0], ir.HalfType()), ir.FloatType())
 
-    return sig, codegen
+    return types.float32(types.uint16), codegen
 
 
 @njit(fastmath=True, cache=True, nogil=True)
-def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale,
-                      alb, out):  # pragma: no cover - jitted
-    """:func:`block_kernel` over the float16 storage: D (Kd, n) and sval (nnz,) uint16 half codes,
-    scale (n,) f32 per-vertex scales (applied once per vertex after the sum). dL (kd, 3) f32 is the dense
-    lighting times ``2^shift`` (:func:`dense_shift`: exact), undone in float64.
+def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale, alb,
+                 out):  # pragma: no cover - jitted
+    """Vertex blocks b0 .. b1-1 of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * scale * alb.
 
-    Codes are turned into float32 in registers by :func:`_h2f` (the SIMD half-to-float instruction in
-    the dense loop), never into a decoded copy. Same accumulation order as :func:`block_kernel`.
+    D (Kd, n) and sval (nnz,): the stored values, float32 or float16 codes (uint16), read as float32 by
+    :func:`_h2f` in registers (never into a decoded copy); sptr (nb*Ks+1,) int32 or int64 (Ks sparse
+    columns); srow (nnz,) u16; scale (n,) f32 per-vertex scales of the float16 storage, applied once per
+    vertex after the sum (empty for float32: 1); alb (1 or n, 3) f64. dL (kd, 3) f32 is the dense lighting
+    times ``2^shift`` (:func:`dense_shift` for float16, 0 for float32: exact), undone in float64.
+    float64 accumulators in L1; dense columns four at a time into float32 partial sums of ``F32_CHUNK``
+    columns; then the block's non-zeros of the kept sparse columns.
     """
     n = out.shape[0]
     kd = dsel.shape[0]
     ks = ssel.shape[0]
     kd4 = kd - kd % 4
     per_vertex = alb.shape[0] > 1
+    scaled = scale.shape[0] > 0
     down = 2.0 ** (-shift)  # float64: undoes 2^shift, exactly
     for b in range(b0, b1):
         a = b * block
@@ -216,7 +152,7 @@ def block_kernel_half(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks
                 a2[r] += l02 * x0
         for v in range(m):
             q = a + v if per_vertex else 0
-            sc = np.float64(scale[a + v])
+            sc = np.float64(scale[a + v]) if scaled else 1.0
             out[a + v, 0] = np.float32(a0[v] * sc * alb[q, 0])
             out[a + v, 1] = np.float32(a1[v] * sc * alb[q, 1])
             out[a + v, 2] = np.float32(a2[v] * sc * alb[q, 2])

@@ -40,68 +40,61 @@ MIN_WORK_PER_THREAD = 4 << 20
 
 
 def numba_kernel():
-    """The compiled relight kernels ``(select, block_kernel, block_kernel_half)`` when the ``numba`` backend is enabled
-    (:mod:`prt.backends`) and they load (:func:`_load_kernel`), else None (then the numpy/scipy
+    """The compiled relight kernels ``(select, block_kernel, dense_shift)`` when the ``numba`` backend is
+    enabled (:mod:`prt.backends`) and they load (:func:`_load_kernel`), else None (then the numpy/scipy
     product is used)."""
     return _load_kernel() if backends.enabled("numba") else None
 
 
 @functools.cache
 def _load_kernel():
-    """Import :mod:`prt.backends.relight_kernels` and compile (or load the on-disk cache of) both
-    kernels now (:func:`_warm_up`), once per process; ``None`` when any of it fails."""
+    """Import :mod:`prt.backends.relight_kernels` and compile (or load the on-disk cache of) the kernel for
+    both stored formats now (:func:`_warm_up`), once per process; ``None`` when any of it fails."""
     try:
         k = importlib.import_module("prt.backends.relight_kernels")  # imports numba
-        kernel = (k.select, k.block_kernel, _HalfKernel(k.block_kernel_half, k.dense_shift))
+        kernel = (k.select, k.block_kernel, k.dense_shift)
         _warm_up(kernel)
     except Exception:  # noqa: BLE001 - numba broken: the scipy path is exact too
         return None
     return kernel
 
 
-class _HalfKernel:
-    """The float16 block kernel with its lighting scaled once per relight: ``(b0, b1, D, dsel, dL, ...)``
-    with ``dL`` as :func:`select` gives it; ``prepare(dL)`` returns the scaled lighting and its shift
-    (:func:`prt.backends.relight_kernels.dense_shift`), which the caller passes on."""
-
-    def __init__(self, kernel, shift):
-        self.kernel, self.shift = kernel, shift
-
-    def prepare(self, dL):
-        S = self.shift(dL)
-        return (dL * np.float32(2.0 ** S)).astype(np.float32), S  # a power of two: exact
-
-    def __call__(self, b0, b1, D, dsel, dLs, S, *rest):
-        self.kernel(b0, b1, D, dsel, dLs, S, *rest)
+def _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out) -> tuple:
+    """The block kernel's arguments after ``(b0, b1)`` for ``layout``: float16 codes take the dense lighting
+    times ``2^S`` (``S = shift_of(dL)``, :func:`prt.backends.relight_kernels.dense_shift`, a power of two:
+    exact) and their per-vertex scales; float32 values the lighting as it is (``S = 0``, no scales)."""
+    if layout.scale is None:
+        S, scale = 0, np.zeros(0, np.float32)
+    else:
+        S, scale = shift_of(dL), layout.scale
+        dL = (dL * np.float32(2.0 ** S)).astype(np.float32)
+    return (layout.dense, dsel, dL, S, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
+            layout.block, scale, alb, out)
 
 
 def _warm_up(kernels) -> None:
-    """Call the kernels once on a 2-vertex, 2-column problem with the argument types of real use (float32
-    and float16 storage: codes of 1.0 and 2.0 with scales 1 and 0.5)."""
-    select, block_kernel, block_half = kernels
-    pos = np.array([0, -1], np.int64)
-    spos = np.array([-1, 0], np.int64)
-    dsel, dL, ssel, sL = select(np.ones((2, 3)), pos, spos)
-    out = np.empty((2, 3), np.float32)
-    ptr = np.array([0, 1], np.int32)
-    one = (ptr, np.zeros(1, np.uint16))  # one sparse non-zero, at row 0
-    block_kernel(0, 1, np.ones((1, 2), np.float32), dsel, dL, *one, np.ones(1, np.float32), ssel, sL, 1, 1024,
-                 np.ones((1, 3)), out)
-    if not np.allclose(out, [[2, 2, 2], [1, 1, 1]]):
-        raise RuntimeError(f"numba relight kernel self-check failed: {out.tolist()}")
+    """Call the kernel once on a 2-vertex, 2-column problem for each stored format (float32 values of 1; float16
+    codes of 1.0 and 2.0 with scales 1 and 0.5; four dense float16 columns, the vector path) and check it."""
+    from types import SimpleNamespace
+
+    select, block_kernel, shift_of = kernels
+    dsel, dL, ssel, sL = select(np.ones((2, 3)), np.array([0, -1], np.int64), np.array([-1, 0], np.int64))
+    one = dict(sptr=np.array([0, 1], np.int32), srow=np.zeros(1, np.uint16), sparse_cols=[1], block=1024)
     h = np.array([1.0, 2.0], np.float16).view(np.uint16)
-    dLs, S = block_half.prepare(dL)
-    block_half(0, 1, h.reshape(1, 2), dsel, dLs, S, *one, h[1:], ssel, sL, 1, 1024, np.array([1.0, 0.5], np.float32),
-               np.ones((1, 3)), out)
-    if not np.allclose(out, [[3, 3, 3], [1, 1, 1]]):
-        raise RuntimeError(f"numba float16 relight kernel self-check failed: {out.tolist()}")
-    d4 = np.array([[1.0, -2.0]] * 4, np.float16).view(np.uint16)  # four dense columns: the vector path
-    dLs, S = block_half.prepare(np.ones((4, 3), np.float32))
-    none = (np.zeros(1, np.int32), np.zeros(0, np.uint16))
-    block_half(0, 1, d4, np.arange(4, dtype=np.int64), dLs, S, *none, np.zeros(0, np.uint16), np.zeros(0, np.int64),
-               np.zeros((0, 3)), 0, 1024, np.array([1.0, 0.5], np.float32), np.ones((1, 3)), out)
-    if not np.array_equal(out, np.array([[4, 4, 4], [-4, -4, -4]], np.float32)):
-        raise RuntimeError(f"numba float16 relight kernel self-check failed: {out.tolist()}")
+    cases = [(SimpleNamespace(dense=np.ones((1, 2), np.float32), sval=np.ones(1, np.float32), scale=None, **one),
+              dsel, dL, ssel, sL, [[2, 2, 2], [1, 1, 1]]),
+             (SimpleNamespace(dense=h.reshape(1, 2), sval=h[1:], scale=np.array([1.0, 0.5], np.float32), **one),
+              dsel, dL, ssel, sL, [[3, 3, 3], [1, 1, 1]]),
+             (SimpleNamespace(dense=np.array([[1.0, -2.0]] * 4, np.float16).view(np.uint16), sval=np.zeros(0, np.uint16),
+                              scale=np.array([1.0, 0.5], np.float32), sptr=np.zeros(1, np.int32),
+                              srow=np.zeros(0, np.uint16), sparse_cols=[], block=1024),
+              np.arange(4, dtype=np.int64), np.ones((4, 3), np.float32), np.zeros(0, np.int64), np.zeros((0, 3)),
+              [[4, 4, 4], [-4, -4, -4]])]
+    for lay, ds, dl, ss, sl, want in cases:
+        out = np.empty((2, 3), np.float32)
+        block_kernel(0, 1, *_kernel_args(lay, ds, dl, ss, sl, shift_of, np.ones((1, 3)), out))
+        if not np.array_equal(out, np.array(want, np.float32)):
+            raise RuntimeError(f"numba relight kernel self-check failed: {out.tolist()} (expected {want})")
 
 
 def _albedo_rows(albedo, n: int) -> np.ndarray:
@@ -149,7 +142,7 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     kernels = numba_kernel()
     if kernels is None:
         raise RuntimeError("the numba backend is not available (pip install numba) or not enabled (prt.backends)")
-    select, block_kernel, block_half = kernels
+    select, block_kernel, shift_of = kernels
     n, M = layout.shape
     L = np.asarray(L)
     if L.shape != (M, 3):
@@ -159,14 +152,7 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     if n == 0:
         return out
     dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
-    sparse = (layout.sptr, layout.srow, layout.sval)
-    if layout.scale is None:
-        args = (layout.dense, dsel, dL, *sparse, ssel, sL, len(layout.sparse_cols), layout.block, alb, out)
-    else:
-        block_kernel = block_half
-        dLs, S = block_half.prepare(dL)
-        args = (layout.dense, dsel, dLs, S, *sparse, ssel, sL, len(layout.sparse_cols), layout.block, layout.scale,
-                alb, out)
+    args = _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out)
     nb = -(-n // layout.block)
     if threads is None:
         threads = auto_threads(work_elements(layout, dsel, ssel))
