@@ -3,14 +3,16 @@ criterion runs). Compiled on first use and cached on disk (``cache=True``). See
 :func:`prt.refine.criteria._kernels` for why they reproduce the scipy code's numbers bit for bit.
 
 Arrays: ``indptr (n+1,) int``, ``indices (nnz,) int`` (sorted within rows), ``data (nnz,)
-float32|float64`` of a canonical CSR matrix; ``a, b (E,) int64`` rows; ``out (E,) float64``.
+float32|float64`` of a canonical CSR matrix with ``scale (0,) float32``, or the float16 storage's codes
+``data (nnz,) uint16`` with their rows' ``scale (n,) float32``: a value is read where it is used as the
+float32 the decoded rows hold (:func:`prt.backends.values.value`), so every result has the same bits as on
+``CompactRows.decoded()``; ``a, b (E,) int64`` rows; ``out (E,) float64``.
 """
 
 import numba as nb
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
+
+from prt.backends.values import row_scale, value, work_buffers
 
 
 @nb.njit(cache=True, nogil=True)
@@ -74,12 +76,13 @@ def pairwise(x, s, n, ws_s, ws_n, ws_state, ws_val):
 
 
 @nb.njit(cache=True, nogil=True)
-def dot_rows(indptr, indices, data, dense, rb, buf, ws_s, ws_n, ws_state, ws_val):
+def dot_rows(indptr, indices, data, scale, dense, rb, buf, ws_s, ws_n, ws_state, ws_val):
     # products of row rb with the row scattered in `dense` (zero where absent), in rb's column
     # order, zeros dropped: the entries of scipy's elementwise product row, in its order
     k = 0
+    s = row_scale(scale, rb)
     for j in range(indptr[rb], indptr[rb + 1]):
-        p = dense[indices[j]] * data[j]  # 0 where row a has no entry (finite data)
+        p = dense[indices[j]] * value(data, j, s)  # 0 where row a has no entry (finite data)
         if p != 0:  # measured faster than a branch-free compaction (0.28 s vs 0.43 s, 30,520 edges)
             buf[k] = p
             k += 1
@@ -91,7 +94,7 @@ def dot_rows(indptr, indices, data, dense, rb, buf, ws_s, ws_n, ws_state, ws_val
 
 
 @nb.njit(cache=True, nogil=True)
-def edge_dots(indptr, indices, data, a, b, ncols, out):
+def edge_dots(indptr, indices, data, scale, a, b, ncols, out):
     """``out[e] = T_a[e] . T_b[e]`` as scipy computes it (see :func:`prt.refine.criteria._kernels`). Serial
     and GIL-free: :func:`prt.refine.criteria.edge_dots` runs chunks of edges on a thread pool (numba's
     static ``prange`` waited on descheduled threads on a busy 2-core machine). Row ``a`` is scattered
@@ -100,12 +103,10 @@ def edge_dots(indptr, indices, data, a, b, ncols, out):
     :func:`prt.refine.criteria.edge_dots` passes ``indptr, indices, a, b`` as unsigned views (uint64,
     uint32|uint64): numba then indexes without the negative-index wraparound test, 1.5 x faster on
     the 30,520 edges of a 10,201-vertex mesh with the same results."""
-    buf = np.empty(ncols, data.dtype)
-    dense = np.zeros(ncols, data.dtype)
+    buf, dense, ws_val = work_buffers(data, ncols)
     ws_s = np.empty(64, np.int64)
     ws_n = np.empty(64, np.int64)
     ws_state = np.empty(64, np.int64)
-    ws_val = np.empty(64, data.dtype)
     cur = a[0] if len(a) else a.dtype.type(0)
     fresh = True
     for e in range(len(a)):
@@ -113,27 +114,29 @@ def edge_dots(indptr, indices, data, a, b, ncols, out):
             fresh = False
             dense[:] = 0  # a memset: half the time of clearing the previous row's entries one by one
             cur = a[e]
+            s = row_scale(scale, cur)
             for j in range(indptr[cur], indptr[cur + 1]):
-                dense[indices[j]] = data[j]
-        out[e] = dot_rows(indptr, indices, data, dense, b[e], buf, ws_s, ws_n, ws_state, ws_val)
+                dense[indices[j]] = value(data, j, s)
+        out[e] = dot_rows(indptr, indices, data, scale, dense, b[e], buf, ws_s, ws_n, ws_state, ws_val)
 
 
 @nb.njit(cache=True, nogil=True)
-def sqnorms(indptr, data, out):
+def sqnorms(indptr, data, scale, out):
     for r in range(len(out)):
         s = 0.0
+        sc = row_scale(scale, r)
         for j in range(indptr[r], indptr[r + 1]):
-            x = np.float64(data[j])
+            x = np.float64(value(data, j, sc))
             s += x * x
         out[r] = s
 
 
 @nb.njit(cache=True, nogil=True)
-def csr_times_dense(indptr, indices, data, L, out):
+def csr_times_dense(indptr, indices, data, scale, L, out):
     """``out (n, K) float64 = CSR (n, M) @ L (M, K) float64``, each row summed in index order from 0.0 with
     every value taken to float64 first: scipy's ``csr_matvecs`` (the same bits). Serial and GIL-free:
     :func:`prt.refine.criteria.relit` runs blocks of rows on a thread pool (``indptr`` the block's ``n + 1``
-    row pointers into the whole ``indices, data``).
+    row pointers into the whole ``indices, data``; ``scale`` the block's ``n`` row scales, or empty).
 
     Four non-zeros per sweep over the row's K sums, added one after the other in index order (so the same
     sums, rounding for rounding): a quarter of the loads and stores of ``out``'s row, which bound the
@@ -143,125 +146,18 @@ def csr_times_dense(indptr, indices, data, L, out):
     for i in range(n):
         for k in range(K):
             out[i, k] = 0.0
+        sc = row_scale(scale, i)
         jj, end = indptr[i], indptr[i + 1]
         while jj + 4 <= end:
-            a0, j0 = np.float64(data[jj]), indices[jj]
-            a1, j1 = np.float64(data[jj + 1]), indices[jj + 1]
-            a2, j2 = np.float64(data[jj + 2]), indices[jj + 2]
-            a3, j3 = np.float64(data[jj + 3]), indices[jj + 3]
+            a0, j0 = np.float64(value(data, jj, sc)), indices[jj]
+            a1, j1 = np.float64(value(data, jj + 1, sc)), indices[jj + 1]
+            a2, j2 = np.float64(value(data, jj + 2, sc)), indices[jj + 2]
+            a3, j3 = np.float64(value(data, jj + 3, sc)), indices[jj + 3]
             for k in range(K):
                 out[i, k] = (((out[i, k] + a0 * L[j0, k]) + a1 * L[j1, k]) + a2 * L[j2, k]) + a3 * L[j3, k]
             jj += 4
         while jj < end:
-            a, j = np.float64(data[jj]), indices[jj]
-            for k in range(K):
-                out[i, k] += a * L[j, k]
-            jj += 1
-
-
-# ----------------------------------------------------------------------------- the float16 storage
-# The same kernels over the compact rows (prt.transfer.compact): ``codes (nnz,) uint16`` half bits (normal or
-# zero: the format flushes subnormals) and ``scale (n,) float32`` powers of two per row. A value is decoded
-# where it is used, ``float32(half(code)) * scale[row]``, by integer operations (:func:`_half_f32`) and two
-# exact multiplications by powers of two: the very float32 the decoded CSR holds, so every result has the same
-# bits as the float32 kernels above on ``CompactRows.decoded()``.
-
-#: 2^112: float32 bits ``(code & 0x7fff) << 13`` hold the half times 2^-112 (exponent bias 127 against 15)
-_HALF_BIAS = np.float32(2.0 ** 112)
-
-
-@intrinsic
-def _bits_f32(typingctx, x):
-    """The float32 whose bits are the uint32 ``x`` (an LLVM bitcast: no instruction)."""
-    sig = types.float32(types.uint32)
-
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.FloatType())
-
-    return sig, codegen
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _half_f32(code, s):
-    # float32(half(code)) * s for a normal or zero half code: sign to bit 31, exponent and significand
-    # shifted by 13 (a float32 of half * 2^-112, normal: 2^-126 and up), times 2^112, times the scale
-    h = np.uint32(code)
-    bits = ((h << np.uint32(16)) & np.uint32(0x80000000)) | ((h & np.uint32(0x7fff)) << np.uint32(13))
-    return (_bits_f32(bits) * _HALF_BIAS) * s
-
-
-@nb.njit(cache=True, nogil=True)
-def _dot_rows_half(indptr, indices, codes, scale, dense, rb, buf, ws_s, ws_n, ws_state, ws_val):
-    # dot_rows with row rb decoded where it is read
-    k = 0
-    s = scale[rb]
-    for j in range(indptr[rb], indptr[rb + 1]):
-        p = dense[indices[j]] * _half_f32(codes[j], s)
-        if p != 0:
-            buf[k] = p
-            k += 1
-    if k == 0:
-        return 0.0
-    if k == 1:
-        return np.float64(buf[0])
-    return np.float64(buf[0] + pairwise(buf, 1, k - 1, ws_s, ws_n, ws_state, ws_val))
-
-
-@nb.njit(cache=True, nogil=True)
-def edge_dots_half(indptr, indices, codes, scale, a, b, ncols, out):
-    """:func:`edge_dots` over float16 rows ``codes, scale`` (the same bits as on their decoded float32 rows)."""
-    buf = np.empty(ncols, np.float32)
-    dense = np.zeros(ncols, np.float32)
-    ws_s = np.empty(64, np.int64)
-    ws_n = np.empty(64, np.int64)
-    ws_state = np.empty(64, np.int64)
-    ws_val = np.empty(64, np.float32)
-    cur = a[0] if len(a) else a.dtype.type(0)
-    fresh = True
-    for e in range(len(a)):
-        if fresh or a[e] != cur:
-            fresh = False
-            dense[:] = 0
-            cur = a[e]
-            s = scale[cur]
-            for j in range(indptr[cur], indptr[cur + 1]):
-                dense[indices[j]] = _half_f32(codes[j], s)
-        out[e] = _dot_rows_half(indptr, indices, codes, scale, dense, b[e], buf, ws_s, ws_n, ws_state, ws_val)
-
-
-@nb.njit(cache=True, nogil=True)
-def sqnorms_half(indptr, codes, scale, out):
-    """:func:`sqnorms` over float16 rows."""
-    for r in range(len(out)):
-        s = 0.0
-        sc = scale[r]
-        for j in range(indptr[r], indptr[r + 1]):
-            x = np.float64(_half_f32(codes[j], sc))
-            s += x * x
-        out[r] = s
-
-
-@nb.njit(cache=True, nogil=True)
-def csr_times_dense_half(indptr, indices, codes, scale, L, out):
-    """:func:`csr_times_dense` over float16 rows (the same bits as on their decoded float32 rows); ``scale``
-    the block's ``n`` row scales."""
-    n = indptr.shape[0] - 1
-    K = L.shape[1]
-    for i in range(n):
-        for k in range(K):
-            out[i, k] = 0.0
-        sc = scale[i]
-        jj, end = indptr[i], indptr[i + 1]
-        while jj + 4 <= end:
-            a0, j0 = np.float64(_half_f32(codes[jj], sc)), indices[jj]
-            a1, j1 = np.float64(_half_f32(codes[jj + 1], sc)), indices[jj + 1]
-            a2, j2 = np.float64(_half_f32(codes[jj + 2], sc)), indices[jj + 2]
-            a3, j3 = np.float64(_half_f32(codes[jj + 3], sc)), indices[jj + 3]
-            for k in range(K):
-                out[i, k] = (((out[i, k] + a0 * L[j0, k]) + a1 * L[j1, k]) + a2 * L[j2, k]) + a3 * L[j3, k]
-            jj += 4
-        while jj < end:
-            a, j = np.float64(_half_f32(codes[jj], sc)), indices[jj]
+            a, j = np.float64(value(data, jj, sc)), indices[jj]
             for k in range(K):
                 out[i, k] += a * L[j, k]
             jj += 1

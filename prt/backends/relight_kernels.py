@@ -3,10 +3,9 @@ numba is installed and the ``numba`` backend is on (:mod:`prt.backends`)."""
 from __future__ import annotations
 
 import numpy as np
-from llvmlite import ir
 from numba import njit
-from numba.core import types
-from numba.extending import intrinsic
+
+from prt.backends.values import h2f
 
 #: dense columns summed in float32 before the partial sum is added to the float64 accumulators:
 #: float32 FMAs are about twice as fast as float64 ones here (AVX2 on 2 cores), and a 32-term float32
@@ -61,31 +60,14 @@ def dense_shift(dL) -> int:
     return int(min(0, 14 - e))
 
 
-@intrinsic
-def _h2f(typingctx, x):
-    """A stored transfer value as float32: a float32 as it is, or the IEEE half whose bits are the uint16
-    ``x`` by an LLVM ``fpext half to float``, which the vectoriser turns into the SIMD half-to-float
-    instruction (F16C ``vcvtph2ps``) where the CPU has it. Exact for every half. So one kernel reads both
-    stored formats, each compiled for its own value type."""
-    if x == types.float32:
-        return types.float32(x), lambda context, builder, signature, args: args[0]
-    if x != types.uint16:
-        return None
-
-    def codegen(context, builder, signature, args):
-        return builder.fpext(builder.bitcast(args[0], ir.HalfType()), ir.FloatType())
-
-    return types.float32(types.uint16), codegen
-
-
 @njit(fastmath=True, cache=True, nogil=True)
 def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale, alb,
                  out):  # pragma: no cover - jitted
     """Vertex blocks b0 .. b1-1 of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * scale * alb.
 
     D (Kd, n) and sval (nnz,): the stored values, float32 or float16 codes (uint16), read as float32 by
-    :func:`_h2f` in registers (never into a decoded copy); sptr (nb*Ks+1,) int32 or int64 (Ks sparse
-    columns); srow (nnz,) u16; scale (n,) f32 per-vertex scales of the float16 storage, applied once per
+    :func:`prt.backends.values.h2f` in registers (never into a decoded copy); sptr (nb*Ks+1,) int32 or
+    int64 (Ks sparse columns); srow (nnz,) u16; scale (n,) f32 per-vertex scales of the float16 storage, applied once per
     vertex after the sum (empty for float32: 1); alb (1 or n, 3) f64. dL (kd, 3) f32 is the dense lighting
     times ``2^shift`` (:func:`dense_shift` for float16, 0 for float32: exact), undone in float64.
     float64 accumulators in L1; dense columns four at a time into float32 partial sums of ``F32_CHUNK``
@@ -121,10 +103,10 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
                 l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
                 l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
                 for v in range(m):
-                    x0 = _h2f(r0[v])
-                    x1 = _h2f(r1[v])
-                    x2 = _h2f(r2[v])
-                    x3 = _h2f(r3[v])
+                    x0 = h2f(r0[v])
+                    x1 = h2f(r1[v])
+                    x2 = h2f(r2[v])
+                    x3 = h2f(r3[v])
                     t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
                     t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
                     t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
@@ -136,7 +118,7 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
             r0 = D[dsel[jj], a:a + m]
             l00, l01, l02 = np.float64(dL[jj, 0]) * down, np.float64(dL[jj, 1]) * down, np.float64(dL[jj, 2]) * down
             for v in range(m):
-                x0 = np.float64(_h2f(r0[v]))
+                x0 = np.float64(h2f(r0[v]))
                 a0[v] += l00 * x0
                 a1[v] += l01 * x0
                 a2[v] += l02 * x0
@@ -146,7 +128,7 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
             l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
             for i in range(sptr[base + s], sptr[base + s + 1]):
                 r = np.int64(srow[i])
-                x0 = np.float64(_h2f(sval[i]))
+                x0 = np.float64(h2f(sval[i]))
                 a0[r] += l00 * x0
                 a1[r] += l01 * x0
                 a2[r] += l02 * x0

@@ -81,6 +81,18 @@ def _threads() -> int:
     return default_threads()
 
 
+#: the row scales the edge kernels take for float32/float64 rows: none (each value is its own)
+_NO_SCALE = np.zeros(0, np.float32)
+
+
+def _values(m, r0: int = 0, r1: int | None = None) -> tuple:
+    """The edge kernels' ``(data, scale)`` of rows ``m``: float16 rows' codes and the scales of rows
+    ``r0 .. r1-1`` (the kernels decode where they read), or a CSR matrix's values and no scales."""
+    if isinstance(m, CompactRows):
+        return m.codes, m.scale[r0:r1]
+    return m.data, _NO_SCALE
+
+
 def _rows(T):
     """The rows the kernels read: float16 rows (:class:`CompactRows`, of ``T`` or of a
     :class:`~prt.transfer.matrix.Transfer` storing them; the kernels decode each value where they read it)
@@ -121,14 +133,12 @@ def _kernels():
 
 
 class _EdgeKernels(NamedTuple):
-    """The kernels of :mod:`prt.backends.edge_kernels`: on float32/float64 CSR rows and on float16 rows."""
+    """The kernels of :mod:`prt.backends.edge_kernels` (each on float32/float64 CSR rows and on float16 rows:
+    :func:`_values`)."""
 
     sqnorms: object
     edge_dots: object
-    sqnorms_half: object
-    edge_dots_half: object
     times_dense: object
-    times_dense_half: object
     rms_differences: object
 
 
@@ -139,8 +149,7 @@ def _load_kernels():
     fallback)."""
     try:
         k = importlib.import_module("prt.backends.edge_kernels")  # imports numba
-        return _EdgeKernels(k.sqnorms, k.edge_dots, k.sqnorms_half, k.edge_dots_half, k.csr_times_dense,
-                            k.csr_times_dense_half, k.rms_differences)
+        return _EdgeKernels(k.sqnorms, k.edge_dots, k.csr_times_dense, k.rms_differences)
     except Exception:  # noqa: BLE001 - numba broken: the scipy code is the fallback
         return None
 
@@ -155,16 +164,15 @@ def warmup() -> float:
     k = _kernels()
     if k is None:
         return 0.0
-    z, h = np.zeros(2, np.float32), np.zeros(2, np.uint16)
-    k.sqnorms(np.zeros(2, np.int64), z, np.empty(1))
-    k.edge_dots(np.zeros(2, np.uint64), np.zeros(2, np.uint32), z, np.zeros(1, np.uint64), np.zeros(1, np.uint64), 1,
-                np.empty(1))
-    # the float16 rows' kernels, with the types the refinement passes (uint16 indices and codes)
-    k.sqnorms_half(np.zeros(2, np.int64), h, np.ones(1, np.float32), np.empty(1))
-    k.edge_dots_half(np.zeros(2, np.uint64), h, h, np.ones(1, np.float32), np.zeros(1, np.uint64),
-                     np.zeros(1, np.uint64), 1, np.empty(1))
-    k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, np.zeros((1, 2)), np.empty((1, 2)))
-    k.times_dense_half(np.zeros(2, np.int64), h, h, np.ones(1, np.float32), np.zeros((1, 2)), np.empty((1, 2)))
+    z, h, none, one = np.zeros(2, np.float32), np.zeros(2, np.uint16), _NO_SCALE, np.ones(1, np.float32)
+    k.sqnorms(np.zeros(2, np.int64), z, none, np.empty(1))
+    k.edge_dots(np.zeros(2, np.uint64), np.zeros(2, np.uint32), z, none, np.zeros(1, np.uint64), np.zeros(1, np.uint64),
+                1, np.empty(1))
+    # on float16 rows, with the types the refinement passes (uint16 indices and codes)
+    k.sqnorms(np.zeros(2, np.int64), h, one, np.empty(1))
+    k.edge_dots(np.zeros(2, np.uint64), h, h, one, np.zeros(1, np.uint64), np.zeros(1, np.uint64), 1, np.empty(1))
+    k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, none, np.zeros((1, 2)), np.empty((1, 2)))
+    k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2)), np.empty((1, 2)))
     k.rms_differences(np.zeros((1, 2)), np.zeros(1, np.uint64), np.zeros(1, np.uint64), np.empty(1))
     return time.perf_counter() - t
 
@@ -183,10 +191,7 @@ def row_sqnorms(T) -> np.ndarray:
     m = _rows(T)
     if _fast_ok(m):
         out = np.empty(m.shape[0])
-        if isinstance(m, CompactRows):
-            _kernels().sqnorms_half(m.indptr.astype(np.int64, copy=False), m.codes, m.scale, out)
-        else:
-            _kernels().sqnorms(m.indptr.astype(np.int64, copy=False), m.data, out)
+        _kernels().sqnorms(m.indptr.astype(np.int64, copy=False), *_values(m), out)
         return out
     if isinstance(m, CompactRows):
         m = m.decoded()
@@ -214,10 +219,9 @@ def edge_dots(T, a, b) -> np.ndarray:
         # one specialisation per dtype: int64 indptr (n + 1 values, a cheap cast), indices as stored,
         # all viewed unsigned (the kernel then skips numba's negative-index wraparound: 1.5 x faster)
         head = (_unsigned(m.indptr.astype(np.int64, copy=False)), _unsigned(m.indices))
-        half = isinstance(m, CompactRows)
-        args = head + ((m.codes, m.scale) if half else (m.data,))
+        args = head + _values(m)
         a, b = _unsigned(a), _unsigned(b)
-        kern = _kernels().edge_dots_half if half else _kernels().edge_dots
+        kern = _kernels().edge_dots
         _in_blocks(len(a), EDGE_BLOCK, EDGE_MIN_BLOCK,
                    lambda s, e: kern(*args, a[s:e], b[s:e], m.shape[1], out[s:e]))
         return out
@@ -317,10 +321,7 @@ def relit(T, L) -> np.ndarray:
         p = m.indptr
 
         def run(s, e):  # rows s..e-1 (the row pointers index the whole arrays)
-            if half:
-                k.times_dense_half(p[s:e + 1], m.indices, m.codes, m.scale[s:e], L2, out[s:e])
-            else:
-                k.times_dense(p[s:e + 1], m.indices, m.data, L2, out[s:e])
+            k.times_dense(p[s:e + 1], m.indices, *_values(m, s, e), L2, out[s:e])
 
         # blocks of about RELIT_WORK products (non-zeros x K)
         rows = max(1, int(RELIT_WORK / max(1.0, m.nnz / max(m.shape[0], 1) * L2.shape[1])))
