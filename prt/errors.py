@@ -19,3 +19,12 @@ def check_choice(name: str, value, choices):
     if not any(isinstance(value, type(a)) and value == a for a in allowed):
         raise InputError(f"{name}: unknown {value!r}, choose one of {', '.join(map(str, allowed))}")
     return value
+
+
+def unknown_choice(items, allowed, noun: str, *, also: str = "") -> str | None:
+    """The message for the first of ``items`` not in ``allowed``, ``"unknown {noun} 'x' (choose from a, b{also})"``,
+    or None when every item is allowed (the caller raises it with its field's name)."""
+    bad = [x for x in items if x not in allowed]
+    if not bad:
+        return None
+    return f"unknown {noun} {bad[0]!r} (choose from {', '.join(map(str, allowed))}{also})"

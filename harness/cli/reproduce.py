@@ -165,7 +165,7 @@ def check_config(cfg) -> None:
 
     from harness.cli.scenes import check_size
     from prt.basis.cubemap import check_resolution
-    from prt.errors import InputError
+    from prt.errors import InputError, unknown_choice
     from prt.lighting.coefficients import check_k
     from prt.refine.criteria import CRITERIA
 
@@ -177,9 +177,9 @@ def check_config(cfg) -> None:
     check_k(cfg.k, "--k")
     if not (math.isfinite(cfg.alpha) and cfg.alpha >= 0):
         raise InputError(f"--alpha: must be a finite number >= 0, got {cfg.alpha}")
-    unknown = [c for c in cfg.list("criteria") if c not in CRITERIA]
-    if unknown:
-        raise InputError(f"--criteria: unknown criterion {unknown[0]!r} (choose from {', '.join(CRITERIA)})")
+    msg = unknown_choice(cfg.list("criteria"), CRITERIA, "criterion")
+    if msg:
+        raise InputError(f"--criteria: {msg}")
     unknown = [e for e in cfg.list("experiments") if e not in EXPERIMENTS]
     if unknown or not cfg.list("experiments"):
         raise InputError(f"--experiments: unknown experiment {unknown[0] if unknown else '(none)'!r} "

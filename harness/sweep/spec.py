@@ -18,16 +18,16 @@ from typing import Annotated
 
 from pydantic import AfterValidator, Field, ValidationError, field_validator
 
-from prt.errors import InputError
+from prt.errors import InputError, unknown_choice
 from prt.scene.schema import EnvSourceSpec, Name, _Model
 
 
 def _experiments(v):
     from harness.experiments.config import EXPERIMENTS
 
-    bad = [e for e in v if e not in EXPERIMENTS]
-    if bad:
-        raise ValueError(f"unknown experiment {bad[0]!r} (choose from {', '.join(EXPERIMENTS)})")
+    msg = unknown_choice(v, EXPERIMENTS, "experiment")
+    if msg:
+        raise ValueError(msg)
     return v
 
 
@@ -70,9 +70,9 @@ class SweepSpec(_Model):
     def _criteria(cls, v):
         from prt.refine.criteria import CRITERIA
 
-        bad = [c for c in v if c not in CRITERIA]
-        if bad:
-            raise ValueError(f"unknown criterion {bad[0]!r} (choose from {', '.join(CRITERIA)})")
+        msg = unknown_choice(v, CRITERIA, "criterion")
+        if msg:
+            raise ValueError(msg)
         if len(set(v)) != len(v):
             raise ValueError(f"a criterion is listed twice: {v}")
         return v

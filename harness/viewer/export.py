@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prt.errors import InputError
+from prt.errors import InputError, unknown_choice
 
 #: name and version written into viewer.json (``format``, ``version``)
 FORMAT = "prt-viewer"
@@ -59,9 +59,9 @@ def parse_criteria(text: str) -> list:
     items = [c.strip() for c in str(text).split(",") if c.strip()]
     if items in ([], ["none"]):
         return []
-    bad = [c for c in items if c not in allowed]
-    if bad:
-        raise InputError(f"--criteria: unknown criterion {bad[0]!r} (choose from {', '.join(allowed)}, or 'none')")
+    msg = unknown_choice(items, allowed, "criterion", also=", or 'none'")
+    if msg:
+        raise InputError(f"--criteria: {msg}")
     if len(set(items)) != len(items):
         raise InputError(f"--criteria: a criterion is repeated in {text!r}")
     return items
