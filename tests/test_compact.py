@@ -142,6 +142,70 @@ def test_subset_and_vstack_keep_the_codes():
 
 
 # ----------------------------------------------------------------------------- the relight
+def test_integer_half_decode_is_exact_for_every_code():
+    """The half decode of CPUs without the hardware conversion (prt.backends.values.half_bits_to_float, used
+    where numba compiles without F16C, e.g. NUMBA_CPU_NAME=generic) gives numpy's float32 of every one of the
+    65,536 halves, bit for bit (signed zeros, subnormals, infinities and NaN payloads included)."""
+    pytest.importorskip("numba")
+    from numba import njit
+
+    from prt.backends.values import _half_bits_to_float
+
+    @njit
+    def decode_all(codes, out):
+        for i in range(codes.shape[0]):
+            out[i] = _half_bits_to_float(codes[i])
+
+    codes = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16)
+    got = np.empty(len(codes), np.float32)
+    decode_all(codes, got)
+    want = codes.view(np.float16).astype(np.float32)
+    finite = np.isfinite(want)
+    np.testing.assert_array_equal(got[finite].view(np.uint32), want[finite].view(np.uint32))
+    nan = np.isnan(want)  # numpy's NaN conversion keeps the payload shifted into place, as the decode does
+    np.testing.assert_array_equal(got[nan].view(np.uint32) & 0x7FFFFFFF, want[nan].view(np.uint32) & 0x7FFFFFFF)
+    assert np.array_equal(np.isinf(got), np.isinf(want)) and np.array_equal(np.signbit(got), np.signbit(want))
+
+
+_GENERIC_CPU_RELIGHT = """
+import numpy as np, scipy.sparse as sp
+from prt.backends.values import native_half
+from prt.relight.product import numba_kernel, relight_numba
+from prt.transfer.compact import CompactRows
+from prt.transfer.layout import ColumnLayout
+assert numba_kernel() is not None
+m = sp.random(40, 96, density=0.4, format="csr", random_state=1, dtype=np.float32)
+L = np.random.default_rng(3).normal(size=(96, 3))
+np.save("OUT", relight_numba(ColumnLayout(CompactRows.from_csr(m)), L, threads=1))
+print(native_half())
+"""
+
+
+def test_relight_without_hardware_half_conversion(tmp_path):
+    """With numba compiling for a CPU without F16C (NUMBA_CPU_NAME=generic: LLVM's half conversion would call a
+    routine the JIT lacks and crash the process) the relight kernel takes the integer decode and gives the float64
+    product of the decoded rows within the tolerance (not this machine's bits: without FMA the kernel rounds its
+    products apart). In a fresh process with its own numba cache."""
+    pytest.importorskip("numba")
+    import os
+    import subprocess
+    import sys
+
+    import scipy.sparse as sp
+
+    out = tmp_path / "generic.npy"
+    env = dict(os.environ, NUMBA_CPU_NAME="generic", NUMBA_CACHE_DIR=str(tmp_path / "numba"), PRT_BACKENDS="numba")
+    env.pop("NUMBA_CPU_FEATURES", None)
+    r = subprocess.run([sys.executable, "-c", _GENERIC_CPU_RELIGHT.replace("OUT", str(out))], env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "False"  # the generic target has no hardware conversion
+    m = sp.random(40, 96, density=0.4, format="csr", random_state=1, dtype=np.float32)
+    L = np.random.default_rng(3).normal(size=(96, 3))
+    ref = CompactRows.from_csr(m).decoded().astype(np.float64) @ L
+    assert _rel_max(np.load(out), ref) < RELIGHT_TOLERANCE
+
+
 def test_relight_paths_read_the_codes(backend):
     """Every relight path over the float16 storage gives the float64 product of the decoded rows within
     the tolerance; the numba kernel the same bits run to run and for 1 and 2 threads and any block."""

@@ -3,19 +3,37 @@ the kernel modules, like numba itself): float32 (or float64) values as they are,
 codes (:mod:`prt.transfer.compact`: ``uint16`` half bits, a ``float32`` power-of-two scale per row) as the
 float32 the decoded rows hold, ``float32(half(code)) * scale``: exact, so a kernel gives the same bits on the
 codes as on their decoded rows. Each kernel is compiled once per value type."""
+import functools
+
 import numpy as np
 from llvmlite import ir
 from numba import types
+from numba import njit
 from numba.extending import intrinsic, overload
 
 
+@functools.cache
+def native_half() -> bool:
+    """Whether the CPU numba compiles for converts halves in hardware, so ``fpext half to float`` is one
+    instruction: x86 with F16C in numba's target features (``NUMBA_CPU_NAME=generic``, used for portable caches,
+    or a CPU without F16C has none: there LLVM would call a half-conversion routine the JIT does not provide,
+    and the process would crash), or 64-bit ARM (always). Asked when a kernel is typed, never at import."""
+    import llvmlite.binding as ll
+    from numba.core.registry import cpu_target
+
+    triple = ll.get_process_triple()
+    if triple.startswith(("aarch64", "arm64")):
+        return True
+    if not triple.startswith(("x86_64", "i386", "i686")):
+        return False
+    features = getattr(cpu_target.target_context.codegen(), "_tm_features", "") or ""
+    return "+f16c" in features.split(",")
+
+
 @intrinsic
-def h2f(typingctx, x):
-    """A stored transfer value as float32: a float32 as it is, or the IEEE half whose bits are the uint16
-    ``x`` by an LLVM ``fpext half to float``, which the vectoriser turns into the SIMD half-to-float
-    instruction (F16C ``vcvtph2ps``) where the CPU has it. Exact for every half."""
-    if x == types.float32:
-        return types.float32(x), lambda context, builder, signature, args: args[0]
+def _fpext_half(typingctx, x):
+    """The IEEE half whose bits are the uint16 ``x`` as float32, by LLVM's ``fpext half to float`` (the SIMD
+    half-to-float instruction, F16C ``vcvtph2ps``, once vectorised). Only where :func:`native_half`."""
     if x != types.uint16:
         return None
 
@@ -23,6 +41,59 @@ def h2f(typingctx, x):
         return builder.fpext(builder.bitcast(args[0], ir.HalfType()), ir.FloatType())
 
     return types.float32(types.uint16), codegen
+
+
+@intrinsic
+def _f32_from_bits(typingctx, x):
+    """The float32 whose bits are the low 32 bits of the integer ``x``."""
+    if not isinstance(x, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        v = args[0]
+        if v.type.width != 32:
+            v = builder.trunc(v, ir.IntType(32))
+        return builder.bitcast(v, ir.FloatType())
+
+    return types.float32(x), codegen
+
+
+def half_bits_to_float(h):  # pragma: no cover - jitted
+    """The half whose bits are ``h`` (uint16) as float32 by integer arithmetic (the path of CPUs without
+    :func:`native_half`): exact for every half, NaN payloads kept. Normal halves and infinities/NaNs move their
+    exponent and mantissa bits into place (the exponent rebiased by 112, twice for the all-ones exponent);
+    subnormals and zeros are ``mantissa * 2^-24`` (exact in float32) with the sign."""
+    u = np.uint32(h)
+    sign = (u & np.uint32(0x8000)) << np.uint32(16)
+    em = u & np.uint32(0x7FFF)
+    if em < np.uint32(0x400):
+        v = np.float32(em) * np.float32(5.9604644775390625e-08)
+        return -v if sign else v
+    bits = sign | ((em << np.uint32(13)) + np.uint32(0x38000000))
+    if em >= np.uint32(0x7C00):
+        bits += np.uint32(0x38000000)
+    return _f32_from_bits(bits)
+
+
+_half_bits_to_float = njit(cache=True, nogil=True)(half_bits_to_float)
+
+
+def h2f(x):  # pragma: no cover - replaced inside jitted code by the overload below
+    """A stored transfer value as float32: a float32 as it is, or the IEEE half whose bits are the uint16
+    ``x``: by the hardware conversion where the CPU has it (:func:`native_half`; the vectoriser turns it into
+    ``vcvtph2ps``), else by integer arithmetic (:func:`half_bits_to_float`). Exact for every half, either way."""
+    raise NotImplementedError("h2f() is for numba kernels")
+
+
+@overload(h2f, inline="always")
+def _h2f(x):
+    if x == types.float32:
+        return lambda x: x
+    if x != types.uint16:
+        return None
+    if native_half():
+        return lambda x: _fpext_half(x)
+    return lambda x: _half_bits_to_float(x)
 
 
 def value(data, j, s):  # pragma: no cover - replaced inside jitted code by the overload below
