@@ -19,24 +19,37 @@ import scipy.sparse as sp
 LOSSY_REL_THRESHOLD = 1e-2
 
 
-def resparsify(matrix, rel_threshold: float) -> sp.csr_matrix:
+def resparsify(matrix, rel_threshold: float, *, weights=None) -> sp.csr_matrix:
     """Each row of CSR ``matrix (n, M) float32`` thresholded again by the precompute's rule: keep
     ``|c| >= rel_threshold * max_row |c|`` (float32, as ``prt.transfer.precompute._sparsify_parts``).
 
     Exact for a threshold at or above the one the rows were stored with: the stored rows keep their
     largest coefficient (so ``max_row`` is the dense row's), and every coefficient dropped before is
-    below the old threshold times ``max_row``, hence below the new one. Returns a new csr_matrix."""
+    below the old threshold times ``max_row``, hence below the new one. Returns a new csr_matrix.
+
+    weights : ``(M,)`` non-negative per-coefficient weights ``w``, or None (the precompute's rule). With them
+    the rule ranks by ``s = |c| w`` instead: keep ``s >= rel_threshold * max_row s`` (float64), a weighted
+    truncation (e.g. by support area, or by a lighting prior's typical ``|L|``); its rows are a subset of the
+    stored ones (a coefficient the precompute dropped stays dropped)."""
     m = sp.csr_matrix(matrix)
     n = m.shape[0]
     data = np.asarray(m.data, np.float32)
-    a = np.abs(data)
+    if weights is None:
+        a = np.abs(data)
+        tiny = np.finfo(np.float32).tiny
+    else:
+        w = np.asarray(weights, np.float64)
+        if w.shape != (m.shape[1],) or not np.all(np.isfinite(w)) or w.min(initial=0.0) < 0:
+            raise ValueError(f"weights: expected ({m.shape[1]},) finite non-negative values, got shape {w.shape}")
+        a = np.abs(data).astype(np.float64) * w[m.indices]
+        tiny = np.finfo(np.float64).tiny
     counts = np.diff(m.indptr)
     rows = np.repeat(np.arange(n), counts)
-    rmax = np.zeros(n, np.float32)
+    rmax = np.zeros(n, a.dtype)
     full = counts > 0
     if full.any():
         rmax[full] = np.maximum.reduceat(a, m.indptr[:-1][full])
-    thr = np.maximum(rmax * np.float32(rel_threshold), np.finfo(np.float32).tiny)
+    thr = np.maximum(rmax * a.dtype.type(rel_threshold), tiny)
     keep = a >= thr[rows]
     indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[keep], minlength=n))]).astype(m.indptr.dtype)
     return sp.csr_matrix((data[keep], m.indices[keep], indptr), shape=m.shape)
