@@ -79,7 +79,10 @@ def transfer_key(scene, index: int, prt_cfg) -> str:
 def refined_key(scene, index: int, refine_cfg, prt_cfg, environment=None) -> str:
     """Key of ``refine_scene(scene, refine_cfg, prt_cfg, index)``; ``environment`` matters only for the
     adaptive ``lighting``, ``family`` and ``midpoint`` criteria (its content hash, with R and env_supersample;
-    a family's members are made from it and from the settings in ``refine_cfg``)."""
+    a family's members are made from it and from the settings in ``refine_cfg``); the camera only for a
+    priority that weighs the faces by their pixels in its image (:data:`prt.refine.config.SCREEN_PRIORITIES`)."""
+    from prt.refine.config import SCREEN_PRIORITIES, resolved_priority
+
     rc = dataclasses.asdict(refine_cfg)
     light = None
     if refine_cfg.method == "adaptive" and refine_cfg.criterion in ("lighting", "family", "midpoint"):
@@ -89,8 +92,11 @@ def refined_key(scene, index: int, refine_cfg, prt_cfg, environment=None) -> str
         if refine_cfg.criterion in ("family", "midpoint") and refine_cfg.family.alternates:
             light += tuple(e.key() for e in scene.extra_environments)
     together = tuple(scene.refined_indices()) if refine_cfg.method == "adaptive" else None  # one budget
+    view = None
+    if refine_cfg.method == "adaptive" and resolved_priority(refine_cfg) in SCREEN_PRIORITIES:
+        view = repr(dataclasses.astuple(scene.camera))
     parts = ("refined", geometry_key(scene), int(index), together, sorted(rc.items()), _prt_fields(prt_cfg), light,
-             code_version())
+             code_version()) + ((view,) if view is not None else ())
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
 
 

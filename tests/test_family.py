@@ -102,8 +102,8 @@ def test_priority_forms_by_hand():
     # Eq. 4's normal-angle denominator scales area_rms as it scales eps
     np.testing.assert_allclose(criteria.priority(eps / 2, terms, areas, "area_rms"), [1.0, np.sqrt(3.0) / 2])
     assert resolved_priority(RefineConfig(criterion="paper")) == "eps"
-    assert resolved_priority(RefineConfig(criterion="family")) == "sqrt_area"
-    assert resolved_priority(RefineConfig(criterion="lighting")) == "sqrt_area"
+    assert resolved_priority(RefineConfig(criterion="family")) == "screen"
+    assert resolved_priority(RefineConfig(criterion="lighting")) == "screen"
     assert resolved_priority(RefineConfig(criterion="paper", priority="area_rms")) == "area_rms"
     with pytest.raises(InputError, match="^priority: unknown 'foo'"):
         _check(RefineConfig(priority="foo"))
@@ -133,7 +133,7 @@ def test_prior_refinement_rows_are_the_vertices_transfer(criterion, backend):
                                      caster=occluders(s)).rays
         assert st["rays"] == base_rays + st["probe_rays"]
         assert 0 < st["probe_rays_unused"] < st["probe_rays"]
-    assert st["priority"] == "sqrt_area"
+    assert st["priority"] == "screen"
 
 
 def test_refine_scene_family_from_the_scene_and_given_lightings_agree():
@@ -221,3 +221,57 @@ def test_family_radiance_kernel_has_scipys_bits():
     if backends.available("numba"):
         with backends.use("numba"):
             np.testing.assert_array_equal(_radiance(T, L), want)
+
+
+def _cam(**kw):
+    from prt.scene.model import Camera
+
+    base = dict(origin=(0.0, 0.0, 0.0), target=(0.0, 0.0, 1.0), up=(0.0, 1.0, 0.0), fov=90.0, width=20, height=20)
+    return Camera(**{**base, **kw})
+
+
+def test_screen_density_closed_form():
+    # fov 90: tan(45) = 1, the film at unit distance is 2 x 2 for 20 x 20 pixels: 100 pixels per unit film area.
+    # A point on the axis at distance d facing the camera covers 100 / d^2 pixels per unit area; one at
+    # (x, 0, 1) seen along a ray at angle a (cos a = 1 / sqrt(1 + x^2)) on a plane z = 1 (cos theta = cos a) covers
+    # 100 cos(a) / (d^2 cos^3 a) = 100 (the plane z = 1 is the film itself); behind the camera, outside the field
+    # of view or behind an occluder: none.
+    cam = _cam()
+    pts = np.array([[0, 0, 1.0], [0, 0, 2.0], [0.5, 0, 1.0], [0.9, -0.9, 1.0], [0, 0, -1.0], [1.5, 0, 1.0]])
+    nrm = np.tile([0, 0, -1.0], (len(pts), 1))
+    np.testing.assert_allclose(criteria.screen_density(pts, nrm, cam), [100, 25, 100, 100, 0, 0], rtol=1e-12)
+    # a face seen edge-on covers no pixel; either side of a face may face the camera
+    np.testing.assert_allclose(criteria.screen_density(pts[:2], [[1.0, 0, 0], [0, 0, 1.0]], cam), [0, 25], atol=1e-12)
+    from prt.geometry.raytrace import RayCaster
+
+    wall = (np.array([[-1, -1, 1.5], [1, -1, 1.5], [0, 1, 1.5]], np.float64), np.array([[0, 1, 2]]))
+    got = criteria.screen_density(pts[:2], nrm[:2], cam, RayCaster([wall]))
+    np.testing.assert_allclose(got, [100, 0])  # the point at z = 2 is behind the wall, the one at z = 1 before it
+
+
+def test_screen_priority_ranks_by_pixels_by_hand():
+    # two faces of equal area and eps: the one twice as far covers a quarter of the pixels, half the priority
+    eps, terms, areas = np.array([3.0, 3.0]), np.ones((2, 3)), np.array([0.5, 0.5])
+    got = criteria.priority(eps, terms, areas, "screen", density=np.array([100.0, 25.0]))
+    np.testing.assert_allclose(got, [np.sqrt(50) * 3, np.sqrt(12.5) * 3])
+    assert got[0] == 2 * got[1]
+    with pytest.raises(InputError, match="^priority screen: needs"):
+        criteria.priority(eps, terms, areas, "screen")
+
+
+def test_screen_priority_refines_what_the_camera_sees():
+    # a narrow camera that sees a strip of the ground (x > ~0.4) away from the sphere's shadow: sqrt_area spends
+    # the budget on the shadow out of view, the screen priority on the faces in view (out of view: priority 0,
+    # only the red-green closure adds vertices there). Measured: 21 and 90 of 180 vertices in view.
+    s = _scene()
+    cam = dataclasses.replace(s.camera, origin=(1.6, 1.2, 0.0), target=(0.7, 0.0, 0.0), fov=30.0)
+    s = dataclasses.replace(s, camera=cam)
+    seen = {}
+    for prio in ("sqrt_area", "screen"):
+        r = refine_scene(s, RefineConfig(criterion="lighting", vertices=180, priority=prio, base_vertices=9), PRT)
+        rec = r.scene.objects[r.index]
+        assert rec.n_vertices == 180 and r.stats["priority"] == prio
+        seen[prio] = int((criteria.screen_density(rec.positions, np.tile([0, 1.0, 0], (180, 1)), cam) > 0).sum())
+    base_seen = int((criteria.screen_density(refine_scene(s, RefineConfig(method="uniform", vertices=81), PRT)
+                                             .scene.objects[0].positions, np.tile([0, 1.0, 0], (81, 1)), cam) > 0).sum())
+    assert seen["screen"] - base_seen > 2 * (seen["sqrt_area"] - base_seen)

@@ -7,7 +7,7 @@ import scipy.sparse as sp
 from prt.geometry.mesh import grid_plane
 from prt.refine import criteria
 from prt.refine.adaptive import (EdgeTermCache, adaptive_stats, candidates, fill_single_edges, fit_prefix,
-                                 leaf_order, mesh_eps, pass_cap, uniform_stats)
+                                 in_band, leaf_order, mesh_eps, pass_cap, uniform_stats)
 from prt.refine.config import RefineConfig
 from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_ends
 
@@ -165,3 +165,16 @@ def test_stats_arithmetic():
     u = uniform_stats(p, f, rays=10, transfer_s=0.25, total_s=1.0)
     assert (u["method"], u["passes"], u["vertices"], u["triangles"]) == ("uniform", 0, 4, 2)
     assert u["bookkeeping_s"] == 0.75 and u["transfer_s"] + u["bookkeeping_s"] == u["total_s"]
+
+
+def test_in_band_by_hand():
+    # the leaves at or above band x the best of all objects: one object 8, 5, 4, 3 with band 1/2 -> 8, 5, 4
+    assert in_band([np.array([8.0, 5.0, 4.0, 3.0])], 0.5) == [3]
+    # several objects: the best of all sets the floor (8 -> 4): 8 of the first, 5 and 4.5 of the second
+    assert in_band([np.array([8.0, 3.0]), np.array([5.0, 4.5, 1.0]), np.zeros(0)], 0.5) == [1, 2, 0]
+    # no band (eps: a split keeps a hard boundary's whole difference), or nothing to rank: every leaf
+    assert in_band([np.array([8.0, 1.0])], None) == [2]
+    assert in_band([np.zeros(2)], 0.5) == [2]
+    from prt.refine.config import PASS_BAND
+
+    assert PASS_BAND["eps"] is None and PASS_BAND["sqrt_area"] == PASS_BAND["screen"] == np.sqrt(1 / 4)

@@ -1,6 +1,7 @@
 """Dataclass configs whose field docstrings become ``--help`` (as nerfstudio does)."""
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 import inspect
@@ -68,7 +69,9 @@ def add_dataclass_args(parser, cls, prefix="", skip=()):
         if f.name in choices:
             parser.add_argument(name, dest=prefix + f.name, choices=choices[f.name], default=None, help=help_)
         elif typ in (bool, "bool"):
-            parser.add_argument(name, dest=prefix + f.name, action="store_true", default=None, help=help_)
+            # a flag that is on by default is turned off by --no-NAME
+            action = argparse.BooleanOptionalAction if default is True else "store_true"
+            parser.add_argument(name, dest=prefix + f.name, action=action, default=None, help=help_)
         elif "int | str" in str(typ):
             parser.add_argument(name, dest=prefix + f.name, type=_parse_k, default=None, metavar="K", help=help_)
         else:

@@ -18,6 +18,8 @@ Modes:
 * budget (``threshold`` unset): refine in descending eps until exactly ``vertices`` vertices. Each
   pass adds at most ``growth`` x the current vertex count, so later passes see the eps of the
   vertices added before (a single greedy pass would spend the budget on the base mesh's ranking).
+  With an area-weighted priority a pass also stops at the leaves ranked below the bound on the best
+  leaf's children (:func:`in_band`, ``RefineConfig.band``): what one split at a time would take first.
   The pass that would overshoot takes the longest prefix of triangles (by eps) that fits, then
   fills the remainder with single edges (highest adjacent eps first) that can be split alone; each
   split edge is exactly one new vertex, so the count is exact.
@@ -44,7 +46,7 @@ import numpy as np
 from prt.config import PRTConfig
 from prt.errors import InputError
 from prt.refine import criteria as _crit
-from prt.refine.config import RefineConfig, RefineResult, _check, resolved_priority
+from prt.refine.config import PASS_BAND, SCREEN_PRIORITIES, RefineConfig, RefineResult, _check, resolved_priority
 from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_ends, midpoints, min_angle
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
@@ -108,13 +110,23 @@ def mesh_eps(faces, normals, alpha: float, cache: EdgeTermCache, evaluate):
     return eps, uk, inv
 
 
-def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str) -> np.ndarray:
+def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *, normals=None, camera=None,
+                  caster=None) -> np.ndarray:
     """The ranking of the faces (:func:`prt.refine.criteria.priority`) from :func:`mesh_eps`'s ``eps (m,)``
-    and ``inv (3m,)``, the edge terms ``cache`` holds (its last call's) and the faces' areas."""
+    and ``inv (3m,)``, the edge terms ``cache`` holds (its last call's) and the faces' areas (the screen
+    priorities: their pixels in ``camera``'s image, hidden ones by ``caster``, at the centroids with the mean
+    of the vertex ``normals (n, 3)``)."""
     if name == "eps":
         return np.asarray(eps, np.float64)
     terms = cache.values[np.asarray(inv, np.int64)].reshape(-1, 3)
-    return _crit.priority(eps, terms, _crit.face_areas(positions, faces), name)
+    dens = None
+    if name in SCREEN_PRIORITIES:
+        f = np.asarray(faces, np.int64)
+        p = np.asarray(positions, np.float64)
+        n = np.asarray(normals, np.float64)[f].sum(axis=1)
+        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+        dens = _crit.screen_density(p[f].mean(axis=1), n, camera, caster)
+    return _crit.priority(eps, terms, _crit.face_areas(positions, faces), name, density=dens)
 
 
 # ----------------------------------------------------------------------------- what a pass refines
@@ -141,6 +153,25 @@ def leaf_priorities(eps, cand, parent):
     _, first = np.unique(lo, return_index=True)
     first = np.sort(first)
     return lo[first], eps[order][first]
+
+
+def in_band(prios, band: float | None) -> list:
+    """How many of each object's leaves (``prios``: each its :func:`leaf_priorities` priorities, descending) a
+    budget pass may refine: those whose priority is at least ``band`` x the best of all objects (all of them
+    when ``band`` is None). ``(L_i,) float64`` each -> list of counts.
+
+    One split at a time, the sequential greedy refinement splits the best face, whose children then rank at
+    most ``band`` x its priority (:data:`prt.refine.config.PASS_BAND`); every face above that bound is split
+    before any of the children, so one pass may take them all together and no more: a larger pass would
+    split faces the sequential order ranks below the children of the faces it splits."""
+    counts = [len(p) for p in prios]
+    if band is None:
+        return counts
+    tops = [float(p[0]) for p in prios if len(p)]
+    if not tops or not np.isfinite(max(tops)) or max(tops) <= 0:
+        return counts
+    floor = float(band) * max(tops)
+    return [int(np.count_nonzero(np.asarray(p, np.float64) >= floor)) for p in prios]
 
 
 def pass_cap(n_vertices: int, remaining: int, cfg: RefineConfig) -> int:
@@ -403,8 +434,8 @@ class _ObjectState:
     """One refined object during an adaptive refinement: its red-green mesh, its transfer as it grows,
     its edge-term cache (and probes, midpoint criterion) and its rays and seconds."""
 
-    def __init__(self, obj, cfg: RefineConfig, ctx: PrecomputeContext, *, caster, L, rows_hint):
-        self.obj, self.ctx, self.caster = obj, ctx, caster
+    def __init__(self, obj, cfg: RefineConfig, ctx: PrecomputeContext, *, caster, L, rows_hint, camera=None):
+        self.obj, self.ctx, self.caster, self.camera = obj, ctx, caster, camera
         base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
         self.nb = base.n_vertices
         self.rg = RedGreenMesh(base.positions, base.normals, base.faces)
@@ -424,7 +455,9 @@ class _ObjectState:
         """The conforming mesh and what a pass reads of it: ``(faces, parent, eps, uk, inv, priority)``."""
         faces, parent = self.rg.conforming()
         eps, uk, inv = mesh_eps(faces, self.rg.normals, alpha, self.cache, self.evaluate)
-        return faces, parent, eps, uk, inv, mesh_priority(eps, self.cache, inv, self.rg.positions, faces, prio)
+        return faces, parent, eps, uk, inv, mesh_priority(eps, self.cache, inv, self.rg.positions, faces, prio,
+                                                          normals=self.rg.normals, camera=self.camera,
+                                                          caster=self.caster)
 
     def apply(self, plan) -> int:
         """Apply a pass's ``plan`` (:meth:`RedGreenMesh.plan`) and append the new vertices' rows (traced, or
@@ -523,7 +556,7 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     cap_total = int(cfg.vertices) if cfg.vertices is not None else int(cfg.max_vertices)
     prio = resolved_priority(cfg)
     hint = int(cfg.vertices) if cfg.vertices is not None and len(objs) == 1 else None
-    states = [_ObjectState(o, cfg, ctx, caster=caster, L=L, rows_hint=hint) for o in objs]
+    states = [_ObjectState(o, cfg, ctx, caster=caster, L=L, rows_hint=hint, camera=scene.camera) for o in objs]
     states[0].transfer_s += bvh_s
     rgs = [st.rg for st in states]
     added, stop = [], "max_passes"
@@ -547,6 +580,9 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             break
         cap = pass_cap(n_now, remaining, cfg)
         lp = [leaf_priorities(v[5], c, v[1]) for v, c in zip(views, cands)]
+        if cfg.threshold is None and cfg.band:
+            keep = in_band([x[1] for x in lp], PASS_BAND[prio])
+            lp = [(lv[:k], pr[:k]) for (lv, pr), k in zip(lp, keep)]
         plans = fit_prefix_shared(rgs, [x[0] for x in lp], [x[1] for x in lp], cap)
         if plans is None:
             plans = fill_single_edges_shared(rgs, [(v[5], c, v[3], v[4]) for v, c in zip(views, cands)], cap)

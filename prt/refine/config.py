@@ -17,16 +17,31 @@ from prt.transfer.matrix import Transfer
 Method = Literal["uniform", "adaptive"]
 
 #: how a pass ranks the triangles (:func:`prt.refine.criteria.priority`): the one list of their names
-Priority = Literal["auto", "eps", "sqrt_area", "area_rms"]
+Priority = Literal["auto", "eps", "sqrt_area", "area_rms", "screen"]
+
+#: the priorities that weigh a face by its pixels in the scene camera's image (the mesh then depends on the
+#: camera: :func:`harness.cache.refined_key` hashes it)
+SCREEN_PRIORITIES = ("screen",)
+
+#: per priority, the factor by which a 1-to-4 split lowers a face's priority at most, under the assumption that a
+#: child's edge terms do not exceed its parent's (a hard shadow boundary keeps its jump, a smooth one halves it):
+#: ``sqrt(1 / 4)`` for the priorities that weigh by sqrt(area) or sqrt(pixels); ``eps`` keeps a jump's whole
+#: difference however small the face (None: no band, Eq. 4's passes as the paper's). See ``RefineConfig.band``.
+PASS_BAND = {"eps": None, "sqrt_area": 0.5, "area_rms": 0.5, "screen": 0.5}
 
 #: the priority "auto" resolves to, per criterion. Eq. 4 (``paper``) stays exactly the paper's unless asked;
-#: the lighting-prior criteria rank by sqrt(area) x eps. Chosen from mesh error at 1,681 vertices (quick
-#: settings, ratio to uniform 41 x 41; issue 13's closing note has the table and the throw-away script):
-#: ``lighting`` under its own lighting 0.45 / 0.59 / 0.67 with eps, 0.43 / 0.56 / 0.58 with sqrt_area on
-#: default / bunny_rooitou / spot_studio; ``family`` (+-45 deg / 19) on default 1.04 own, held-out max 1.19
-#: with eps against 0.76, 0.98 with sqrt_area (area_rms within 0.02 of sqrt_area everywhere). The relighting
-#: experiment of reproduce-paper measures the defaults on every run.
-AUTO_PRIORITY = {"paper": "eps", "lighting": "sqrt_area", "family": "sqrt_area", "midpoint": "sqrt_area"}
+#: the lighting-prior criteria rank by sqrt(pixels) x eps (``screen``: the share of the image's L2 error, the
+#: mean over its pixels, that the harness measures). Chosen from mesh error at 1,681 vertices (quick settings,
+#: ratio to uniform 41 x 41, the relighting experiment; sqrt_area -> screen, both with the pass band):
+#: ``lighting`` under its own lighting default 0.430 -> 0.317, bunny_rooitou 0.559 -> 0.551, spot_studio and
+#: torus_rooitou and potsdamer_overcast: issue 13's note; ``family`` +-180 deg / 72 in-between mean default
+#: 1.021 -> 0.977, +-45 deg / 19 inside mean default 0.834 -> 0.801 (max 0.977 -> 0.915). It ties the mesh
+#: to the scene's camera (a far, grazing or hidden face gets little or nothing); sqrt_area is the
+#: view-independent choice (an earlier table: lighting own 0.45 / 0.59 / 0.67 with eps, 0.43 / 0.56 / 0.58
+#: with sqrt_area on default / bunny_rooitou / spot_studio; area_rms within 0.02 of sqrt_area everywhere, and
+#: a screen form of area_rms within 0.01 of screen). The relighting experiment of reproduce-paper measures
+#: the defaults on every run.
+AUTO_PRIORITY = {"paper": "eps", "lighting": "screen", "family": "screen", "midpoint": "screen"}
 
 
 @dataclass(frozen=True)
@@ -112,7 +127,9 @@ class RefineConfig:
     (T_mid - (T_A + T_B) / 2) . L, transfer probed at the edge midpoints)"""
     priority: Priority = "auto"
     """how triangles are ranked: "eps" (Eq. 4's sum), "sqrt_area" (sqrt(area) x eps), "area_rms"
-    (sqrt(area x mean squared edge term)); "auto": eps for paper (Eq. 4 exactly), sqrt_area for lighting, family and midpoint"""
+    (sqrt(area x mean squared edge term)), "screen" (sqrt(pixels in the scene camera's image) x eps: the mesh
+    then depends on the camera); "auto": eps for paper (Eq. 4 exactly), screen for lighting, family and midpoint
+    (:data:`AUTO_PRIORITY`)"""
     family: Family = Family()
     """the lighting family of the family and midpoint criteria"""
     vertices: int | None = None
@@ -129,6 +146,11 @@ class RefineConfig:
     the 0.2 spacing of 11 x 11 misses the thin end of the sun's shadow, which no vertex criterion can see"""
     growth: float = 0.5
     """budget mode: a pass adds at most this fraction of the current vertex count"""
+    band: bool = True
+    """budget mode, area-weighted priorities (:data:`PASS_BAND`): a pass refines only the leaves whose priority
+    is at least the bound on the priority of the best leaf's children, so that it takes what one-split-at-a-time
+    refinement would take before any of those children (:func:`prt.refine.adaptive.in_band`). False: the pass
+    takes the longest prefix that ``growth`` allows"""
     max_vertices: int = 200_000
     """threshold mode without a budget: stop at this many vertices"""
     max_passes: int = 100

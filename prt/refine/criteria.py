@@ -387,22 +387,70 @@ def face_areas(positions, faces) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]), axis=1)
 
 
-def priority(eps, edge_terms, areas, name: str) -> np.ndarray:
+def screen_density(centroids, normals, camera, caster=None) -> np.ndarray:
+    """Pixels per unit surface area of ``camera``'s image at each point: ``(m,) float64`` for ``centroids (m, 3)``
+    with surface ``normals (m, 3)`` (unit; either side faces the camera).
+
+    A surface element ``dA`` at distance ``d`` seen at angle ``theta`` to its normal, its ray at angle ``a`` to the
+    optical axis, covers ``dA cos(theta) / (d^2 cos^3 a)`` of the film plane at unit distance, and the film has
+    ``(W / (2 tan(fov_x / 2)))^2`` pixels per unit area (square pixels, :mod:`prt.render.camera`). Zero outside
+    the field of view, and where ``caster`` (a :class:`~prt.geometry.raytrace.RayCaster` over the scene, optional)
+    hits something nearer than the point: the camera sees no pixel of a hidden surface."""
+    from prt.render.camera import camera_frame
+
+    c = np.asarray(centroids, np.float64)
+    nrm = np.asarray(normals, np.float64)
+    F = camera_frame(camera)
+    o = np.asarray(camera.origin, np.float64)
+    d = c - o
+    dist = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(dist, 1e-300)[:, None]
+    z = u @ F[2]
+    tx = np.tan(np.deg2rad(camera.fov) / 2)
+    ty = tx * camera.height / camera.width
+    zs = np.maximum(z, 1e-12)
+    inside = (z > 0) & (np.abs(u @ F[0]) <= tx * zs) & (np.abs(u @ F[1]) <= ty * zs)
+    cos_s = np.abs(np.einsum("ij,ij->i", nrm, u))
+    px_per_film = (camera.width / (2 * tx)) ** 2
+    dens = np.where(inside, px_per_film * cos_s / (np.maximum(dist, 1e-300) ** 2 * zs ** 3), 0.0)
+    if caster is not None and inside.any():
+        idx = np.flatnonzero(inside)
+        hit = caster.intersect(np.broadcast_to(o, (len(idx), 3)), u[idx])
+        t = hit["t"].astype(np.float64)
+        hidden = (hit["geom"] >= 0) & (t < dist[idx] * (1 - SCREEN_HIDDEN_REL))
+        dens[idx[hidden]] = 0.0
+    return dens
+
+
+#: a point is hidden from the camera when a hit is nearer than this fraction of its distance short of it
+#: (float32 hit distances on the point's own surface: relative 1e-7; a real occluder is far nearer)
+SCREEN_HIDDEN_REL = 1e-4
+
+
+def priority(eps, edge_terms, areas, name: str, density=None) -> np.ndarray:
     """How a pass ranks the faces: ``(m,) float64`` from Eq. 4's ``eps (m,)``, the faces' three edge terms
-    ``edge_terms (m, 3)`` and ``areas (m,)``.
+    ``edge_terms (m, 3)``, ``areas (m,)`` and (``screen``) ``density (m,)``, the pixels per unit area of
+    the camera's image at each face (:func:`screen_density`).
 
     ``eps``: Eq. 4's sum (the paper's ranking). ``sqrt_area``: ``sqrt(area) x eps``. ``area_rms``:
     ``sqrt(area x mean of the squared edge terms)`` scaled as eps is by Eq. 4's normal-angle denominator.
-    Both estimate a triangle's share of the L2 image error: the interpolation error inside a triangle
-    scales with its edge differences, and its pixels with its area, so the squared error it contributes
-    scales with ``area x e^2``. An edge across a hard shadow keeps a large difference however short it
-    is; ``eps`` alone pours a budget into that boundary."""
+    Both estimate a triangle's share of the L2 error over the surface: the interpolation error inside a
+    triangle scales with its edge differences, so the squared error it contributes scales with
+    ``area x e^2``. An edge across a hard shadow keeps a large difference however short it is; ``eps``
+    alone pours a budget into that boundary. ``screen``: ``sqrt(pixels) x eps`` with ``pixels = area x
+    density``, the same estimate of the share of the L2 error of the image (the mean over its pixels, as
+    the harness measures mesh error): a face far from the camera, seen at a grazing angle or hidden behind
+    an occluder covers few pixels or none, and refining it changes few pixels or none."""
     eps = np.asarray(eps, np.float64)
     if name == "eps":
         return eps
     areas = np.asarray(areas, np.float64)
     if name == "sqrt_area":
         return np.sqrt(areas) * eps
+    if name == "screen":
+        if density is None:
+            raise InputError("priority screen: needs the faces' pixel density (screen_density: a scene camera)")
+        return np.sqrt(areas * np.asarray(density, np.float64)) * eps
     if name == "area_rms":
         e = np.asarray(edge_terms, np.float64)
         s = e.sum(axis=1)

@@ -308,7 +308,7 @@ class RefineSpec(_Model):
     options override them)."""
 
     criterion: Literal["paper", "lighting", "family", "midpoint"] | None = None
-    priority: Literal["auto", "eps", "sqrt_area", "area_rms"] | None = None
+    priority: Literal["auto", "eps", "sqrt_area", "area_rms", "screen"] | None = None
     alpha: float | None = _finite(default=None, ge=0.0, le=1e6)
     family: FamilySpec | None = None
 
