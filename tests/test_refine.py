@@ -84,9 +84,12 @@ def test_budget_exact_and_only_new_vertices_cast(criterion):
     res = refine_scene(scene, RefineConfig(criterion=criterion, vertices=400, base_vertices=7), PRT, caster=caster)
     obj = res.scene.objects[res.index]
     assert obj.n_vertices == 400 == res.transfer.n == res.stats["vertices"]
-    # each vertex of the (planar, +y) receiver is cast exactly once over its hemisphere: no recast
+    # each vertex of the (planar, +y) receiver is cast exactly once over its hemisphere: no recast; the
+    # screen priority (lighting's default) adds one ray from the camera per face in view and pass, counted apart
     per_vertex = _hemisphere_rays(PRT.R)
-    assert caster.rays_cast == res.transfer.rays == 400 * per_vertex == res.stats["rays"]
+    assert res.transfer.rays == 400 * per_vertex == res.stats["rays"]
+    assert caster.rays_cast == res.stats["rays"] + res.stats["view_rays"]
+    assert (res.stats["view_rays"] > 0) == (criterion == "lighting")
     assert res.stats["passes"] >= 2
     # appended rows equal a from-scratch transfer of the final vertices
     pick = np.linspace(0, 399, 25).astype(int)

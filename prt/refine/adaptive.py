@@ -444,6 +444,8 @@ class _ObjectState:
         self.rows = _RefinedRows(T0, cfg.criterion, L, rows_hint)
         self.probes = _Probes(ctx, caster, L) if cfg.criterion == "midpoint" else None
         self.cache = EdgeTermCache()
+        self.view_rays = 0
+        """rays cast from the camera to tell the faces it sees (the screen priority), all passes together"""
 
     def evaluate(self, a, b) -> np.ndarray:
         """The criterion's terms of the edges ``(a, b)`` (:meth:`EdgeTermCache.terms`'s ``evaluate``)."""
@@ -455,9 +457,11 @@ class _ObjectState:
         """The conforming mesh and what a pass reads of it: ``(faces, parent, eps, uk, inv, priority)``."""
         faces, parent = self.rg.conforming()
         eps, uk, inv = mesh_eps(faces, self.rg.normals, alpha, self.cache, self.evaluate)
-        return faces, parent, eps, uk, inv, mesh_priority(eps, self.cache, inv, self.rg.positions, faces, prio,
-                                                          normals=self.rg.normals, camera=self.camera,
-                                                          caster=self.caster)
+        before = self.caster.rays_cast if self.caster is not None else 0
+        pri = mesh_priority(eps, self.cache, inv, self.rg.positions, faces, prio, normals=self.rg.normals,
+                            camera=self.camera, caster=self.caster)
+        self.view_rays += (self.caster.rays_cast - before) if self.caster is not None else 0
+        return faces, parent, eps, uk, inv, pri
 
     def apply(self, plan) -> int:
         """Apply a pass's ``plan`` (:meth:`RedGreenMesh.plan`) and append the new vertices' rows (traced, or
@@ -619,7 +623,7 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
                            rays=rays, caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
                            transfer_s=transfer_s, total_s=total,
                            edges_evaluated=sum(st.cache.evaluated for st in states), stop=stop)
-    stats.update(priority=prio, **extra)
+    stats.update(priority=prio, view_rays=sum(st.view_rays for st in states), **extra)
     if len(indices) > 1:
         stats.update(objects=[scene.objects[i].name for i in indices],
                      object_vertices=[o.n_vertices for o, _ in done])

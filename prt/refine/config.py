@@ -177,7 +177,8 @@ class RefineResult:
     transfer: Transfer
     """transfer of the refined object's vertices (rows = its vertices, in order)"""
     stats: dict = field(default_factory=dict)
-    """passes, vertices, triangles, rays, transfer_s (its rays included), bookkeeping_s, total_s, min_angle_deg, eps_max, ...
+    """passes, vertices, triangles, rays, transfer_s (its rays included), bookkeeping_s, total_s, min_angle_deg, eps_max,
+    view_rays (the screen priority's rays from the camera, in caster_rays, not in rays), ...
     (of all refined objects together)"""
     indices: tuple = ()
     """every object refined (one budget): ``index`` is the first"""
