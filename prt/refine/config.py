@@ -32,15 +32,18 @@ PASS_BAND = {"eps": None, "sqrt_area": 0.5, "area_rms": 0.5, "screen": 0.5}
 #: the priority "auto" resolves to, per criterion. Eq. 4 (``paper``) stays exactly the paper's unless asked;
 #: the lighting-prior criteria rank by sqrt(pixels) x eps (``screen``: the share of the image's L2 error, the
 #: mean over its pixels, that the harness measures). Chosen from mesh error at 1,681 vertices (quick settings,
-#: ratio to uniform 41 x 41, the relighting experiment; sqrt_area -> screen, both with the pass band):
-#: ``lighting`` under its own lighting default 0.430 -> 0.317, bunny_rooitou 0.559 -> 0.551, spot_studio and
-#: torus_rooitou and potsdamer_overcast: issue 13's note; ``family`` +-180 deg / 72 in-between mean default
-#: 1.021 -> 0.977, +-45 deg / 19 inside mean default 0.834 -> 0.801 (max 0.977 -> 0.915). It ties the mesh
-#: to the scene's camera (a far, grazing or hidden face gets little or nothing); sqrt_area is the
-#: view-independent choice (an earlier table: lighting own 0.45 / 0.59 / 0.67 with eps, 0.43 / 0.56 / 0.58
-#: with sqrt_area on default / bunny_rooitou / spot_studio; area_rms within 0.02 of sqrt_area everywhere, and
-#: a screen form of area_rms within 0.01 of screen). The relighting experiment of reproduce-paper measures
-#: the defaults on every run.
+#: ratio to uniform, ``reproduce-paper --quick --experiments relighting --families 45:19,180:72``), before
+#: (sqrt_area, no pass band) -> after (screen with the band), on default / bunny_rooitou / spot_studio /
+#: torus_rooitou / potsdamer_overcast:
+#: ``lighting`` own 0.433 / 0.559 / 0.576 / 0.557 / 0.544 -> 0.317 / 0.551 / 0.495 / 0.519 / 0.429;
+#: ``family`` +-180 deg / 72 in-between mean 1.021 / 0.956 / 0.920 / 0.877 / 0.501 -> 0.977 / 0.904 / 0.859 /
+#: 0.735 / 0.432; +-45 deg / 19 inside mean 0.834 / 0.922 / 0.859 / 0.603 / 0.582 -> 0.801 / 0.890 / 0.805 /
+#: 0.567 / 0.428, inside max 0.977 / 1.026 / 0.965 / 0.934 / 0.609 -> 0.915 / 1.097 / 0.881 / 0.910 / 0.464
+#: (bunny_rooitou's max is the one figure that got worse). ``lighting``'s held-out means rise a little on
+#: default and bunny_rooitou (1.214 -> 1.246, 1.149 -> 1.162): it fits its own lighting better. It ties the
+#: mesh to the scene's camera (a far, grazing or hidden face gets little or nothing); sqrt_area is the
+#: view-independent choice (area_rms within 0.02 of sqrt_area everywhere, a screen form of area_rms within
+#: 0.02 of screen). The relighting experiment of reproduce-paper measures the defaults on every run.
 AUTO_PRIORITY = {"paper": "eps", "lighting": "screen", "family": "screen", "midpoint": "screen"}
 
 
