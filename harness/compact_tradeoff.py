@@ -65,8 +65,10 @@ def _rel_rmse(a, b) -> float:
 
 
 def _luminance_weights(L) -> np.ndarray:
-    """``|L_j|`` in luminance (Rec. 709 weights of the absolute RGB coefficients), ``(M,) float64``."""
-    return np.abs(np.asarray(L, np.float64)) @ np.array([0.2126, 0.7152, 0.0722])
+    """``|L_j|`` in luminance (:data:`prt.refine.criteria.LUMINANCE` of the absolute RGB coefficients), ``(M,) float64``."""
+    from prt.refine.criteria import LUMINANCE
+
+    return np.abs(np.asarray(L, np.float64)) @ LUMINANCE
 
 
 def rule_weights(rule: str, R: int, family) -> np.ndarray | None:

@@ -45,6 +45,7 @@ import numpy as np
 
 from prt.config import PRTConfig
 from prt.errors import InputError
+from prt.geometry.mesh import face_areas, normalize
 from prt.refine import criteria as _crit
 from prt.refine.config import PASS_BAND, SCREEN_PRIORITIES, RefineConfig, RefineResult, _check, resolved_priority
 from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_ends, midpoints, min_angle
@@ -123,10 +124,9 @@ def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *
     if name in SCREEN_PRIORITIES:
         f = np.asarray(faces, np.int64)
         p = np.asarray(positions, np.float64)
-        n = np.asarray(normals, np.float64)[f].sum(axis=1)
-        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+        n = normalize(np.asarray(normals, np.float64)[f].sum(axis=1))
         dens = _crit.screen_density(p[f].mean(axis=1), n, camera, caster)
-    return _crit.priority(eps, terms, _crit.face_areas(positions, faces), name, density=dens)
+    return _crit.priority(eps, terms, face_areas(positions, faces), name, density=dens)
 
 
 # ----------------------------------------------------------------------------- what a pass refines

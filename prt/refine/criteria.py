@@ -380,13 +380,6 @@ def combine(edge_sum, faces, normals, alpha: float) -> np.ndarray:
     return edge_sum / (1.0 + alpha * normal_angle(faces, normals))
 
 
-def face_areas(positions, faces) -> np.ndarray:
-    """``(m,) float64`` triangle areas."""
-    p = np.asarray(positions, np.float64)
-    f = np.asarray(faces, np.int64)
-    return 0.5 * np.linalg.norm(np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]), axis=1)
-
-
 def screen_density(centroids, normals, camera, caster=None) -> np.ndarray:
     """Pixels per unit surface area of ``camera``'s image at each point: ``(m,) float64`` for ``centroids (m, 3)``
     with surface ``normals (m, 3)`` (unit; either side faces the camera).
