@@ -147,7 +147,8 @@ def test_float16_rows_give_the_bits_of_their_decoded_rows(backend, K):
         return
     L = rng.normal(size=(384, K)) * np.exp(rng.normal(size=(384, 1)))
     L = L[:, 0] if K == 1 else L  # K = 1: one lighting's luminance, (M,)
-    want = np.asarray(d.astype(np.float64) @ L, np.float64)  # scipy's csr_matvec(s)
+    # scipy's csr_matvec(s); a family's columns rounded to float32 first (criteria.family_columns)
+    want = np.asarray(d.astype(np.float64) @ (criteria.family_columns(L) if L.ndim == 2 else L), np.float64)
     np.testing.assert_array_equal(criteria.relit(c, L), want)
     np.testing.assert_array_equal(criteria.relit(d, L), want)
     assert np.abs(want).max() > 0 and len(set(np.diff(m.indptr) % 4)) == 4  # all remainders occur
@@ -164,3 +165,22 @@ def test_family_edge_terms_have_numpys_bits(backend, K):
     want = np.sqrt(np.mean(d * d, axis=1))
     np.testing.assert_array_equal(criteria.family_edge_terms(None, a, b, radiance=rad), want)
     assert want.max() > 0
+
+
+@pytest.mark.parametrize("block_bytes", [1, 4 * 72 * 5, 1 << 18])
+def test_relit_column_blocks_keep_the_bits(backend, monkeypatch, block_bytes):
+    """``T @ L`` swept in column blocks (one column, five, all of M = 384 at once: each row's cursor carries
+    on from block to block) has the bits of scipy's one sum per row in index order, on float16 and float32
+    rows."""
+    from prt.transfer.compact import CompactRows
+
+    monkeypatch.setattr(criteria, "RELIT_L_BLOCK_BYTES", block_bytes)
+    rng = np.random.default_rng(5)
+    m = _random_csr(rng, 90, 384)
+    c = CompactRows.from_csr(m)
+    d = c.decoded()
+    L = rng.normal(size=(384, 72)) * np.exp(rng.normal(size=(384, 1)))
+    want = np.asarray(d.astype(np.float64) @ criteria.family_columns(L), np.float64)
+    np.testing.assert_array_equal(criteria.relit(c, L), want)
+    np.testing.assert_array_equal(criteria.relit(d, L), want)
+    assert np.abs(want).max() > 0

@@ -210,6 +210,7 @@ def test_rotations_projected_together_have_the_bits_of_one_each(backend):
 
 def test_family_radiance_kernel_has_scipys_bits():
     from prt import backends
+    from prt.refine import criteria
     from prt.refine.criteria import relit as _radiance
 
     rng = np.random.default_rng(5)
@@ -217,7 +218,7 @@ def test_family_radiance_kernel_has_scipys_bits():
     L = rng.normal(size=(96, 7))
     with backends.use():
         want = _radiance(T, L)
-    np.testing.assert_array_equal(want, np.asarray(T @ L, np.float64))
+    np.testing.assert_array_equal(want, np.asarray(T @ criteria.family_columns(L), np.float64))  # L in float32
     if backends.available("numba"):
         with backends.use("numba"):
             np.testing.assert_array_equal(_radiance(T, L), want)

@@ -132,35 +132,47 @@ def sqnorms(indptr, data, scale, out):
 
 
 @nb.njit(cache=True, nogil=True)
-def csr_times_dense(indptr, indices, data, scale, L, out):
-    """``out (n, K) float64 = CSR (n, M) @ L (M, K) float64``, each row summed in index order from 0.0 with
-    every value taken to float64 first: scipy's ``csr_matvecs`` (the same bits). Serial and GIL-free:
-    :func:`prt.refine.criteria.relit` runs blocks of rows on a thread pool (``indptr`` the block's ``n + 1``
-    row pointers into the whole ``indices, data``; ``scale`` the block's ``n`` row scales, or empty).
+def csr_times_dense(indptr, indices, data, scale, L, out, col_block):
+    """``out (n, K) float64 = CSR (n, M) @ L (M, K)`` (``L`` float64, or float32 taken to float64 exactly),
+    each row summed in index order from 0.0 with every value taken to float64 first: scipy's
+    ``csr_matvecs`` on ``float64(L)`` (the same bits). Serial and GIL-free: :func:`prt.refine.criteria.relit`
+    runs blocks of rows on a thread pool (``indptr`` the block's ``n + 1`` row pointers into the whole
+    ``indices, data``; ``scale`` the block's ``n`` row scales, or empty).
 
-    Four non-zeros per sweep over the row's K sums, added one after the other in index order (so the same
-    sums, rounding for rounding): a quarter of the loads and stores of ``out``'s row, which bound the
-    one-at-a-time loop (bench's family refinement times it in place)."""
+    The columns are swept in blocks of ``col_block`` (the rows of ``L`` one block reads stay in the cache
+    while every row of the row block takes its entries there; a row's cursor carries on from block to
+    block, so each row's sum is still one sum in index order). Four non-zeros per sweep over the row's K
+    sums, added one after the other in index order (so the same sums, rounding for rounding): a quarter of
+    the loads and stores of ``out``'s row."""
     n = indptr.shape[0] - 1
-    K = L.shape[1]
+    M, K = L.shape[0], L.shape[1]
+    cur = np.empty(n, np.int64)
     for i in range(n):
+        cur[i] = indptr[i]
         for k in range(K):
             out[i, k] = 0.0
-        sc = row_scale(scale, i)
-        jj, end = indptr[i], indptr[i + 1]
-        while jj + 4 <= end:
-            a0, j0 = np.float64(value(data, jj, sc)), indices[jj]
-            a1, j1 = np.float64(value(data, jj + 1, sc)), indices[jj + 1]
-            a2, j2 = np.float64(value(data, jj + 2, sc)), indices[jj + 2]
-            a3, j3 = np.float64(value(data, jj + 3, sc)), indices[jj + 3]
-            for k in range(K):
-                out[i, k] = (((out[i, k] + a0 * L[j0, k]) + a1 * L[j1, k]) + a2 * L[j2, k]) + a3 * L[j3, k]
-            jj += 4
-        while jj < end:
-            a, j = np.float64(value(data, jj, sc)), indices[jj]
-            for k in range(K):
-                out[i, k] += a * L[j, k]
-            jj += 1
+    c0 = 0
+    while c0 < M:
+        c1 = min(M, c0 + max(1, col_block))
+        for i in range(n):
+            sc = row_scale(scale, i)
+            jj, end = cur[i], indptr[i + 1]
+            while jj + 4 <= end and indices[jj + 3] < c1:
+                a0, j0 = np.float64(value(data, jj, sc)), indices[jj]
+                a1, j1 = np.float64(value(data, jj + 1, sc)), indices[jj + 1]
+                a2, j2 = np.float64(value(data, jj + 2, sc)), indices[jj + 2]
+                a3, j3 = np.float64(value(data, jj + 3, sc)), indices[jj + 3]
+                for k in range(K):
+                    out[i, k] = ((((out[i, k] + a0 * np.float64(L[j0, k])) + a1 * np.float64(L[j1, k]))
+                                 + a2 * np.float64(L[j2, k])) + a3 * np.float64(L[j3, k]))
+                jj += 4
+            while jj < end and indices[jj] < c1:
+                a, j = np.float64(value(data, jj, sc)), indices[jj]
+                for k in range(K):
+                    out[i, k] += a * np.float64(L[j, k])
+                jj += 1
+            cur[i] = jj
+        c0 = c1
 
 
 @nb.njit(cache=True, nogil=True)

@@ -329,23 +329,40 @@ def _row_store(T0: Transfer, rows_hint=None):
 class _RefinedRows:
     """The refined mesh's transfer as it grows (rows in their stored format in one :func:`_row_store`, the
     vertex order) and what the criterion's edge terms read: the rows, squared row norms (paper) or the relit
-    radiance ``T @ L`` (``L (M,)`` luminance of one lighting, ``(M, K)`` of a family)."""
+    radiance ``T @ L`` (``L (M,)`` luminance of one lighting, ``(M, K)`` of a family: :meth:`radiance`,
+    relit when an edge term first needs the rows appended since, so rows no pass reads are never relit)."""
 
     def __init__(self, T0: Transfer, criterion: str, L, rows_hint):
         self.criterion, self.L = criterion, L
         self.store = _row_store(T0, rows_hint)
         self.mat = self.store.view()  # the stored rows: the criteria see exactly the stored values
         self.sq = _sqnorms(T0) if criterion == "paper" else None
-        self.rad = _crit.relit(self.mat, L) if L is not None else None
+        self._rad = [] if L is not None else None  # pieces of T @ L, the rows in order
+        self._relit_to = 0  # rows relit so far
 
     def appended(self, Tn: Transfer, rad=None) -> None:
         """Take in the rows ``Tn`` appended to :attr:`store` (``rad``: their ``T @ L`` when known)."""
         self.mat = self.store.view()
         if self.sq is not None:
             self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
-        if self.rad is not None:
-            self.rad = np.concatenate([self.rad, _crit.relit(self.store.rows(self.store.n - Tn.n), self.L)
-                                       if rad is None else rad])
+        if self._rad is not None and rad is not None:
+            self._relight(self.store.n - Tn.n)  # the rows before these first (in row order)
+            self._rad.append(np.asarray(rad))
+            self._relit_to = self.store.n
+
+    def _relight(self, upto: int) -> None:
+        if self._relit_to < upto:
+            self._rad.append(_crit.relit(self.store.rows(self._relit_to, upto), self.L))
+            self._relit_to = upto
+
+    def radiance(self):
+        """``T @ L`` of every row so far: ``(n,)`` or ``(n, K) float64`` (None for ``paper``)."""
+        if self._rad is None:
+            return None
+        self._relight(self.store.n)
+        if len(self._rad) > 1:
+            self._rad = [np.concatenate(self._rad)]
+        return self._rad[0]
 
     def final(self):
         """The stored rows of the whole refined mesh, views of the store's buffers: float16
@@ -358,8 +375,8 @@ class _RefinedRows:
         if self.criterion == "paper":
             return _crit.paper_edge_terms(self.mat, a, b, sqnorms=self.sq)
         if self.criterion == "lighting":
-            return _crit.lighting_edge_terms(self.mat, a, b, radiance=self.rad)
-        return _crit.family_edge_terms(self.mat, a, b, radiance=self.rad)
+            return _crit.lighting_edge_terms(self.mat, a, b, radiance=self.radiance())
+        return _crit.family_edge_terms(self.mat, a, b, radiance=self.radiance())
 
 
 class _Probes:
@@ -409,7 +426,8 @@ class _Probes:
             self.used = np.concatenate([self.used, np.zeros(len(k_new), bool)])
             i, have = self._find(keys)
         r = self.row[i]
-        return _crit.midpoint_edge_terms(rows.rad[a], rows.rad[b], self.rad[r])
+        rad = rows.radiance()
+        return _crit.midpoint_edge_terms(rad[a], rad[b], self.rad[r])
 
     def take(self, keys):
         """The probed rows of the edges ``keys (E,) int64`` being split (every one probed), in order:
@@ -462,6 +480,11 @@ class _ObjectState:
                             camera=self.camera, caster=self.caster)
         self.view_rays += (self.caster.rays_cast - before) if self.caster is not None else 0
         return faces, parent, eps, uk, inv, pri
+
+    def final_eps(self, alpha: float) -> np.ndarray:
+        """Eq. 4's eps of the conforming mesh as it is: ``(m,) float64`` (no priority, no camera rays)."""
+        faces, _ = self.rg.conforming()
+        return mesh_eps(faces, self.rg.normals, alpha, self.cache, self.evaluate)[0]
 
     def apply(self, plan) -> int:
         """Apply a pass's ``plan`` (:meth:`RedGreenMesh.plan`) and append the new vertices' rows (traced, or
@@ -572,12 +595,12 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
                    desc=progress if isinstance(progress, str) else "refine", leave=False)
     views = None  # the views of the meshes as they are now (None once a pass has changed them)
     while len(added) < cfg.max_passes:
-        views = [st.view(cfg.alpha, prio) for st in states]
         n_now = sum(rg.n_vertices for rg in rgs)
         remaining = cap_total - n_now
-        if remaining <= 0:
+        if remaining <= 0:  # decided without a look at the final meshes (their eps are reporting)
             stop = "budget" if cfg.vertices is not None else "max_vertices"
             break
+        views = [st.view(cfg.alpha, prio) for st in states]
         cands = [candidates(v[5], cfg.threshold) for v in views]
         if not any(c.any() for c in cands):
             stop = "threshold"
@@ -600,9 +623,9 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             bar.update(n_added)
     if bar is not None:
         bar.close()
-    views = views or [st.view(cfg.alpha, prio) for st in states]  # a pass that stopped saw the final meshes
-    eps_all = np.concatenate([v[2] for v in views])
     probes = [st.probes for st in states if st.probes is not None]
+    if probes and views is None:  # midpoint: the final edge terms probe new midpoints, rays that count
+        views = [st.view(cfg.alpha, prio) for st in states]
     extra = {}
     if probes:
         extra = dict(probe_rays=sum(p.rays for p in probes), probes=sum(len(p.used) for p in probes),
@@ -616,6 +639,9 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     rays = sum(T.rays for T in transfers)
     transfer_s = sum(T.seconds for T in transfers)
     total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
+    # the final meshes' eps (eps_max): a pass that stopped saw them, else they are evaluated now (their edge
+    # terms relight the last pass's rows, which no pass read)
+    eps_all = np.concatenate([v[2] for v in views] if views else [st.final_eps(cfg.alpha) for st in states])
     pos = np.concatenate([o.positions for o, _ in done])
     offs = np.cumsum([0] + [o.n_vertices for o, _ in done])[:-1]
     faces = np.concatenate([o.faces + k for (o, _), k in zip(done, offs)])

@@ -73,6 +73,9 @@ EDGE_MIN_BLOCK = 1 << 7
 
 #: products (non-zeros x lighting columns) per block of ``T @ L`` handed to a worker thread
 RELIT_WORK = 1 << 25
+#: bytes of the rows of ``L`` one column block of ``T @ L`` reads (:func:`relit`): a quarter to a half of a
+#: core's L2 cache on today's x86 and arm64 machines (512 KiB - 2 MiB), room left for the output rows
+RELIT_L_BLOCK_BYTES = 1 << 18
 
 
 def _threads() -> int:
@@ -171,8 +174,10 @@ def warmup() -> float:
     # on float16 rows, with the types the refinement passes (uint16 indices and codes)
     k.sqnorms(np.zeros(2, np.int64), h, one, np.empty(1))
     k.edge_dots(np.zeros(2, np.uint64), h, h, one, np.zeros(1, np.uint64), np.zeros(1, np.uint64), 1, np.empty(1))
-    k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, none, np.zeros((1, 2)), np.empty((1, 2)))
-    k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2)), np.empty((1, 2)))
+    k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, none, np.zeros((1, 2)), np.empty((1, 2)), 2)
+    k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2)), np.empty((1, 2)), 2)
+    k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2), np.float32), np.empty((1, 2)), 2)  # families
+    k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, none, np.zeros((1, 2), np.float32), np.empty((1, 2)), 2)
     k.rms_differences(np.zeros((1, 2)), np.zeros(1, np.uint64), np.zeros(1, np.uint64), np.empty(1))
     return time.perf_counter() - t
 
@@ -306,22 +311,32 @@ def family_lighting(lightings) -> np.ndarray:
 
 
 def relit(T, L) -> np.ndarray:
-    """``T @ L`` in float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)``; the latter with
-    the ``numba`` backend by :func:`prt.backends.edge_kernels.csr_times_dense` (rows in parallel, the same
-    bits as scipy's ``csr_matvecs``). ``T`` as :func:`paper_edge_terms` takes it. Float16 rows
-    (:class:`CompactRows`) give the numbers of their decoded float32 rows: for ``L (M,)`` too, by the kernel
-    with one column (``csr_matvec``'s arithmetic: the same sum from 0.0 in index order, in float64)."""
+    """``T @ L`` in float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)``. ``T`` as
+    :func:`paper_edge_terms` takes it. Float16 rows (:class:`CompactRows`) give the numbers of their decoded
+    float32 rows.
+
+    A family's ``L (M, K)`` is taken rounded to float32 (:func:`family_columns`: half the bytes the product
+    reads for every non-zero, a relative change below 6e-8 of each coefficient); each row is then summed in
+    float64 from 0.0 in index order. The ``numba`` backend runs
+    :func:`prt.backends.edge_kernels.csr_times_dense` on blocks of rows in parallel, sweeping the columns
+    in blocks whose rows of ``L`` stay in the cache (:data:`RELIT_L_BLOCK_BYTES`): the same bits as scipy's
+    ``csr_matvecs`` on the rounded ``L``, which the reference runs. For ``L (M,)`` the kernel runs with one
+    column on float16 rows (``csr_matvec``'s arithmetic: the same sum from 0.0 in index order, in
+    float64)."""
     m = _rows(T)
     L = np.asarray(L, np.float64)
+    if L.ndim == 2:
+        L = family_columns(L)
     half = isinstance(m, CompactRows)
     k = _kernels() if L.ndim == 2 or half else None
     if k is not None:
-        L2 = np.ascontiguousarray(L.reshape(len(L), -1))
+        L2 = np.ascontiguousarray(L.reshape(len(L), -1) if L.ndim == 1 else L.astype(np.float32))
         out = np.empty((m.shape[0], L2.shape[1]))
         p = m.indptr
+        cols = max(1, RELIT_L_BLOCK_BYTES // (L2.shape[1] * L2.itemsize))
 
         def run(s, e):  # rows s..e-1 (the row pointers index the whole arrays)
-            k.times_dense(p[s:e + 1], m.indices, *_values(m, s, e), L2, out[s:e])
+            k.times_dense(p[s:e + 1], m.indices, *_values(m, s, e), L2, out[s:e], cols)
 
         # blocks of about RELIT_WORK products (non-zeros x K)
         rows = max(1, int(RELIT_WORK / max(1.0, m.nnz / max(m.shape[0], 1) * L2.shape[1])))
@@ -329,6 +344,12 @@ def relit(T, L) -> np.ndarray:
         return out.ravel() if L.ndim == 1 else out
     r = np.asarray((m.decoded() if half else m.tocsr()) @ L, np.float64)
     return r.ravel() if L.ndim == 1 else r
+
+
+def family_columns(L) -> np.ndarray:
+    """A family's lighting columns ``L (M, K)`` as :func:`relit` takes them: each coefficient rounded to the
+    nearest float32, ``(M, K) float64``."""
+    return np.asarray(L, np.float64).astype(np.float32).astype(np.float64)
 
 
 def family_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:
