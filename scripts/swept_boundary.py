@@ -1,0 +1,139 @@
+"""Where a moving sun's shadow boundaries sweep, and what that costs an adaptive mesh (issue 13's equal-quality
+goal): a diagnostic, not part of the reproduction.
+
+For a scene and a rotation window, the receiver meshed uniformly (``--side`` x ``--side``) is relit under
+the scene's environment rotated about +y every ``--step`` degrees over the window. A triangle is *swept* when
+the luminance of its three vertices spans more than ``--span`` of the lit level (the 95th percentile of the
+receiver's vertex luminance) under at least one rotation: a shadow boundary crosses it there. Any mesh that
+is at least as fine as the uniform one wherever a boundary can lie needs about that share of the uniform
+mesh's vertices in the swept region. (A sun smaller than a cube-map texel moves in steps of a texel: the
+projection puts its energy on the texels its direction falls in, so under rotation its shadow cross-fades
+between one boundary per texel passed; on the default scene a step of 0.5 degrees finds the same swept
+triangles as 1 degree.) A grid receiver refined from a ``b x b`` base by 1-to-4 splits reaches
+spacings ``1 / ((b - 1) 2^l)`` only: to be as fine as the uniform side ``N`` it needs level
+``l* = ceil(log2((N - 1) / (b - 1)))``, whose density is ``((b - 1) 2^l* / (N - 1))^2`` x uniform's. The
+printed estimate is ``swept share x (b - 1)^2 4^l*`` plus the base's vertices outside the region (red-green
+transitions and closure come on top; a mesh may also trade a finer part of one boundary for a coarser part
+of another, so it is an estimate, not a bound).
+
+It also prints where uniform's own mesh error lies under the window's in-between rotations (those of the
+``--rotations`` family): the share of the receiver's pixels holding 90 % of its squared error, per rotation
+and over all of them together, and writes ``OUT/swept_boundary.png`` (the swept triangles on the receiver).
+
+Run from the repository root, e.g.::
+
+    python scripts/swept_boundary.py default --quick --out out/swept
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+
+sys.path.insert(0, ".")
+
+import numpy as np  # noqa: E402
+
+#: a triangle is swept when its vertex luminance spans more than this fraction of the lit level
+SPAN = 0.25
+#: the share of uniform's squared mesh error whose pixels are counted
+ERROR_SHARE = 0.9
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scene", help="scene spec: default, or a scene file")
+    ap.add_argument("--quick", action="store_true", help="the reproduction's quick settings (96 x 96, R = 16)")
+    ap.add_argument("--window", type=float, default=45.0, help="half-width of the rotation window, degrees")
+    ap.add_argument("--rotations", type=int, default=19, help="family size whose in-between rotations are tested")
+    ap.add_argument("--step", type=float, default=1.0, help="rotation step of the sweep, degrees")
+    ap.add_argument("--side", type=int, default=101, help="the uniform mesh's side (N x N vertices)")
+    ap.add_argument("--span", type=float, default=SPAN, help="luminance span of a swept triangle, x the lit level")
+    ap.add_argument("--out", default="out/swept", help="folder for swept_boundary.png")
+    a = ap.parse_args(argv)
+
+    from harness.cli.scenes import load_scene
+    from harness.experiments import relighting as rl
+    from harness.experiments.config import ReproduceConfig
+    from harness.experiments.run import SceneRun
+    from prt.geometry.mesh import face_areas
+    from prt.refine.config import Family, RefineConfig
+    from prt.refine.criteria import LUMINANCE
+    from prt.relight.product import relight
+    from prt.scene.model import rotated
+
+    cfg = ReproduceConfig(quick=a.quick).resolved()
+    scene = load_scene(a.scene, cfg.width, cfg.width)
+    run = SceneRun(scene, cfg)
+    u = run.variant("uniform", "-", a.side * a.side)
+    rec = u.receiver
+    T = u.transfers[run.index]
+    F, P = rec.faces, rec.positions
+    angles = np.arange(-a.window, a.window + 1e-9, a.step)
+    swept = np.zeros(len(F), bool)
+    for light in run.lightings_of([rotated(scene.environment, float(t)) for t in angles]):
+        lum = relight(T, light.kept, rec.albedo) @ np.asarray(LUMINANCE)
+        lit = float(np.percentile(lum, 95))
+        span = lum[F].max(axis=1) - lum[F].min(axis=1)
+        swept |= span > a.span * max(lit, 1e-30)
+    area = face_areas(P, F)
+    share = float(area[swept].sum() / area.sum())
+    print(f"{scene.name}: {len(angles)} rotations over ±{a.window:g}° every {a.step:g}°; {swept.mean():.1%} of uniform "
+          f"{a.side}x{a.side}'s triangles ({share:.1%} of its area) are crossed by a shadow boundary under some rotation")
+    if rec.grid is not None:
+        b = RefineConfig().base_vertices
+        aligned = {1 + (a.side - 1) // 2 ** k for k in range(1, 8) if (a.side - 1) % 2 ** k == 0 and (a.side - 1) // 2 ** k >= 2}
+        for base in sorted({b} | aligned):  # the default base and those whose levels meet the uniform spacing
+            lev = max(0, math.ceil(math.log2((a.side - 1) / (base - 1)) - 1e-12))
+            inside = share * ((base - 1) * 2 ** lev) ** 2
+            est = inside + (1 - share) * base * base
+            print(f"  from a {base}x{base} base (level {lev}: spacing {1 / ((base - 1) * 2 ** lev):.4g} of the side "
+                  f"against uniform's {1 / (a.side - 1):.4g}): about {est:,.0f} vertices = {est / a.side ** 2:.0%} of "
+                  f"uniform's {a.side ** 2:,} to be as fine wherever a boundary can lie"
+                  + (" (the default base)" if base == b else ""))
+    fam = Family(rotations=a.rotations, window_deg=a.window)
+    tests = [t for t in rl.lighting_set(scene, [fam]) if rl.held_out_kind(t, fam) == "inside"]
+    run.lightings_of([t.environment for t in tests])
+    union, per = None, []
+    for t in tests:
+        light = run.lighting_of(t.environment)
+        colors = [np.zeros((o.n_vertices, 3), np.float32) for o in u.scene.objects]
+        colors[run.index] = relight(T, light.kept, rec.albedo)
+        _, mine, full, both = run._mesh_rmse(u, colors, t.environment)
+        d2 = ((mine - full) ** 2).mean(axis=1)
+        idx = np.flatnonzero(both)
+        order = idx[np.argsort(-d2[idx])]
+        k = int(np.searchsorted(np.cumsum(d2[order]) / max(d2[order].sum(), 1e-300), ERROR_SHARE)) + 1
+        sel = np.zeros(len(d2), bool)
+        sel[order[:k]] = True
+        per.append(k / len(idx))
+        union = sel if union is None else union | sel
+    if tests:
+        print(f"  uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±{a.window:g}°/{a.rotations}: "
+              f"{ERROR_SHARE:.0%} of its squared mesh error lies on {np.mean(per):.1%} of the receiver's pixels per "
+              f"rotation (at most {np.max(per):.1%}), on {union[both].mean():.1%} over all of them together")
+    os.makedirs(a.out, exist_ok=True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    # the receiver seen from above (+y), swept triangles dark
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.add_collection(PolyCollection(P[F][:, :, [0, 2]], facecolors=np.where(swept[:, None], [[0.15, 0.2, 0.5, 1]],
+                                                                          [[0.92, 0.92, 0.9, 1]]), edgecolors="none"))
+    ax.set_xlim(P[:, 0].min(), P[:, 0].max())
+    ax.set_ylim(P[:, 2].max(), P[:, 2].min())
+    ax.set_aspect("equal")
+    ax.set_title(f"{scene.name}: swept by a shadow boundary over ±{a.window:g}° ({swept.mean():.1%} of the triangles)",
+                 fontsize=9)
+    path = os.path.join(a.out, "swept_boundary.png")
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    print(f"  wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
