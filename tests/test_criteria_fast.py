@@ -184,3 +184,15 @@ def test_relit_column_blocks_keep_the_bits(backend, monkeypatch, block_bytes):
     np.testing.assert_array_equal(criteria.relit(c, L), want)
     np.testing.assert_array_equal(criteria.relit(d, L), want)
     assert np.abs(want).max() > 0
+
+
+def test_relit_family_beyond_float32_stays_float64(backend):
+    """Lighting columns beyond float32's range are not rounded (they would overflow): the product runs on the
+    float64 columns, finite, with scipy's bits."""
+    rng = np.random.default_rng(8)
+    m = _random_csr(rng, 40, 96)
+    L = rng.normal(size=(96, 5)) * 1e300
+    assert np.array_equal(criteria.family_columns(L), L)
+    got = criteria.relit(m, L)
+    assert np.all(np.isfinite(got)) and np.abs(got).max() > 1e300
+    np.testing.assert_array_equal(got, np.asarray(m.astype(np.float64) @ L, np.float64))

@@ -330,7 +330,8 @@ def relit(T, L) -> np.ndarray:
     half = isinstance(m, CompactRows)
     k = _kernels() if L.ndim == 2 or half else None
     if k is not None:
-        L2 = np.ascontiguousarray(L.reshape(len(L), -1) if L.ndim == 1 else L.astype(np.float32))
+        narrow = L.ndim == 2 and _fits_float32(L)  # rounded columns: their float32 copy has the same values
+        L2 = np.ascontiguousarray(L.astype(np.float32) if narrow else L.reshape(len(L), -1))
         out = np.empty((m.shape[0], L2.shape[1]))
         p = m.indptr
         cols = max(1, RELIT_L_BLOCK_BYTES // (L2.shape[1] * L2.itemsize))
@@ -348,8 +349,15 @@ def relit(T, L) -> np.ndarray:
 
 def family_columns(L) -> np.ndarray:
     """A family's lighting columns ``L (M, K)`` as :func:`relit` takes them: each coefficient rounded to the
-    nearest float32, ``(M, K) float64``."""
-    return np.asarray(L, np.float64).astype(np.float32).astype(np.float64)
+    nearest float32, ``(M, K) float64`` (as they are when one is beyond float32's range or not finite: then
+    the product runs on the float64 columns)."""
+    L = np.asarray(L, np.float64)
+    return L.astype(np.float32).astype(np.float64) if _fits_float32(L) else L
+
+
+def _fits_float32(L) -> bool:
+    """Every value of ``L`` is finite and within float32's range (False for NaN)."""
+    return bool(np.all(np.abs(L) <= np.finfo(np.float32).max))
 
 
 def family_edge_terms(T, a, b, lighting=None, radiance=None) -> np.ndarray:

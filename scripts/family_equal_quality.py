@@ -1,0 +1,67 @@
+"""Issue 13's equal-quality goal, measured directly: the mesh error of ``family`` meshes at several vertex
+counts over uniform ``--side`` x ``--side``'s, under the in-between rotations of the ±45°/19 family (the
+relighting experiment's "inside" set), as the mean and largest ratio and the count of rotations where the
+family mesh is worse. A diagnostic beside the reproduction, not part of it.
+
+Run from the repository root, e.g.::
+
+    python scripts/family_equal_quality.py default --quick --vertices 3060,5000 --families 45:19,45:46
+    python scripts/family_equal_quality.py default --quick --vertices 3060,4000 --base-vertices 26
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+sys.path.insert(0, ".")
+
+import numpy as np  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scene", help="scene spec: default, or a scene file")
+    ap.add_argument("--quick", action="store_true", help="the reproduction's quick settings (96 x 96, R = 16)")
+    ap.add_argument("--vertices", default="3060,5000", help="comma-separated vertex counts of the family meshes")
+    ap.add_argument("--families", default="45:19", help="families as in reproduce-paper --families (W:K,...)")
+    ap.add_argument("--side", type=int, default=101, help="the uniform mesh's side (N x N vertices)")
+    ap.add_argument("--base-vertices", type=int, default=None,
+                    help="base grid side of the adaptive meshes (default RefineConfig's)")
+    a = ap.parse_args(argv)
+
+    from harness.cli.scenes import load_scene
+    from harness.experiments import relighting as rl
+    from harness.experiments.config import ReproduceConfig
+    from harness.experiments.run import SceneRun
+    from prt.refine.config import Family
+
+    class Run(SceneRun):
+        def refine_config(self, *args, **kw):
+            rc = super().refine_config(*args, **kw)
+            if a.base_vertices is not None and rc.method == "adaptive":
+                rc = dataclasses.replace(rc, base_vertices=int(a.base_vertices))
+            return rc
+
+    cfg = ReproduceConfig(quick=a.quick).resolved()
+    scene = load_scene(a.scene, cfg.width, cfg.width)
+    run = Run(scene, cfg)
+    fam19 = Family(rotations=19, window_deg=45.0)
+    tests = [t for t in rl.lighting_set(run.scene, [fam19]) if rl.held_out_kind(t, fam19) == "inside"]
+    run.lightings_of([t.environment for t in tests])
+    u = run.variant("uniform", "-", a.side * a.side)
+    ue = np.array([run.mesh_rmse_under(u, t.environment)["mesh_rmse"] for t in tests])
+    base = a.base_vertices or "default"
+    print(f"{scene.name}: uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±45°/19: "
+          f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}")
+    for fam in rl.parse_families(a.families):
+        for n in (int(x) for x in a.vertices.split(",")):
+            v = run.variant("adaptive", "family", n, family=fam)
+            r = np.array([run.mesh_rmse_under(v, t.environment)["mesh_rmse"] for t in tests]) / ue
+            print(f"  family {fam.label()} at {n:,} vertices ({n / a.side ** 2:.0%} of uniform's): ratio mean {r.mean():.3f}, "
+                  f"max {r.max():.3f}, worse on {int((r > 1).sum())} of {len(r)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
