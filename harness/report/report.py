@@ -360,6 +360,20 @@ def _write_verdict(out_dir) -> None:
             f.write(text)
 
 
+def cpu_model() -> str:
+    """The processor's name (``model name`` of /proc/cpuinfo, else :func:`platform.processor`, else
+    "unknown CPU"): the last digits of float32 sums (the relight kernel's, Mitsuba's LLVM code) follow the
+    CPU's vector width, so a report says which CPU made it."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def run_metadata(cfg, seconds, variant) -> dict:
     import importlib.metadata as md
 
@@ -373,7 +387,8 @@ def run_metadata(cfg, seconds, variant) -> dict:
     import datetime
 
     return {"date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "commit": commit,
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.platform()}", "cores": os.cpu_count(),
+            "machine": f"{platform.machine()}, {cpu_model()}, {os.cpu_count()} cores, {platform.platform()}",
+            "cores": os.cpu_count(),
             "python": platform.python_version(), "versions": vers, "variant": variant,
             "seconds": seconds, "config": {k: v for k, v in vars(cfg).items()}}
 
