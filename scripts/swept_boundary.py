@@ -85,6 +85,8 @@ def main(argv=None) -> int:
         b = RefineConfig().base_vertices
         aligned = {1 + (a.side - 1) // 2 ** k for k in range(1, 8) if (a.side - 1) % 2 ** k == 0 and (a.side - 1) // 2 ** k >= 2}
         for base in sorted({b} | aligned):  # the default base and those whose levels meet the uniform spacing
+            if base < 2:
+                continue
             lev = max(0, math.ceil(math.log2((a.side - 1) / (base - 1)) - 1e-12))
             inside = share * ((base - 1) * 2 ** lev) ** 2
             est = inside + (1 - share) * base * base

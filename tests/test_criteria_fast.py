@@ -168,13 +168,15 @@ def test_family_edge_terms_have_numpys_bits(backend, K):
 
 
 @pytest.mark.parametrize("block_bytes", [1, 4 * 72 * 5, 1 << 18])
-def test_relit_column_blocks_keep_the_bits(backend, monkeypatch, block_bytes):
+@pytest.mark.parametrize("work", [criteria.RELIT_WORK, 72 * 400])
+def test_relit_column_blocks_keep_the_bits(backend, monkeypatch, block_bytes, work):
     """``T @ L`` swept in column blocks (one column, five, all of M = 384 at once: each row's cursor carries
-    on from block to block) has the bits of scipy's one sum per row in index order, on float16 and float32
-    rows."""
+    on from block to block), in one block of rows or in blocks of a few rows on the thread pool, has the
+    bits of scipy's one sum per row in index order, on float16 and float32 rows."""
     from prt.transfer.compact import CompactRows
 
     monkeypatch.setattr(criteria, "RELIT_L_BLOCK_BYTES", block_bytes)
+    monkeypatch.setattr(criteria, "RELIT_WORK", work)
     rng = np.random.default_rng(5)
     m = _random_csr(rng, 90, 384)
     c = CompactRows.from_csr(m)
@@ -186,9 +188,11 @@ def test_relit_column_blocks_keep_the_bits(backend, monkeypatch, block_bytes):
     assert np.abs(want).max() > 0
 
 
-def test_relit_family_beyond_float32_stays_float64(backend):
+@pytest.mark.parametrize("block_bytes", [1, 1 << 18])
+def test_relit_family_beyond_float32_stays_float64(backend, monkeypatch, block_bytes):
     """Lighting columns beyond float32's range are not rounded (they would overflow): the product runs on the
-    float64 columns, finite, with scipy's bits."""
+    float64 columns, finite, with scipy's bits, in one column block or one column per block."""
+    monkeypatch.setattr(criteria, "RELIT_L_BLOCK_BYTES", block_bytes)
     rng = np.random.default_rng(8)
     m = _random_csr(rng, 40, 96)
     L = rng.normal(size=(96, 5)) * 1e300
@@ -196,3 +200,19 @@ def test_relit_family_beyond_float32_stays_float64(backend):
     got = criteria.relit(m, L)
     assert np.all(np.isfinite(got)) and np.abs(got).max() > 1e300
     np.testing.assert_array_equal(got, np.asarray(m.astype(np.float64) @ L, np.float64))
+
+
+def test_relit_bad_shapes(backend):
+    """A lighting of the wrong length is a ValueError (not rows silently cut short); a family of no
+    lightings gives no columns; a column index beyond L (a broken CSR) is an error in the kernel too."""
+    rng = np.random.default_rng(9)
+    m = _random_csr(rng, 20, 64)
+    with pytest.raises(ValueError, match="64 columns"):
+        criteria.relit(m, np.ones((63, 3)))
+    assert criteria.relit(m, np.ones((64, 0))).shape == (20, 0)
+    k = criteria._kernels()
+    if k is not None:
+        ip, ix = np.array([0, 3], np.int32), np.array([1, 5, 2], np.int32)  # index 5 of 4 columns
+        with pytest.raises(IndexError):
+            k.times_dense(ip, ix, np.ones(3, np.float32), np.zeros(0, np.float32), np.ones((4, 2)),
+                          np.empty((1, 2)), 2)

@@ -209,3 +209,61 @@ def test_render_command_refined(tmp_path):
                          timeout=120)
     lines = [ln for ln in bad.stderr.splitlines() if ln.strip() and "vertex/s" not in ln and "it/s" not in ln]
     assert bad.returncode == 2 and "square" in lines[-1] and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("storage", ["float16", "float32"])
+@pytest.mark.parametrize("K", [1, 5])
+def test_refined_rows_relight_lazily_with_the_eager_bits(storage, K):
+    """The refinement's rows relight only when read (:meth:`_RefinedRows.radiance`), in pieces, some given
+    with their radiance: the result has the bits of one ``relit`` of all the rows."""
+    from prt.refine.adaptive import _RefinedRows
+    from prt.transfer.compact import CompactRows
+    from prt.transfer.matrix import Transfer
+
+    rng = np.random.default_rng(4)
+    R, M = 4, 96
+    parts = [sp.csr_matrix((rng.normal(size=(n, M)) * (rng.random((n, M)) < 0.4)).astype(np.float32))
+             for n in (7, 5, 9, 4)]
+    as_stored = (lambda m: CompactRows.from_csr(m)) if storage == "float16" else (lambda m: m)
+    T = [Transfer(as_stored(m), R, 0.0, 0, 0.0) for m in parts]
+    L = rng.normal(size=(M, K)) if K > 1 else rng.normal(size=M)
+    rows = _RefinedRows(T[0], "family" if K > 1 else "lighting", L, rows_hint=None)
+    rows.store.append(T[1].stored)
+    rows.appended(T[1])  # relit when read
+    rows.store.append(T[2].stored)
+    rows.appended(T[2], rad=criteria.relit(T[2].stored, L))  # known (the midpoint probes')
+    first = rows.radiance().copy()
+    rows.store.append(T[3].stored)
+    rows.appended(T[3])
+    got = rows.radiance()
+    want = criteria.relit(rows.store.view(), L)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got[:len(first)], first)
+    assert len(got) == sum(m.shape[0] for m in parts)
+    with pytest.raises(ValueError, match="radiance rows"):
+        rows.appended(T[3], rad=np.zeros((2,) + np.shape(got)[1:]))
+
+
+@pytest.mark.parametrize("storage", ["float16", "float32"])
+def test_budget_stop_reports_the_final_mesh_eps_and_ranks_no_final_face(monkeypatch, storage):
+    """After a budget stop the final mesh's eps (eps_max) are evaluated outside the clock: they equal Eq. 4 on
+    the final mesh with a fresh edge cache, and the screen priority ranked the faces of each pass only (one
+    camera pass per refinement pass, none for the final mesh). In either stored format (float32 rows reach
+    the family's product as a CSR view of the growing store)."""
+    from prt.refine.adaptive import EdgeTermCache, family_lightings, mesh_eps
+    from prt.refine.config import Family
+
+    scene = _scene()
+    calls = []
+    real = criteria.screen_density
+    monkeypatch.setattr(criteria, "screen_density", lambda *a, **k: calls.append(1) or real(*a, **k))
+    cfg = RefineConfig(criterion="family", vertices=300, base_vertices=7, family=Family(rotations=3, window_deg=30.0))
+    prt_cfg = PRTConfig(R=PRT.R, storage=storage)
+    res = refine_scene(scene, cfg, prt_cfg)
+    assert res.stats["stop"] == "budget" and len(calls) == res.stats["passes"] >= 2
+    obj = res.scene.objects[res.index]
+    L = criteria.family_lighting(family_lightings(scene, cfg, PrecomputeContext.for_scene(scene, prt_cfg)))
+    rad = criteria.relit(res.transfer, L)
+    eps, _, _ = mesh_eps(obj.faces, obj.normals, cfg.alpha, EdgeTermCache(),
+                         lambda a, b: criteria.family_edge_terms(None, a, b, radiance=rad))
+    assert res.stats["eps_max"] == float(eps.max()) > 0

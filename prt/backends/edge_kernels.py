@@ -141,9 +141,9 @@ def csr_times_dense(indptr, indices, data, scale, L, out, col_block):
 
     The columns are swept in blocks of ``col_block`` (the rows of ``L`` one block reads stay in the cache
     while every row of the row block takes its entries there; a row's cursor carries on from block to
-    block, so each row's sum is still one sum in index order). Four non-zeros per sweep over the row's K
-    sums, added one after the other in index order (so the same sums, rounding for rounding): a quarter of
-    the loads and stores of ``out``'s row."""
+    block, so each row's sum is still one sum in index order; an index >= M is an IndexError). Four
+    non-zeros per sweep over the row's K sums, added one after the other in index order (so the same sums,
+    rounding for rounding): a quarter of the loads and stores of ``out``'s row."""
     n = indptr.shape[0] - 1
     M, K = L.shape[0], L.shape[1]
     cur = np.empty(n, np.int64)
@@ -173,6 +173,9 @@ def csr_times_dense(indptr, indices, data, scale, L, out, col_block):
                 jj += 1
             cur[i] = jj
         c0 = c1
+    for i in range(n):  # a column index >= M was never reached by a block: the rows do not fit L
+        if cur[i] != indptr[i + 1]:
+            raise IndexError("csr_times_dense: a column index is beyond L's rows")
 
 
 @nb.njit(cache=True, nogil=True)

@@ -333,7 +333,7 @@ class _RefinedRows:
     relit when an edge term first needs the rows appended since, so rows no pass reads are never relit)."""
 
     def __init__(self, T0: Transfer, criterion: str, L, rows_hint):
-        self.criterion, self.L = criterion, L
+        self.criterion, self.L = criterion, _crit.relit_operand(L) if L is not None else None
         self.store = _row_store(T0, rows_hint)
         self.mat = self.store.view()  # the stored rows: the criteria see exactly the stored values
         self.sq = _sqnorms(T0) if criterion == "paper" else None
@@ -341,7 +341,10 @@ class _RefinedRows:
         self._relit_to = 0  # rows relit so far
 
     def appended(self, Tn: Transfer, rad=None) -> None:
-        """Take in the rows ``Tn`` appended to :attr:`store` (``rad``: their ``T @ L`` when known)."""
+        """Take in the rows ``Tn``, already appended to :attr:`store` (the last ``Tn.n`` rows; ``rad``: their
+        ``T @ L`` when known, ``(Tn.n,)`` or ``(Tn.n, K)``)."""
+        if rad is not None and len(rad) != Tn.n:
+            raise ValueError(f"appended: {len(rad)} radiance rows for {Tn.n} transfer rows")
         self.mat = self.store.view()
         if self.sq is not None:
             self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
@@ -387,7 +390,7 @@ class _Probes:
     every probe's rays; :meth:`unused_rays` those of probes whose edge was not split."""
 
     def __init__(self, ctx: PrecomputeContext, caster, L):
-        self.ctx, self.caster, self.L = ctx, caster, L
+        self.ctx, self.caster, self.L = ctx, caster, _crit.relit_operand(L)
         self.keys = np.zeros(0, np.int64)  # sorted
         self.row = np.zeros(0, np.int64)  # row in the store of each key
         self.store = None
@@ -624,8 +627,9 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     if bar is not None:
         bar.close()
     probes = [st.probes for st in states if st.probes is not None]
+    eps_final = None  # the final meshes' eps (eps_max) when a pass did not see them
     if probes and views is None:  # midpoint: the final edge terms probe new midpoints, rays that count
-        views = [st.view(cfg.alpha, prio) for st in states]
+        eps_final = [st.final_eps(cfg.alpha) for st in states]
     extra = {}
     if probes:
         extra = dict(probe_rays=sum(p.rays for p in probes), probes=sum(len(p.used) for p in probes),
@@ -639,9 +643,14 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     rays = sum(T.rays for T in transfers)
     transfer_s = sum(T.seconds for T in transfers)
     total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
-    # the final meshes' eps (eps_max): a pass that stopped saw them, else they are evaluated now (their edge
-    # terms relight the last pass's rows, which no pass read)
-    eps_all = np.concatenate([v[2] for v in views] if views else [st.final_eps(cfg.alpha) for st in states])
+    # the final meshes' eps (eps_max): a pass that stopped (threshold, stalled) saw them; after a budget,
+    # max_vertices or max_passes stop they are evaluated now, outside the clock (their edge terms relight the
+    # last pass's rows, which no pass read; no camera rays: no face is ranked)
+    if views:
+        eps_final = [v[2] for v in views]
+    elif eps_final is None:
+        eps_final = [st.final_eps(cfg.alpha) for st in states]
+    eps_all = np.concatenate(eps_final)
     pos = np.concatenate([o.positions for o, _ in done])
     offs = np.cumsum([0] + [o.n_vertices for o, _ in done])[:-1]
     faces = np.concatenate([o.faces + k for (o, _), k in zip(done, offs)])

@@ -182,9 +182,11 @@ class RefineResult:
     stats: dict = field(default_factory=dict)
     """passes, vertices, triangles, rays, transfer_s (its rays included), bookkeeping_s, total_s, min_angle_deg, eps_max,
     view_rays (the screen priority's rays from the camera, in caster_rays, not in rays), ...
-    (of all refined objects together). total_s is the refinement's work: a budget met, the final mesh's eps
-    (eps_max) are evaluated after the clock stops, as reporting (the midpoint criterion's excepted: their
-    probes are rays, counted)"""
+    (of all refined objects together). total_s is the refinement's work: after a budget, max_vertices or
+    max_passes stop the final mesh's eps (eps_max) are evaluated after the clock stops, as reporting, and
+    rank no face (view_rays counts the camera rays of the passes' rankings only); the midpoint criterion's
+    are evaluated before it stops (they probe new midpoints: rays, counted). A threshold or stalled stop
+    is decided on the final mesh's eps, inside the clock."""
     indices: tuple = ()
     """every object refined (one budget): ``index`` is the first"""
     transfers: tuple = ()

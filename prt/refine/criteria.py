@@ -310,28 +310,53 @@ def family_lighting(lightings) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
+class RelitOperand(NamedTuple):
+    """A lighting as :func:`relit` takes it, prepared once (:func:`relit_operand`)."""
+
+    values: np.ndarray
+    """``(M,) float64`` one lighting, or ``(M, K) float64`` a family's columns rounded to float32
+    (:func:`family_columns`)"""
+    narrow: np.ndarray | None
+    """the rounded columns' float32 copy, ``(M, K)`` (the same values; what the kernel reads), or None (one
+    lighting, or columns beyond float32's range)"""
+
+
+def relit_operand(L) -> RelitOperand:
+    """``L (M,)`` or ``(M, K)`` prepared for :func:`relit` (a :class:`RelitOperand` is returned as it is):
+    a refinement prepares its lighting once for all its products."""
+    if isinstance(L, RelitOperand):
+        return L
+    L = np.asarray(L, np.float64)
+    if L.ndim != 2 or not _fits_float32(L):
+        return RelitOperand(L, None)
+    narrow = np.ascontiguousarray(L, np.float32)
+    return RelitOperand(narrow.astype(np.float64), narrow)
+
+
 def relit(T, L) -> np.ndarray:
-    """``T @ L`` in float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)``. ``T`` as
-    :func:`paper_edge_terms` takes it. Float16 rows (:class:`CompactRows`) give the numbers of their decoded
-    float32 rows.
+    """``T @ L`` in float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)`` (or either as a
+    :class:`RelitOperand`). ``T`` as :func:`paper_edge_terms` takes it. Float16 rows (:class:`CompactRows`)
+    give the numbers of their decoded float32 rows.
 
     A family's ``L (M, K)`` is taken rounded to float32 (:func:`family_columns`: half the bytes the product
-    reads for every non-zero, a relative change below 6e-8 of each coefficient); each row is then summed in
-    float64 from 0.0 in index order. The ``numba`` backend runs
+    reads for every non-zero, a relative change of at most 2^-24 of each coefficient in float32's normal
+    range); each row is then summed in float64 from 0.0 in index order. The ``numba`` backend runs
     :func:`prt.backends.edge_kernels.csr_times_dense` on blocks of rows in parallel, sweeping the columns
     in blocks whose rows of ``L`` stay in the cache (:data:`RELIT_L_BLOCK_BYTES`): the same bits as scipy's
     ``csr_matvecs`` on the rounded ``L``, which the reference runs. For ``L (M,)`` the kernel runs with one
     column on float16 rows (``csr_matvec``'s arithmetic: the same sum from 0.0 in index order, in
     float64)."""
     m = _rows(T)
-    L = np.asarray(L, np.float64)
-    if L.ndim == 2:
-        L = family_columns(L)
+    op = relit_operand(L)
+    L = op.values
+    if L.shape[0] != m.shape[1]:
+        raise ValueError(f"relit: the lighting has {L.shape[0]} coefficients, the rows {m.shape[1]} columns")
+    if L.ndim == 2 and L.shape[1] == 0:
+        return np.zeros((m.shape[0], 0))
     half = isinstance(m, CompactRows)
     k = _kernels() if L.ndim == 2 or half else None
     if k is not None:
-        narrow = L.ndim == 2 and _fits_float32(L)  # rounded columns: their float32 copy has the same values
-        L2 = np.ascontiguousarray(L.astype(np.float32) if narrow else L.reshape(len(L), -1))
+        L2 = op.narrow if op.narrow is not None else np.ascontiguousarray(L.reshape(len(L), -1))
         out = np.empty((m.shape[0], L2.shape[1]))
         p = m.indptr
         cols = max(1, RELIT_L_BLOCK_BYTES // (L2.shape[1] * L2.itemsize))
@@ -351,8 +376,7 @@ def family_columns(L) -> np.ndarray:
     """A family's lighting columns ``L (M, K)`` as :func:`relit` takes them: each coefficient rounded to the
     nearest float32, ``(M, K) float64`` (as they are when one is beyond float32's range or not finite: then
     the product runs on the float64 columns)."""
-    L = np.asarray(L, np.float64)
-    return L.astype(np.float32).astype(np.float64) if _fits_float32(L) else L
+    return relit_operand(np.asarray(L, np.float64)).values
 
 
 def _fits_float32(L) -> bool:

@@ -108,6 +108,11 @@ class CSRView:
         self.shape = (int(shape[0]), int(shape[1]))
         self.has_canonical_format = bool(canonical)
 
+    @property
+    def nnz(self) -> int:
+        """Stored entries (what scipy's ``nnz`` says)."""
+        return int(self.indptr[-1] - self.indptr[0]) if len(self.indptr) else 0
+
     def tocsr(self):
         m = sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
         m.has_sorted_indices = m.has_canonical_format = self.has_canonical_format
