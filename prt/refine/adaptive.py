@@ -627,9 +627,11 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     if bar is not None:
         bar.close()
     probes = [st.probes for st in states if st.probes is not None]
-    eps_final = None  # the final meshes' eps (eps_max) when a pass did not see them
-    if probes and views is None:  # midpoint: the final edge terms probe new midpoints, rays that count
-        eps_final = [st.final_eps(cfg.alpha) for st in states]
+    # the final meshes' eps (eps_max): a pass that stopped (threshold, stalled) saw them; after a budget,
+    # max_vertices or max_passes stop they are evaluated after the clock (their edge terms relight the last
+    # pass's rows, which no pass read; no face is ranked), the midpoint criterion's now (they probe new
+    # midpoints: rays, counted)
+    eps_final = [v[2] for v in views] if views else [st.final_eps(cfg.alpha) for st in states] if probes else None
     extra = {}
     if probes:
         extra = dict(probe_rays=sum(p.rays for p in probes), probes=sum(len(p.used) for p in probes),
@@ -643,14 +645,7 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     rays = sum(T.rays for T in transfers)
     transfer_s = sum(T.seconds for T in transfers)
     total = time.perf_counter() - t_start  # the statistics below are reporting, not refinement work
-    # the final meshes' eps (eps_max): a pass that stopped (threshold, stalled) saw them; after a budget,
-    # max_vertices or max_passes stop they are evaluated now, outside the clock (their edge terms relight the
-    # last pass's rows, which no pass read; no camera rays: no face is ranked)
-    if views:
-        eps_final = [v[2] for v in views]
-    elif eps_final is None:
-        eps_final = [st.final_eps(cfg.alpha) for st in states]
-    eps_all = np.concatenate(eps_final)
+    eps_all = np.concatenate(eps_final if eps_final is not None else [st.final_eps(cfg.alpha) for st in states])
     pos = np.concatenate([o.positions for o, _ in done])
     offs = np.cumsum([0] + [o.n_vertices for o, _ in done])[:-1]
     faces = np.concatenate([o.faces + k for (o, _), k in zip(done, offs)])
