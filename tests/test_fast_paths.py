@@ -207,11 +207,47 @@ def test_layout_storage_roundtrip(small_transfer):
     assert lay.srow.dtype == np.uint16 and lay.srow.max() < 16
     indptr, indices, data = lay.sparse_csc()
     back = sp.csc_matrix((data, indices, indptr), shape=lay.shape).toarray()
-    back[:, lay.dense_cols] = lay.dense.T
+    back[:, lay.dense_cols] = lay.dense_columns().T
     assert np.array_equal(back, tr.matrix.toarray())
     cols = np.arange(lay.shape[1])
     assert lay.touched_bytes(cols) >= 4 * tr.nnz  # every value read at least once
     assert lay.touched_bytes(cols[:0]) == 0
+
+
+@pytest.mark.parametrize("storage", ["float32", "float16"])
+def test_block_major_dense_pieces_every_group_size(backend, storage):
+    """The dense part is block-major: each vertex block's pieces one after the other (the last block short),
+    and the relight sums every count of kept dense columns right: groups of eight, a group ending in four,
+    the float64 tail of fewer than four, and chunks of ``F32_CHUNK`` (kd from 1 to 41), on both paths."""
+    from prt.relight.product import numba_kernel, relight_numba
+    from prt.transfer.compact import CompactRows
+    from prt.transfer.layout import ColumnLayout
+
+    rng = np.random.default_rng(11)
+    n, M, block = 37, 64, 16  # three blocks: 16, 16 and 5 rows
+    fill = np.where(np.arange(M) < 48, 0.9, 0.1)  # 48 dense columns, 16 sparse
+    A = (rng.normal(size=(n, M)) * (rng.random((n, M)) < fill)).astype(np.float32)
+    stored = CompactRows.from_csr(sp.csr_matrix(A)) if storage == "float16" else sp.csr_matrix(A)
+    exact = (stored.decoded() if storage == "float16" else stored).toarray().astype(np.float64)
+    lay = ColumnLayout(stored, block=block)
+    assert len(lay.dense_cols) == 48 and lay.dense.shape == (48 * n,)
+    for b, (a, m) in enumerate([(0, 16), (16, 16), (32, 5)]):
+        assert lay.block_rows(b) == (a, m)
+        assert np.shares_memory(lay.dense_block(b), lay.dense) and lay.dense_block(b).shape == (48, m)
+    codes = lay.dense_columns()
+    back = codes.view(np.float16).astype(np.float64) * lay.scale if storage == "float16" else codes
+    assert np.array_equal(back, exact[:, lay.dense_cols].T)
+    L = rng.normal(size=(M, 3))
+    for kd in (1, 3, 4, 7, 8, 12, 13, 32, 33, 36, 41):
+        Lk = np.zeros_like(L)
+        Lk[lay.dense_cols[:kd]] = L[lay.dense_cols[:kd]]
+        Lk[lay.sparse_cols[::3]] = L[lay.sparse_cols[::3]]
+        ref = exact @ Lk
+        _check(relight_columns(lay, Lk, use_numba=False), ref, f"fallback kd={kd}")
+        if numba_kernel() is not None:
+            one = relight_numba(lay, Lk, threads=1)
+            _check(one, ref, f"numba kd={kd}")
+            assert np.array_equal(one, relight_numba(lay, Lk, threads=3)), kd  # the same bits on any thread count
 
 
 def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small, backend):

@@ -65,15 +65,20 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
                  out):  # pragma: no cover - jitted
     """Vertex blocks b0 .. b1-1 of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * scale * alb.
 
-    D (Kd, n) and sval (nnz,): the stored values, float32 or float16 codes (uint16), read as float32 by
-    :func:`prt.backends.values.h2f` in registers (never into a decoded copy); sptr (nb*Ks+1,) int32 or
+    D (Kd * n,) and sval (nnz,): the stored values, float32 or float16 codes (uint16), read as float32 by
+    :func:`prt.backends.values.h2f` in registers (never into a decoded copy). D is block-major
+    (:class:`prt.transfer.layout.ColumnLayout`): block ``b``'s piece of dense column ``j`` is the ``m``
+    values from ``a * Kd + j * m`` (``a = b * block``). sptr (nb*Ks+1,) int32 or
     int64 (Ks sparse columns); srow (nnz,) u16; scale (n,) f32 per-vertex scales of the float16 storage, applied once per
     vertex after the sum (empty for float32: 1); alb (1 or n, 3) f64. dL (kd, 3) f32 is the dense lighting
     times ``2^shift`` (:func:`dense_shift` for float16, 0 for float32: exact), undone in float64.
-    float64 accumulators in L1; dense columns four at a time into float32 partial sums of ``F32_CHUNK``
-    columns; then the block's non-zeros of the kept sparse columns.
+    float64 accumulators in L1; the dense columns in groups of ``F32_CHUNK`` summed in float32 (eight
+    columns a pass over the block's float32 partial sums, then four where a group ends on a multiple of
+    four), each group's sum added to the float64 accumulators; the last ``kd % 4`` dense columns in
+    float64; then the block's non-zeros of the kept sparse columns.
     """
     n = out.shape[0]
+    Kd = D.shape[0] // n
     kd = dsel.shape[0]
     ks = ssel.shape[0]
     kd4 = kd - kd % 4
@@ -83,6 +88,7 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
     for b in range(b0, b1):
         a = b * block
         m = min(n, a + block) - a
+        base = a * Kd
         a0 = np.zeros(m, np.float64)
         a1 = np.zeros(m, np.float64)
         a2 = np.zeros(m, np.float64)
@@ -93,40 +99,78 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
             t0[:] = 0.0
             t1[:] = 0.0
             t2[:] = 0.0
-            for jj in range(c0, min(c0 + F32_CHUNK, kd4), 4):
-                r0 = D[dsel[jj], a:a + m]
-                r1 = D[dsel[jj + 1], a:a + m]
-                r2 = D[dsel[jj + 2], a:a + m]
-                r3 = D[dsel[jj + 3], a:a + m]
-                l00, l01, l02 = dL[jj, 0], dL[jj, 1], dL[jj, 2]
-                l10, l11, l12 = dL[jj + 1, 0], dL[jj + 1, 1], dL[jj + 1, 2]
-                l20, l21, l22 = dL[jj + 2, 0], dL[jj + 2, 1], dL[jj + 2, 2]
-                l30, l31, l32 = dL[jj + 3, 0], dL[jj + 3, 1], dL[jj + 3, 2]
+            end = min(c0 + F32_CHUNK, kd4)
+            jj = c0
+            while jj + 8 <= end:
+                o0 = base + dsel[jj] * m
+                o1 = base + dsel[jj + 1] * m
+                o2 = base + dsel[jj + 2] * m
+                o3 = base + dsel[jj + 3] * m
+                o4 = base + dsel[jj + 4] * m
+                o5 = base + dsel[jj + 5] * m
+                o6 = base + dsel[jj + 6] * m
+                o7 = base + dsel[jj + 7] * m
+                r0 = D[o0:o0 + m]
+                r1 = D[o1:o1 + m]
+                r2 = D[o2:o2 + m]
+                r3 = D[o3:o3 + m]
+                r4 = D[o4:o4 + m]
+                r5 = D[o5:o5 + m]
+                r6 = D[o6:o6 + m]
+                r7 = D[o7:o7 + m]
+                g = dL[jj:jj + 8]
                 for v in range(m):
                     x0 = h2f(r0[v])
                     x1 = h2f(r1[v])
                     x2 = h2f(r2[v])
                     x3 = h2f(r3[v])
-                    t0[v] += l00 * x0 + l10 * x1 + l20 * x2 + l30 * x3
-                    t1[v] += l01 * x0 + l11 * x1 + l21 * x2 + l31 * x3
-                    t2[v] += l02 * x0 + l12 * x1 + l22 * x2 + l32 * x3
+                    x4 = h2f(r4[v])
+                    x5 = h2f(r5[v])
+                    x6 = h2f(r6[v])
+                    x7 = h2f(r7[v])
+                    t0[v] += (g[0, 0] * x0 + g[1, 0] * x1 + g[2, 0] * x2 + g[3, 0] * x3
+                              + g[4, 0] * x4 + g[5, 0] * x5 + g[6, 0] * x6 + g[7, 0] * x7)
+                    t1[v] += (g[0, 1] * x0 + g[1, 1] * x1 + g[2, 1] * x2 + g[3, 1] * x3
+                              + g[4, 1] * x4 + g[5, 1] * x5 + g[6, 1] * x6 + g[7, 1] * x7)
+                    t2[v] += (g[0, 2] * x0 + g[1, 2] * x1 + g[2, 2] * x2 + g[3, 2] * x3
+                              + g[4, 2] * x4 + g[5, 2] * x5 + g[6, 2] * x6 + g[7, 2] * x7)
+                jj += 8
+            if jj < end:  # four columns left in this group (groups and kd4 are multiples of four)
+                o0 = base + dsel[jj] * m
+                o1 = base + dsel[jj + 1] * m
+                o2 = base + dsel[jj + 2] * m
+                o3 = base + dsel[jj + 3] * m
+                r0 = D[o0:o0 + m]
+                r1 = D[o1:o1 + m]
+                r2 = D[o2:o2 + m]
+                r3 = D[o3:o3 + m]
+                g = dL[jj:jj + 4]
+                for v in range(m):
+                    x0 = h2f(r0[v])
+                    x1 = h2f(r1[v])
+                    x2 = h2f(r2[v])
+                    x3 = h2f(r3[v])
+                    t0[v] += g[0, 0] * x0 + g[1, 0] * x1 + g[2, 0] * x2 + g[3, 0] * x3
+                    t1[v] += g[0, 1] * x0 + g[1, 1] * x1 + g[2, 1] * x2 + g[3, 1] * x3
+                    t2[v] += g[0, 2] * x0 + g[1, 2] * x1 + g[2, 2] * x2 + g[3, 2] * x3
             for v in range(m):
                 a0[v] += np.float64(t0[v]) * down
                 a1[v] += np.float64(t1[v]) * down
                 a2[v] += np.float64(t2[v]) * down
         for jj in range(kd4, kd):
-            r0 = D[dsel[jj], a:a + m]
+            o0 = base + dsel[jj] * m
+            r0 = D[o0:o0 + m]
             l00, l01, l02 = np.float64(dL[jj, 0]) * down, np.float64(dL[jj, 1]) * down, np.float64(dL[jj, 2]) * down
             for v in range(m):
                 x0 = np.float64(h2f(r0[v]))
                 a0[v] += l00 * x0
                 a1[v] += l01 * x0
                 a2[v] += l02 * x0
-        base = b * Ks
+        bs = b * Ks
         for jj in range(ks):
             s = ssel[jj]
             l00, l01, l02 = sL[jj, 0], sL[jj, 1], sL[jj, 2]
-            for i in range(sptr[base + s], sptr[base + s + 1]):
+            for i in range(sptr[bs + s], sptr[bs + s + 1]):
                 r = np.int64(srow[i])
                 x0 = np.float64(h2f(sval[i]))
                 a0[r] += l00 * x0

@@ -74,22 +74,24 @@ def _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out) -> tuple:
 
 def _warm_up(kernels) -> None:
     """Call the kernel once on a 2-vertex, 2-column problem for each stored format (float32 values of 1; float16
-    codes of 1.0 and 2.0 with scales 1 and 0.5; four dense float16 columns, the vector path) and check it."""
+    codes of 1.0 and 2.0 with scales 1 and 0.5; twelve dense float16 columns, the vector paths of eight and four
+    columns) and check it."""
     from types import SimpleNamespace
 
     select, block_kernel, shift_of = kernels
     dsel, dL, ssel, sL = select(np.ones((2, 3)), np.array([0, -1], np.int64), np.array([-1, 0], np.int64))
     one = dict(sptr=np.array([0, 1], np.int32), srow=np.zeros(1, np.uint16), sparse_cols=[1], block=1024)
     h = np.array([1.0, 2.0], np.float16).view(np.uint16)
-    cases = [(SimpleNamespace(dense=np.ones((1, 2), np.float32), sval=np.ones(1, np.float32), scale=None, **one),
+    # one block, so the block-major dense values are the (Kd, n) rows one after the other
+    cases = [(SimpleNamespace(dense=np.ones(2, np.float32), sval=np.ones(1, np.float32), scale=None, **one),
               dsel, dL, ssel, sL, [[2, 2, 2], [1, 1, 1]]),
-             (SimpleNamespace(dense=h.reshape(1, 2), sval=h[1:], scale=np.array([1.0, 0.5], np.float32), **one),
+             (SimpleNamespace(dense=h.copy(), sval=h[1:], scale=np.array([1.0, 0.5], np.float32), **one),
               dsel, dL, ssel, sL, [[3, 3, 3], [1, 1, 1]]),
-             (SimpleNamespace(dense=np.array([[1.0, -2.0]] * 4, np.float16).view(np.uint16), sval=np.zeros(0, np.uint16),
+             (SimpleNamespace(dense=np.array([[1.0, -2.0]] * 12, np.float16).view(np.uint16).ravel(), sval=np.zeros(0, np.uint16),
                               scale=np.array([1.0, 0.5], np.float32), sptr=np.zeros(1, np.int32),
                               srow=np.zeros(0, np.uint16), sparse_cols=[], block=1024),
-              np.arange(4, dtype=np.int64), np.ones((4, 3), np.float32), np.zeros(0, np.int64), np.zeros((0, 3)),
-              [[4, 4, 4], [-4, -4, -4]])]
+              np.arange(12, dtype=np.int64), np.ones((12, 3), np.float32), np.zeros(0, np.int64), np.zeros((0, 3)),
+              [[12, 12, 12], [-12, -12, -12]])]
     for lay, ds, dl, ss, sl, want in cases:
         out = np.empty((2, 3), np.float32)
         block_kernel(0, 1, *_kernel_args(lay, ds, dl, ss, sl, shift_of, np.ones((1, 3)), out))
@@ -290,16 +292,20 @@ def relight_columns(layout, L, threads: int | None = None, use_numba: bool | Non
     full = len(dsel) == len(layout.dense_cols)  # every dense column: no gather
     k = max(len(dsel), 1)
     w = int(np.clip(_TILE_FLOATS // k, 64, 8192))
-    tiles = [(a, min(n, a + w)) for a in range(0, n, w)] if len(dsel) else []
-    D = layout.dense
+    # tiles of at most w vertices inside the layout's vertex blocks (the dense pieces are block-major):
+    # (block, first, end) with first / end local to the block
+    tiles = [(b, lo, min(lo + w, layout.block_rows(b)[1])) for b in range(layout.n_blocks)
+             for lo in range(0, layout.block_rows(b)[1], w)] if len(dsel) else []
     half = layout.scale is not None  # float16 codes: each tile turned into float32 in cache
 
     def dense_job(span):
-        for a, b in span:
-            blk = D[:, a:b] if full else D[dsel, a:b]
+        for b, lo, hi in span:
+            a0 = layout.block_rows(b)[0]
+            D = layout.dense_block(b)
+            blk = D[:, lo:hi] if full else D[dsel, lo:hi]
             if half:
                 blk = blk.view(np.float16).astype(np.float32)
-            np.matmul(dL, blk, out=out[:, a:b])
+            np.matmul(dL, blk, out=out[:, a0 + lo:a0 + hi])
 
     sparse_out = np.zeros((3, n), dtype=np.float32) if len(scols) else None
     jobs = [lambda g=g: dense_job(tiles[g::threads]) for g in range(min(threads, len(tiles)))]

@@ -23,8 +23,14 @@ RELIGHT_BLOCK = 1024
 class ColumnLayout:
     """Transfer stored by lighting coefficient, so a relight reads only the kept columns (Ng 2003).
 
-    Columns with fill >= :data:`DENSE_FILL` form a dense block ``dense (Kd, n) float32`` (one
-    contiguous row per column, ``dense_cols (Kd,)`` their lighting indices). The other columns,
+    Columns with fill >= :data:`DENSE_FILL` (``dense_cols (Kd,)``, their lighting indices) are stored
+    dense, block-major: ``dense (Kd * n,) float32`` holds, for vertex block ``b`` (rows ``a = b * block``
+    .. ``a + m``), its ``Kd`` pieces of ``m`` values one after the other from ``a * Kd`` on, so the piece
+    of dense column ``j`` in block ``b`` is ``dense[a * Kd + j * m : a * Kd + (j + 1) * m]``
+    (:meth:`dense_block` is that block as a ``(Kd, m)`` view). A relight of all terms then reads one
+    sequential stream per block: measured on the 10,201-vertex bench transfer (R = 32, two threads),
+    pieces of one column laid end to end (a ``(Kd, n)`` array) read 2 KB streams that the hardware
+    prefetcher barely starts on, and relit 10-25 % slower. The other columns,
     ``sparse_cols (Ks,)``, are stored per vertex block of :data:`RELIGHT_BLOCK` rows: the non-zeros
     of block ``b`` and sparse column ``s`` are ``sval[sptr[b*Ks + s] : sptr[b*Ks + s + 1]]``
     (float32) at local rows ``srow`` (uint16, row - b * block), so a block is done entirely in cache.
@@ -58,10 +64,14 @@ class ColumnLayout:
         self.dense_cols = np.flatnonzero(is_dense)
         self.pos = np.full(M, -1, dtype=np.int64)
         self.pos[self.dense_cols] = np.arange(len(self.dense_cols))
-        self.dense = np.zeros((len(self.dense_cols), n), dtype=vdt)
-        for a in range(0, len(self.dense_cols), 256):  # bounded temporaries
-            cols = self.dense_cols[a:a + 256]
-            self.dense[a:a + len(cols)] = csc[:, cols].toarray().T
+        Kd = len(self.dense_cols)
+        self.dense = np.zeros(Kd * n, dtype=vdt)
+        for c in range(0, Kd, 256):  # bounded temporaries: 256 columns at a time, scattered into the blocks
+            cols = self.dense_cols[c:c + 256]
+            piece = csc[:, cols].T.toarray()  # (len(cols), n), C order: copied into the blocks unbuffered
+            for a in range(0, n, self.block):
+                self.dense_block(a // self.block)[c:c + len(cols)] = piece[:, a:a + self.block]
+            del piece  # before the next one is made: one temporary at a time
         keep = ~is_dense
         self.sparse_cols = np.flatnonzero(keep)
         self.spos = np.full(M, -1, dtype=np.int64)
@@ -81,6 +91,25 @@ class ColumnLayout:
         self.sval = csc.data[mask][order]
         self.counts = counts
         self._csc = None
+
+    def block_rows(self, b: int) -> tuple[int, int]:
+        """First row ``a`` and row count ``m`` of vertex block ``b``."""
+        a = b * self.block
+        return a, min(self.shape[0], a + self.block) - a
+
+    def dense_block(self, b: int) -> np.ndarray:
+        """Vertex block ``b``'s dense pieces as a ``(Kd, m)`` view of :attr:`dense` (row ``j``: dense column
+        ``j``'s values at rows ``a .. a + m``, :meth:`block_rows`)."""
+        a, m = self.block_rows(b)
+        Kd = len(self.dense_cols)
+        return self.dense[a * Kd:(a + m) * Kd].reshape(Kd, m)
+
+    def dense_columns(self) -> np.ndarray:
+        """The dense columns as a ``(Kd, n)`` array (a copy, for tests and inspection; the kernels read the
+        blocks in place)."""
+        if self.shape[0] == 0:
+            return np.zeros((len(self.dense_cols), 0), self.dense.dtype)
+        return np.concatenate([self.dense_block(b) for b in range(self.n_blocks)], axis=1)
 
     @property
     def nbytes(self) -> int:
