@@ -34,19 +34,26 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
     from prt.lighting.coefficients import lighting
     from prt.relight.product import auto_threads, numba_kernel, relight, work_elements
     from prt.transfer.compact import CompactRows
+    from prt.transfer.layout import ColumnLayout
     from prt.transfer.matrix import Transfer
 
     obj = scene.objects[0]
     light = lighting(scene.environment, tr32.R, "all")
     tr16 = Transfer(CompactRows.from_csr(tr32.matrix), tr32.R, tr32.rel_threshold)
-    trs = {"float32": tr32, "float16": tr16}
+    # the baseline: float32 in the layout the relight had when issue 14 was filed (dense columns end to end,
+    # four a pass: ColumnLayout(baseline=True)); the same values and sums, read in another order
+    base = Transfer(tr32.stored, tr32.R, tr32.rel_threshold)
+    t0 = time.perf_counter()
+    base._layout = ColumnLayout(tr32.stored, baseline=True)
+    base_s = time.perf_counter() - t0
+    trs = {"float32": tr32, "float16": tr16, "float32_baseline": base}
     kernel = "numba" if numba_kernel() is not None else "numpy/scipy (numba not importable)"
     out = {}
     _line(f"stored formats: {tr32.n:,} vertices, 6x{tr32.R}x{tr32.R}, {tr32.nnz / tr32.n:.0f} non-zeros/vertex; "
           f"stored {tr32.nbytes / tr32.n / 1e3:.2f} KB/vertex float32, {tr16.nbytes / tr16.n / 1e3:.2f} KB/vertex "
           f"float16 ({tr16.nbytes / tr32.nbytes:.3f} x); kernel {kernel}; {default_threads()} cores usable")
     for name, tr in trs.items():
-        s = _layout_for(tr)
+        s = _layout_for(tr) if name != "float32_baseline" else base_s
         _line(f"  {name} column layout {tr.layout_nbytes() / 1e6:.1f} MB, built once in {s:.2f} s")
         relight(tr, light.coeffs, obj.albedo, layout=True)  # compile / cache load outside the timers
     rep, min_t = (3, 0.3) if quick else (10, 1.0)
@@ -73,12 +80,16 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
             _line(f"  k={k} {name}: reads {touched / 1e6:.2f} MB/relight; {rates['chosen']:,.0f} relights/s at the "
                   f"chosen {chosen} thread(s) = {touched * rates['chosen'] / 1e9:.1f} GB/s; 1 thread "
                   f"{rates['1']:,.0f}/s, 2 threads {rates['2']:,.0f}/s")
-        (b32, r32), (b16, r16) = row["float32"], row["float16"]
+        (b32, r32), (b16, r16), (_, r0) = row["float32"], row["float16"], row["float32_baseline"]
         out[f"bytes_ratio_k{key}"] = b16 / b32
         out[f"rate_ratio_k{key}"] = r16["chosen"] / r32["chosen"]
-        _line(f"  k={k}: float16 / float32 (same run): bytes read {b16 / b32:.3f} x (goal <= 0.5 at all terms), "
-              f"rate {r16['chosen'] / r32['chosen']:.2f} x at the chosen threads (goal >= 1.8 at all terms), "
-              f"{r16['1'] / r32['1']:.2f} x at 1 thread")
+        out[f"rate_ratio_k{key}_vs_baseline"] = r16["chosen"] / r0["chosen"]
+        out[f"layout_speedup_float32_k{key}"] = r32["chosen"] / r0["chosen"]
+        _line(f"  k={k}: float16 / float32 (same run, same layout): bytes read {b16 / b32:.3f} x (goal <= 0.5 at all "
+              f"terms), rate {r16['chosen'] / r32['chosen']:.2f} x at the chosen threads (goal >= 1.8 at all terms), "
+              f"{r16['1'] / r32['1']:.2f} x at 1 thread; against float32 in the filing's layout "
+              f"{r16['chosen'] / r0['chosen']:.2f} x (the block-major layout alone: float32 "
+              f"{r32['chosen'] / r0['chosen']:.2f} x)")
     out.update(_split_rates(tr16, light.coeffs, obj.albedo, out["float32_relight_per_s_kall_2"], rep, min_t))
     return out
 

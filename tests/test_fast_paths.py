@@ -218,8 +218,9 @@ def test_layout_storage_roundtrip(small_transfer):
 def test_block_major_dense_pieces_every_group_size(backend, storage):
     """The dense part is block-major: each vertex block's pieces one after the other (the last block short),
     and the relight sums every count of kept dense columns right: groups of eight, a group ending in four,
-    the float64 tail of fewer than four, and chunks of ``F32_CHUNK`` (kd from 1 to 41), on both paths."""
-    from prt.relight.product import numba_kernel, relight_numba
+    the float64 tail of fewer than four, and chunks of ``F32_CHUNK`` (kd from 1 to 41: groups of four below
+    half the dense columns, of eight from half on), on both paths and on the bench's baseline layout."""
+    from prt.relight.product import dense_group, numba_kernel, relight_numba
     from prt.transfer.compact import CompactRows
     from prt.transfer.layout import ColumnLayout
 
@@ -237,6 +238,10 @@ def test_block_major_dense_pieces_every_group_size(backend, storage):
     codes = lay.dense_columns()
     back = codes.view(np.float16).astype(np.float64) * lay.scale if storage == "float16" else codes
     assert np.array_equal(back, exact[:, lay.dense_cols].T)
+    base = ColumnLayout(stored, block=block, baseline=True)  # the bench's baseline: columns end to end
+    assert np.array_equal(base.dense.reshape(48, n), lay.dense_columns())
+    assert (dense_group(lay, 48), dense_group(lay, 24), dense_group(lay, 23), dense_group(base, 48)) == (8, 8, 4, 4)
+    assert np.array_equal(base.dense_block(1), lay.dense_block(1))
     L = rng.normal(size=(M, 3))
     for kd in (1, 3, 4, 7, 8, 12, 13, 32, 33, 36, 41):
         Lk = np.zeros_like(L)
@@ -248,6 +253,8 @@ def test_block_major_dense_pieces_every_group_size(backend, storage):
             one = relight_numba(lay, Lk, threads=1)
             _check(one, ref, f"numba kd={kd}")
             assert np.array_equal(one, relight_numba(lay, Lk, threads=3)), kd  # the same bits on any thread count
+            _check(relight_numba(base, Lk, threads=2), ref, f"numba baseline kd={kd}")
+        _check(relight_columns(base, Lk, use_numba=False), ref, f"fallback baseline kd={kd}")
 
 
 def test_transfer_roundtrips_keep_layout_fresh(tmp_path, small, backend):

@@ -61,14 +61,15 @@ def dense_shift(dL) -> int:
 
 
 @njit(fastmath=True, cache=True, nogil=True)
-def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale, alb,
+def block_kernel(b0, b1, D, col_major, group, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, block, scale, alb,
                  out):  # pragma: no cover - jitted
     """Vertex blocks b0 .. b1-1 of out (n, 3) f32 = (sum_j dL[j] D[dsel[j]] + sparse part) * scale * alb.
 
     D (Kd * n,) and sval (nnz,): the stored values, float32 or float16 codes (uint16), read as float32 by
     :func:`prt.backends.values.h2f` in registers (never into a decoded copy). D is block-major
     (:class:`prt.transfer.layout.ColumnLayout`): block ``b``'s piece of dense column ``j`` is the ``m``
-    values from ``a * Kd + j * m`` (``a = b * block``). sptr (nb*Ks+1,) int32 or
+    values from ``a * Kd + j * m`` (``a = b * block``), or from ``j * n + a`` where ``col_major`` (the
+    layout's ``baseline``); ``group`` 8 or 4: dense columns a pass (the baseline's 4). sptr (nb*Ks+1,) int32 or
     int64 (Ks sparse columns); srow (nnz,) u16; scale (n,) f32 per-vertex scales of the float16 storage, applied once per
     vertex after the sum (empty for float32: 1); alb (1 or n, 3) f64. dL (kd, 3) f32 is the dense lighting
     times ``2^shift`` (:func:`dense_shift` for float16, 0 for float32: exact), undone in float64.
@@ -88,7 +89,8 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
     for b in range(b0, b1):
         a = b * block
         m = min(n, a + block) - a
-        base = a * Kd
+        base = a if col_major else a * Kd
+        stride = n if col_major else m
         a0 = np.zeros(m, np.float64)
         a1 = np.zeros(m, np.float64)
         a2 = np.zeros(m, np.float64)
@@ -101,15 +103,15 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
             t2[:] = 0.0
             end = min(c0 + F32_CHUNK, kd4)
             jj = c0
-            while jj + 8 <= end:
-                o0 = base + dsel[jj] * m
-                o1 = base + dsel[jj + 1] * m
-                o2 = base + dsel[jj + 2] * m
-                o3 = base + dsel[jj + 3] * m
-                o4 = base + dsel[jj + 4] * m
-                o5 = base + dsel[jj + 5] * m
-                o6 = base + dsel[jj + 6] * m
-                o7 = base + dsel[jj + 7] * m
+            while group == 8 and jj + 8 <= end:
+                o0 = base + dsel[jj] * stride
+                o1 = base + dsel[jj + 1] * stride
+                o2 = base + dsel[jj + 2] * stride
+                o3 = base + dsel[jj + 3] * stride
+                o4 = base + dsel[jj + 4] * stride
+                o5 = base + dsel[jj + 5] * stride
+                o6 = base + dsel[jj + 6] * stride
+                o7 = base + dsel[jj + 7] * stride
                 r0 = D[o0:o0 + m]
                 r1 = D[o1:o1 + m]
                 r2 = D[o2:o2 + m]
@@ -135,11 +137,11 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
                     t2[v] += (g[0, 2] * x0 + g[1, 2] * x1 + g[2, 2] * x2 + g[3, 2] * x3
                               + g[4, 2] * x4 + g[5, 2] * x5 + g[6, 2] * x6 + g[7, 2] * x7)
                 jj += 8
-            if jj < end:  # four columns left in this group (groups and kd4 are multiples of four)
-                o0 = base + dsel[jj] * m
-                o1 = base + dsel[jj + 1] * m
-                o2 = base + dsel[jj + 2] * m
-                o3 = base + dsel[jj + 3] * m
+            while jj < end:  # four columns at a time (groups and kd4 are multiples of four)
+                o0 = base + dsel[jj] * stride
+                o1 = base + dsel[jj + 1] * stride
+                o2 = base + dsel[jj + 2] * stride
+                o3 = base + dsel[jj + 3] * stride
                 r0 = D[o0:o0 + m]
                 r1 = D[o1:o1 + m]
                 r2 = D[o2:o2 + m]
@@ -153,12 +155,13 @@ def block_kernel(b0, b1, D, dsel, dL, shift, sptr, srow, sval, ssel, sL, Ks, blo
                     t0[v] += g[0, 0] * x0 + g[1, 0] * x1 + g[2, 0] * x2 + g[3, 0] * x3
                     t1[v] += g[0, 1] * x0 + g[1, 1] * x1 + g[2, 1] * x2 + g[3, 1] * x3
                     t2[v] += g[0, 2] * x0 + g[1, 2] * x1 + g[2, 2] * x2 + g[3, 2] * x3
+                jj += 4
             for v in range(m):
                 a0[v] += np.float64(t0[v]) * down
                 a1[v] += np.float64(t1[v]) * down
                 a2[v] += np.float64(t2[v]) * down
         for jj in range(kd4, kd):
-            o0 = base + dsel[jj] * m
+            o0 = base + dsel[jj] * stride
             r0 = D[o0:o0 + m]
             l00, l01, l02 = np.float64(dL[jj, 0]) * down, np.float64(dL[jj, 1]) * down, np.float64(dL[jj, 2]) * down
             for v in range(m):

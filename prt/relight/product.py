@@ -68,8 +68,20 @@ def _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out) -> tuple:
     else:
         S, scale = shift_of(dL), layout.scale
         dL = (dL * np.float32(2.0 ** S)).astype(np.float32)
-    return (layout.dense, dsel, dL, S, layout.sptr, layout.srow, layout.sval, ssel, sL, len(layout.sparse_cols),
+    return (layout.dense, layout.baseline, dense_group(layout, len(dsel)), dsel, dL, S, layout.sptr, layout.srow,
+            layout.sval, ssel, sL, len(layout.sparse_cols),
             layout.block, scale, alb, out)
+
+
+def dense_group(layout, kd: int) -> int:
+    """Dense columns the kernel sums a pass over a block: 8 when ``kd``, the kept dense columns, are at least
+    half of the layout's (one long stream per block: measured on the 10,201-vertex bench transfer, R = 32, all
+    terms at 2 threads, float16 3.6 -> 2.8 ms), else 4 (scattered pieces: k = 200 ran 10-25 % slower in
+    eights); always 4 for a ``baseline`` layout (:class:`prt.transfer.layout.ColumnLayout`). Either way each
+    group's float32 sum is added to the same chunk of ``F32_CHUNK`` columns."""
+    if layout.baseline or 2 * kd < len(layout.dense_cols):
+        return 4
+    return 8
 
 
 def _warm_up(kernels) -> None:
@@ -80,7 +92,8 @@ def _warm_up(kernels) -> None:
 
     select, block_kernel, shift_of = kernels
     dsel, dL, ssel, sL = select(np.ones((2, 3)), np.array([0, -1], np.int64), np.array([-1, 0], np.int64))
-    one = dict(sptr=np.array([0, 1], np.int32), srow=np.zeros(1, np.uint16), sparse_cols=[1], block=1024)
+    one = dict(sptr=np.array([0, 1], np.int32), srow=np.zeros(1, np.uint16), sparse_cols=[1], dense_cols=[0],
+               block=1024, baseline=False)
     h = np.array([1.0, 2.0], np.float16).view(np.uint16)
     # one block, so the block-major dense values are the (Kd, n) rows one after the other
     cases = [(SimpleNamespace(dense=np.ones(2, np.float32), sval=np.ones(1, np.float32), scale=None, **one),
@@ -89,7 +102,8 @@ def _warm_up(kernels) -> None:
               dsel, dL, ssel, sL, [[3, 3, 3], [1, 1, 1]]),
              (SimpleNamespace(dense=np.array([[1.0, -2.0]] * 12, np.float16).view(np.uint16).ravel(), sval=np.zeros(0, np.uint16),
                               scale=np.array([1.0, 0.5], np.float32), sptr=np.zeros(1, np.int32),
-                              srow=np.zeros(0, np.uint16), sparse_cols=[], block=1024),
+                              srow=np.zeros(0, np.uint16), sparse_cols=[], dense_cols=list(range(12)), block=1024,
+                              baseline=False),
               np.arange(12, dtype=np.int64), np.ones((12, 3), np.float32), np.zeros(0, np.int64), np.zeros((0, 3)),
               [[12, 12, 12], [-12, -12, -12]])]
     for lay, ds, dl, ss, sl, want in cases:

@@ -42,9 +42,14 @@ class ColumnLayout:
     ``dense`` and ``sval`` hold the float16 codes (uint16, 2 bytes a value), laid out the same way, and
     ``scale (n,) float32`` the per-vertex scales the kernels apply once per vertex after the sum (the
     codes are never decoded into a copy); ``scale`` is None for float32.
+
+    baseline : the dense part as it was when issue 14 was filed, for the bench's same-run baseline only
+    (:mod:`harness.bench_compact`): each dense column's values end to end (``dense`` is a ``(Kd, n)``
+    array raveled), always summed four columns a pass (:func:`prt.relight.product.dense_group`). The sums
+    are the same.
     """
 
-    def __init__(self, matrix, block: int = RELIGHT_BLOCK):
+    def __init__(self, matrix, block: int = RELIGHT_BLOCK, *, baseline: bool = False):
         if not 1 <= block <= 65536:
             raise InputError(f"block: must be in 1 .. 65536 (uint16 local rows), got {block}")
         self.scale = getattr(matrix, "scale", None)
@@ -65,6 +70,7 @@ class ColumnLayout:
         self.pos = np.full(M, -1, dtype=np.int64)
         self.pos[self.dense_cols] = np.arange(len(self.dense_cols))
         Kd = len(self.dense_cols)
+        self.baseline = bool(baseline)
         self.dense = np.zeros(Kd * n, dtype=vdt)
         for c in range(0, Kd, 256):  # bounded temporaries: 256 columns at a time, scattered into the blocks
             cols = self.dense_cols[c:c + 256]
@@ -102,6 +108,8 @@ class ColumnLayout:
         ``j``'s values at rows ``a .. a + m``, :meth:`block_rows`)."""
         a, m = self.block_rows(b)
         Kd = len(self.dense_cols)
+        if self.baseline:  # columns end to end: a strided view
+            return self.dense.reshape(Kd, self.shape[0])[:, a:a + m]
         return self.dense[a * Kd:(a + m) * Kd].reshape(Kd, m)
 
     def dense_columns(self) -> np.ndarray:
