@@ -75,10 +75,10 @@ def _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out) -> tuple:
 
 def dense_group(layout, kd: int) -> int:
     """Dense columns the kernel sums a pass over a block: 8 when ``kd``, the kept dense columns, are at least
-    half of the layout's (one long stream per block: measured on the 10,201-vertex bench transfer, R = 32, all
-    terms at 2 threads, float16 3.6 -> 2.8 ms), else 4 (scattered pieces: k = 200 ran 10-25 % slower in
-    eights); always 4 for a ``baseline`` layout (:class:`prt.transfer.layout.ColumnLayout`). Either way each
-    group's float32 sum is added to the same chunk of ``F32_CHUNK`` columns."""
+    half of the layout's (nearly one stream per block: fewer passes over the partial sums pay), else 4 (the
+    kept pieces are scattered, and eights measured slower there: the bench's k = 200 rows); always 4 for a
+    ``baseline`` layout (:class:`prt.transfer.layout.ColumnLayout`). Either way each group's float32 sum is
+    added to the same chunk of ``F32_CHUNK`` columns."""
     if layout.baseline or 2 * kd < len(layout.dense_cols):
         return 4
     return 8

@@ -28,9 +28,9 @@ class ColumnLayout:
     .. ``a + m``), its ``Kd`` pieces of ``m`` values one after the other from ``a * Kd`` on, so the piece
     of dense column ``j`` in block ``b`` is ``dense[a * Kd + j * m : a * Kd + (j + 1) * m]``
     (:meth:`dense_block` is that block as a ``(Kd, m)`` view). A relight of all terms then reads one
-    sequential stream per block: measured on the 10,201-vertex bench transfer (R = 32, two threads),
-    pieces of one column laid end to end (a ``(Kd, n)`` array) read 2 KB streams that the hardware
-    prefetcher barely starts on, and relit 10-25 % slower. The other columns,
+    sequential stream per block instead of ``Kd`` short pieces a column apart (a ``(Kd, n)`` array, the
+    ``baseline``); ``prt-harness bench`` prints what that gains (``layout_speedup_float32_kall``). The
+    other columns,
     ``sparse_cols (Ks,)``, are stored per vertex block of :data:`RELIGHT_BLOCK` rows: the non-zeros
     of block ``b`` and sparse column ``s`` are ``sval[sptr[b*Ks + s] : sptr[b*Ks + s + 1]]``
     (float32) at local rows ``srow`` (uint16, row - b * block), so a block is done entirely in cache.
