@@ -148,6 +148,54 @@ def test_refine_scene_family_from_the_scene_and_given_lightings_agree():
         refine_scene(s, cfg, PRT, lightings=[])
 
 
+def test_member_weights_closed_form():
+    """``weights = "relative"``: member k's factor is sqrt(mean U / U_k), U_k the sum over faces of area x the
+    mean squared edge difference; a member scaled by c gets 1/c of the others' factor (so the weighted
+    columns are alike), and a member with nothing to refine keeps 1."""
+    from types import SimpleNamespace
+
+    from prt.refine.adaptive import member_weights
+
+    pos = np.array([[0.0, 0, 0], [2, 0, 0], [0, 0, 1], [2, 0, 1]])
+    faces = np.array([[0, 1, 2], [1, 3, 2]])  # areas 1 and 1
+    r = np.array([0.0, 1.0, 3.0, 2.0])
+    rad = np.stack([r, 2 * r, np.zeros(4)], axis=1)  # members: r, 2r, dark
+    st = SimpleNamespace(rows=SimpleNamespace(radiance=lambda: rad), rg=SimpleNamespace(
+        conforming=lambda: (faces, None), positions=pos, normals=np.tile([0.0, 1, 0], (4, 1))), caster=None, camera=None)
+    d = lambda a, b: (r[a] - r[b]) ** 2  # noqa: E731
+    u = (d(0, 1) + d(1, 2) + d(2, 0)) / 3 + (d(1, 3) + d(3, 2) + d(2, 1)) / 3  # both areas 1
+    U = np.array([u, 4 * u])
+    want = np.array([np.sqrt(U.mean() / U[0]), np.sqrt(U.mean() / U[1]), 1.0])
+    np.testing.assert_allclose(member_weights([st], "sqrt_area"), want, rtol=TERM_RTOL)
+    np.testing.assert_allclose(member_weights([st, st], "sqrt_area"), want, rtol=TERM_RTOL)  # objects add up
+    dark = SimpleNamespace(**{**vars(st), "rows": SimpleNamespace(radiance=lambda: np.zeros((4, 3)))})
+    assert np.array_equal(member_weights([dark], "sqrt_area"), np.ones(3))
+
+
+def test_relative_family_is_the_equal_one_on_reweighed_columns():
+    """The driver applies exactly :func:`member_weights` of the base meshes: a ``relative`` refinement gives
+    the mesh of an ``equal`` one handed the reweighed columns; and the label names non-default weights."""
+    from prt.refine.adaptive import _ObjectState, member_weights
+
+    s = _scene()
+    fam = Family(rotations=5, window_deg=40.0)  # (M, K) luminance with K = 3 would read as one RGB lighting
+    assert fam.weights == "relative" and fam.label() == "±40°/5"
+    assert dataclasses.replace(fam, weights="equal").label() == "±40°/5 equal"
+    cfg = RefineConfig(criterion="family", vertices=60, base_vertices=5, family=fam)
+    ctx = PrecomputeContext.for_scene(s, PRT)
+    L = criteria.family_lighting([ctx.lighting(e, k="all") for e in fam.members(s.environment)])
+    caster = occluders(s)
+    st = _ObjectState(s.objects[s.receiver_index()], cfg, ctx, caster=caster, L=L, rows_hint=None, camera=s.camera)
+    w = member_weights([st], resolved_priority(cfg))
+    assert w.shape == (5,) and np.all(w > 0) and not np.allclose(w, 1.0)  # the rotations' shadows differ in view
+    rel = refine_scene(s, cfg, PRT, lightings=L)
+    eq = refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights="equal")), PRT,
+                      lightings=L * w[None, :])
+    np.testing.assert_array_equal(rel.scene.objects[rel.index].faces, eq.scene.objects[eq.index].faces)
+    with pytest.raises(InputError, match="family.weights"):
+        refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights="loud")), PRT)
+
+
 def _two_refined():
     s = _scene()
     objs = [dataclasses.replace(o, refine=True) for o in s.objects]  # the ground and the sphere

@@ -290,6 +290,8 @@ BAD_TEXT = {
                       "refine.family.window_deg: must be less than or equal to 180"),
     "family elevation": (lambda t, x='\n[refine]\nfamily = { sun_elevations_deg = [10.0, 95.0] }\n': t + x,
                          "refine.family.sun_elevations_deg[1]: must be less than or equal to 90"),
+    "family weights": (lambda t, x='\n[refine]\nfamily = { weights = "loud" }\n': t + x,
+                       "refine.family.weights: expected 'equal' or 'relative', got 'loud'"),
     "duplicate names": (_sub('name = "sphere"', 'name = "ground"'), "object: names must be unique, 'ground'"),
     "name int": (_sub('name = "paper"', "name = 3"), "name: expected a string, got 3"),
     "weld without file": (_sub("translate = [0.0, 0.32, 0.0]", "weld = false"), "object[1].weld: only applies"),

@@ -340,6 +340,13 @@ class _RefinedRows:
         self._rad = [] if L is not None else None  # pieces of T @ L, the rows in order
         self._relit_to = 0  # rows relit so far
 
+    def reweigh(self, L) -> None:
+        """Take ``L`` as the lighting from now on (:func:`member_weights`: the family's columns rescaled, before
+        any edge term is read): what was relit with the old one is dropped."""
+        self.L = _crit.relit_operand(L)
+        self._rad = []
+        self._relit_to = 0
+
     def appended(self, Tn: Transfer, rad=None) -> None:
         """Take in the rows ``Tn``, already appended to :attr:`store` (the last ``Tn.n`` rows; ``rad``: their
         ``T @ L`` when known, ``(Tn.n,)`` or ``(Tn.n, K)``)."""
@@ -468,6 +475,12 @@ class _ObjectState:
         self.view_rays = 0
         """rays cast from the camera to tell the faces it sees (the screen priority), all passes together"""
 
+    def reweigh(self, L) -> None:
+        """Take the family's lighting ``L (M, K)`` from now on (before any edge term or probe: nothing to redo)."""
+        self.rows.reweigh(L)
+        if self.probes is not None:
+            self.probes.L = _crit.relit_operand(L)
+
     def evaluate(self, a, b) -> np.ndarray:
         """The criterion's terms of the edges ``(a, b)`` (:meth:`EdgeTermCache.terms`'s ``evaluate``)."""
         if self.probes is None:
@@ -573,6 +586,37 @@ def family_lightings(scene: Scene, cfg: RefineConfig, ctx: PrecomputeContext) ->
     return ctx.lightings(envs, k="all")  # the rotations of one map in one projection pass
 
 
+def member_weights(states, prio: str) -> np.ndarray:
+    """``(K,) float64`` factors of a family's K lighting columns for ``weights = "relative"``
+    (:attr:`prt.refine.config.Family.weights`): ``sqrt(mean_k U_k / U_k)``, with ``U_k`` member k's error scale
+    on the base meshes of ``states`` (every refined object): the sum over their faces of the face's weight x
+    the mean over its three edges of the squared radiance difference under member k. The weight is the face's
+    pixels in the camera's image for a screen priority (as :func:`mesh_priority` counts them, hidden faces
+    none; the camera rays are counted in ``view_rays``), else its area. A member with ``U_k = 0`` (nothing
+    to refine for it on the base mesh), or every member when all are 0, keeps the factor 1."""
+    U = 0.0
+    for st in states:
+        rad = np.asarray(st.rows.radiance(), np.float64)  # (n, K)
+        f, _ = st.rg.conforming()
+        f = np.asarray(f, np.int64)
+        d2 = ((rad[f[:, 0]] - rad[f[:, 1]]) ** 2 + (rad[f[:, 1]] - rad[f[:, 2]]) ** 2
+              + (rad[f[:, 2]] - rad[f[:, 0]]) ** 2) / 3.0  # (F, K)
+        p = st.rg.positions
+        w = face_areas(p, f)
+        if prio in SCREEN_PRIORITIES:
+            before = st.caster.rays_cast if st.caster is not None else 0
+            n = normalize(np.asarray(st.rg.normals, np.float64)[f].sum(axis=1))
+            w = w * _crit.screen_density(p[f].mean(axis=1), n, st.camera, st.caster)
+            st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
+        U = U + w @ d2
+    U = np.asarray(U, np.float64)
+    pos = U > 0
+    out = np.ones(U.shape)
+    if pos.any():
+        out[pos] = np.sqrt(U[pos].mean() / U[pos])
+    return out
+
+
 def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, bvh_s) -> RefineResult:
     rays0 = caster.rays_cast if caster is not None else 0
     if cfg.vertices is None and cfg.threshold is None:
@@ -588,6 +632,10 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     hint = int(cfg.vertices) if cfg.vertices is not None and len(objs) == 1 else None
     states = [_ObjectState(o, cfg, ctx, caster=caster, L=L, rows_hint=hint, camera=scene.camera) for o in objs]
     states[0].transfer_s += bvh_s
+    if L is not None and np.ndim(L) == 2 and cfg.family.weights == "relative":
+        L = np.asarray(L, np.float64) * member_weights(states, prio)[None, :]
+        for st in states:
+            st.reweigh(L)
     rgs = [st.rg for st in states]
     added, stop = [], "max_passes"
     bar = None

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -22,6 +22,9 @@ Priority = Literal["auto", "eps", "sqrt_area", "area_rms", "screen"]
 #: the priorities that weigh a face by its pixels in the scene camera's image (the mesh then depends on the
 #: camera: :func:`harness.cache.refined_key` hashes it)
 SCREEN_PRIORITIES = ("screen",)
+
+#: how a lighting family's members count in the family criterion (:attr:`Family.weights`)
+FamilyWeights = Literal["equal", "relative"]
 
 #: per priority, the factor by which a 1-to-4 split lowers a face's priority at most, under the assumption that a
 #: child's edge terms do not exceed its parent's (a hard shadow boundary keeps its jump, a smooth one halves it):
@@ -67,6 +70,12 @@ class Family:
     """also refine for the scene's alternate environments ([[environment.alternates]])"""
     sun_elevations_deg: tuple = ()
     """procedural sky only: sun elevations in degrees to combine with every rotation (empty: the sky's own)"""
+    weights: FamilyWeights = "relative"
+    """how the members count in the RMS edge term: "equal" (each member's radiance differences as they
+    are), "relative" (each member divided by its error scale on the base mesh, the root of the sum over
+    faces of pixels (or area) x mean squared edge difference, so that a member whose shadows the camera
+    barely sees counts as much as one whose shadows fill the view: the relighting experiment's mean of
+    per-lighting ratios weighs every lighting alike)"""
 
     def angles(self) -> np.ndarray:
         """``(rotations,) float64`` rotation angles in degrees (evenly over the window; over a full turn
@@ -84,11 +93,13 @@ class Family:
         return float(self.window_deg) >= 180.0
 
     def label(self) -> str:
-        """Short name, e.g. ``"±45°/19"`` (``+alt`` with alternates, ``+sun`` with elevations)."""
+        """Short name, e.g. ``"±45°/19"`` (``+alt`` with alternates, ``x20,40°up`` with elevations, the
+        :attr:`weights` after a space where they are not the default's)."""
         s = f"±{float(self.window_deg):g}°/{int(self.rotations)}"
         if self.sun_elevations_deg:
             s += "x" + ",".join(f"{float(e):g}" for e in self.sun_elevations_deg) + "°up"
-        return s + ("+alt" if self.alternates else "")
+        s += "+alt" if self.alternates else ""
+        return s + ("" if self.weights == Family.weights else f" {self.weights}")
 
     def members(self, environment, alternates=()) -> list:
         """The family's environments: ``environment`` (a :class:`prt.scene.model.Environment`) rotated by
@@ -115,6 +126,8 @@ def check_family(f: Family) -> Family:
     for e in f.sun_elevations_deg:
         if not (np.isfinite(e) and -90 <= e <= 90):
             raise InputError(f"family.sun_elevations_deg: each must be in [-90, 90] degrees, got {e!r}")
+    if f.weights not in get_args(FamilyWeights):
+        raise InputError(f"family.weights: must be one of {', '.join(get_args(FamilyWeights))}, got {f.weights!r}")
     return f
 
 

@@ -301,6 +301,7 @@ class FamilySpec(_Model):
     alternates: bool = False
     sun_elevations_deg: list[Annotated[float, Field(allow_inf_nan=False, ge=-90.0, le=90.0)]] = \
         Field(default_factory=list, max_length=32)
+    weights: Literal["equal", "relative"] = "relative"
 
 
 class RefineSpec(_Model):
