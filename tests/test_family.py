@@ -172,26 +172,31 @@ def test_member_weights_closed_form():
     assert np.array_equal(member_weights([dark], "sqrt_area"), np.ones(3))
 
 
-def test_relative_family_is_the_equal_one_on_reweighed_columns():
-    """The driver applies exactly :func:`member_weights` of the base meshes: a ``relative`` refinement gives
-    the mesh of an ``equal`` one handed the reweighed columns; and the label names non-default weights."""
-    from prt.refine.adaptive import _ObjectState, member_weights
+def test_relative_family_weighs_the_members_by_member_weights():
+    """The driver applies exactly :func:`member_weights` of the base mesh: after a budget stop, ``eps_max`` is
+    Eq. 4's sum of the final mesh's edge terms with every member's radiance times its weight; and the label
+    names non-default weights."""
+    from prt.refine.adaptive import EdgeTermCache, _ObjectState, member_weights, mesh_eps
 
     s = _scene()
-    fam = Family(rotations=5, window_deg=40.0)  # (M, K) luminance with K = 3 would read as one RGB lighting
+    fam = Family(rotations=5, window_deg=40.0)
     assert fam.weights == "relative" and fam.label() == "±40°/5"
     assert dataclasses.replace(fam, weights="equal").label() == "±40°/5 equal"
     cfg = RefineConfig(criterion="family", vertices=60, base_vertices=5, family=fam)
     ctx = PrecomputeContext.for_scene(s, PRT)
     L = criteria.family_lighting([ctx.lighting(e, k="all") for e in fam.members(s.environment)])
-    caster = occluders(s)
-    st = _ObjectState(s.objects[s.receiver_index()], cfg, ctx, caster=caster, L=L, rows_hint=None, camera=s.camera)
+    st = _ObjectState(s.objects[s.receiver_index()], cfg, ctx, caster=occluders(s), L=L, rows_hint=None,
+                      camera=s.camera)
     w = member_weights([st], resolved_priority(cfg))
     assert w.shape == (5,) and np.all(w > 0) and not np.allclose(w, 1.0)  # the rotations' shadows differ in view
-    rel = refine_scene(s, cfg, PRT, lightings=L)
-    eq = refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights="equal")), PRT,
-                      lightings=L * w[None, :])
-    np.testing.assert_array_equal(rel.scene.objects[rel.index].faces, eq.scene.objects[eq.index].faces)
+    for weights, scale in (("relative", w), ("equal", np.ones(5))):
+        res = refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights=weights)), PRT)
+        assert res.stats["stop"] == "budget"
+        obj = res.scene.objects[res.index]
+        rad = criteria.relit(res.transfer, L) * scale[None, :]
+        eps, _, _ = mesh_eps(obj.faces, obj.normals, cfg.alpha, EdgeTermCache(),
+                             lambda a, b: criteria.family_edge_terms(None, a, b, radiance=rad))
+        assert res.stats["eps_max"] == float(eps.max()) > 0, weights
     with pytest.raises(InputError, match="family.weights"):
         refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights="loud")), PRT)
 

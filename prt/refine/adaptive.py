@@ -339,13 +339,24 @@ class _RefinedRows:
         self.sq = _sqnorms(T0) if criterion == "paper" else None
         self._rad = [] if L is not None else None  # pieces of T @ L, the rows in order
         self._relit_to = 0  # rows relit so far
+        self.w = None  # the members' weights (reweigh), None: as given
+        self._wrad = None
 
-    def reweigh(self, L) -> None:
-        """Take ``L`` as the lighting from now on (:func:`member_weights`: the family's columns rescaled, before
-        any edge term is read): what was relit with the old one is dropped."""
-        self.L = _crit.relit_operand(L)
-        self._rad = []
-        self._relit_to = 0
+    def reweigh(self, w) -> None:
+        """Weigh the family's members by ``w (K,)`` in the edge terms from now on (:func:`member_weights`):
+        :meth:`weighted_radiance` is :meth:`radiance` times ``w``, column by column (the rows are relit once,
+        with the family as given)."""
+        self.w = np.asarray(w, np.float64)
+        self._wrad = None
+
+    def weighted_radiance(self):
+        """:meth:`radiance` with each member's column times its weight (:meth:`reweigh`; as it is without)."""
+        rad = self.radiance()
+        if self.w is None:
+            return rad
+        if self._wrad is None or len(self._wrad) != len(rad):
+            self._wrad = rad * self.w[None, :]
+        return self._wrad
 
     def appended(self, Tn: Transfer, rad=None) -> None:
         """Take in the rows ``Tn``, already appended to :attr:`store` (the last ``Tn.n`` rows; ``rad``: their
@@ -386,7 +397,7 @@ class _RefinedRows:
             return _crit.paper_edge_terms(self.mat, a, b, sqnorms=self.sq)
         if self.criterion == "lighting":
             return _crit.lighting_edge_terms(self.mat, a, b, radiance=self.radiance())
-        return _crit.family_edge_terms(self.mat, a, b, radiance=self.radiance())
+        return _crit.family_edge_terms(self.mat, a, b, radiance=self.weighted_radiance())
 
 
 class _Probes:
@@ -436,8 +447,9 @@ class _Probes:
             self.used = np.concatenate([self.used, np.zeros(len(k_new), bool)])
             i, have = self._find(keys)
         r = self.row[i]
-        rad = rows.radiance()
-        return _crit.midpoint_edge_terms(rad[a], rad[b], self.rad[r])
+        rad = rows.weighted_radiance()
+        mid = self.rad[r] if rows.w is None else self.rad[r] * rows.w[None, :]
+        return _crit.midpoint_edge_terms(rad[a], rad[b], mid)
 
     def take(self, keys):
         """The probed rows of the edges ``keys (E,) int64`` being split (every one probed), in order:
@@ -475,11 +487,10 @@ class _ObjectState:
         self.view_rays = 0
         """rays cast from the camera to tell the faces it sees (the screen priority), all passes together"""
 
-    def reweigh(self, L) -> None:
-        """Take the family's lighting ``L (M, K)`` from now on (before any edge term or probe: nothing to redo)."""
-        self.rows.reweigh(L)
-        if self.probes is not None:
-            self.probes.L = _crit.relit_operand(L)
+    def reweigh(self, w) -> None:
+        """Weigh the family's members by ``w (K,)`` in the edge terms from now on (:meth:`_RefinedRows.reweigh`;
+        the midpoint probes' radiance too)."""
+        self.rows.reweigh(w)
 
     def evaluate(self, a, b) -> np.ndarray:
         """The criterion's terms of the edges ``(a, b)`` (:meth:`EdgeTermCache.terms`'s ``evaluate``)."""
@@ -587,7 +598,7 @@ def family_lightings(scene: Scene, cfg: RefineConfig, ctx: PrecomputeContext) ->
 
 
 def member_weights(states, prio: str) -> np.ndarray:
-    """``(K,) float64`` factors of a family's K lighting columns for ``weights = "relative"``
+    """``(K,) float64`` factors of a family's K members' radiance in the edge terms for ``weights = "relative"``
     (:attr:`prt.refine.config.Family.weights`): ``sqrt(mean_k U_k / U_k)``, with ``U_k`` member k's error scale
     on the base meshes of ``states`` (every refined object): the sum over their faces of the face's weight x
     the mean over its three edges of the squared radiance difference under member k. The weight is the face's
@@ -633,9 +644,9 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     states = [_ObjectState(o, cfg, ctx, caster=caster, L=L, rows_hint=hint, camera=scene.camera) for o in objs]
     states[0].transfer_s += bvh_s
     if L is not None and np.ndim(L) == 2 and cfg.family.weights == "relative":
-        L = np.asarray(L, np.float64) * member_weights(states, prio)[None, :]
+        w = member_weights(states, prio)
         for st in states:
-            st.reweigh(L)
+            st.reweigh(w)
     rgs = [st.rg for st in states]
     added, stop = [], "max_passes"
     bar = None
