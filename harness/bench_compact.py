@@ -88,7 +88,7 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
         _line(f"  k={k}: float16 / float32 (same run, same layout): bytes read {b16 / b32:.3f} x (goal <= 0.5 at all "
               f"terms), rate {r16['chosen'] / r32['chosen']:.2f} x at the chosen threads (goal >= 1.8 at all terms), "
               f"{r16['1'] / r32['1']:.2f} x at 1 thread; against float32 in the filing's layout "
-              f"{r16['chosen'] / r0['chosen']:.2f} x (the block-major layout alone: float32 "
+              f"{r16['chosen'] / r0['chosen']:.2f} x (the block-major layout and its groups of eight alone: float32 "
               f"{r32['chosen'] / r0['chosen']:.2f} x)")
     out.update(_split_rates(tr16, light.coeffs, obj.albedo, out["float32_relight_per_s_kall_2"], rep, min_t))
     return out

@@ -151,7 +151,9 @@ def test_refine_scene_family_from_the_scene_and_given_lightings_agree():
 def test_member_weights_closed_form():
     """``weights = "relative"``: member k's factor is sqrt(mean U / U_k), U_k the sum over faces of area x the
     mean squared edge difference; a member scaled by c gets 1/c of the others' factor (so the weighted
-    columns are alike), and a member with nothing to refine keeps 1."""
+    columns are alike); a member with nothing to refine is taken at the floor (a bounded factor), and with
+    nothing to refine for any member every factor is 1."""
+    from prt.refine.adaptive import MEMBER_SCALE_FLOOR
     from types import SimpleNamespace
 
     from prt.refine.adaptive import member_weights
@@ -164,8 +166,9 @@ def test_member_weights_closed_form():
         conforming=lambda: (faces, None), positions=pos, normals=np.tile([0.0, 1, 0], (4, 1))), caster=None, camera=None)
     d = lambda a, b: (r[a] - r[b]) ** 2  # noqa: E731
     u = (d(0, 1) + d(1, 2) + d(2, 0)) / 3 + (d(1, 3) + d(3, 2) + d(2, 1)) / 3  # both areas 1
-    U = np.array([u, 4 * u])
-    want = np.array([np.sqrt(U.mean() / U[0]), np.sqrt(U.mean() / U[1]), 1.0])
+    mean = (u + 4 * u + 0.0) / 3
+    want = np.sqrt(mean / np.array([u, 4 * u, MEMBER_SCALE_FLOOR * mean]))
+    assert want[2] == pytest.approx(MEMBER_SCALE_FLOOR ** -0.5)
     np.testing.assert_allclose(member_weights([st], "sqrt_area"), want, rtol=TERM_RTOL)
     np.testing.assert_allclose(member_weights([st, st], "sqrt_area"), want, rtol=TERM_RTOL)  # objects add up
     dark = SimpleNamespace(**{**vars(st), "rows": SimpleNamespace(radiance=lambda: np.zeros((4, 3)))})

@@ -253,7 +253,10 @@ def test_block_major_dense_pieces_every_group_size(backend, storage):
             one = relight_numba(lay, Lk, threads=1)
             _check(one, ref, f"numba kd={kd}")
             assert np.array_equal(one, relight_numba(lay, Lk, threads=3)), kd  # the same bits on any thread count
-            _check(relight_numba(base, Lk, threads=2), ref, f"numba baseline kd={kd}")
+            on_base = relight_numba(base, Lk, threads=2)
+            _check(on_base, ref, f"numba baseline kd={kd}")
+            if dense_group(lay, kd) == 4:  # the same operations in another memory order: the same bits
+                assert np.array_equal(one, on_base), kd
         _check(relight_columns(base, Lk, use_numba=False), ref, f"fallback baseline kd={kd}")
 
 

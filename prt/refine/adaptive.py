@@ -489,8 +489,9 @@ class _ObjectState:
 
     def reweigh(self, w) -> None:
         """Weigh the family's members by ``w (K,)`` in the edge terms from now on (:meth:`_RefinedRows.reweigh`;
-        the midpoint probes' radiance too)."""
+        the midpoint probes' radiance too); edge terms already held are dropped."""
         self.rows.reweigh(w)
+        self.cache = EdgeTermCache()
 
     def evaluate(self, a, b) -> np.ndarray:
         """The criterion's terms of the edges ``(a, b)`` (:meth:`EdgeTermCache.terms`'s ``evaluate``)."""
@@ -597,14 +598,20 @@ def family_lightings(scene: Scene, cfg: RefineConfig, ctx: PrecomputeContext) ->
     return ctx.lightings(envs, k="all")  # the rotations of one map in one projection pass
 
 
+#: :func:`member_weights` takes a member's error scale as at least this fraction of the members' mean, so a
+#: member with (nearly) nothing to refine on the base mesh, e.g. a sun below the horizon, gets a bounded
+#: factor (at most ``MEMBER_SCALE_FLOOR ** -0.5`` = 100) instead of one that its rounding noise would set
+MEMBER_SCALE_FLOOR = 1e-4
+
+
 def member_weights(states, prio: str) -> np.ndarray:
     """``(K,) float64`` factors of a family's K members' radiance in the edge terms for ``weights = "relative"``
-    (:attr:`prt.refine.config.Family.weights`): ``sqrt(mean_k U_k / U_k)``, with ``U_k`` member k's error scale
-    on the base meshes of ``states`` (every refined object): the sum over their faces of the face's weight x
-    the mean over its three edges of the squared radiance difference under member k. The weight is the face's
-    pixels in the camera's image for a screen priority (as :func:`mesh_priority` counts them, hidden faces
-    none; the camera rays are counted in ``view_rays``), else its area. A member with ``U_k = 0`` (nothing
-    to refine for it on the base mesh), or every member when all are 0, keeps the factor 1."""
+    (:attr:`prt.refine.config.Family.weights`): ``sqrt(mean_j U_j / max(U_k, MEMBER_SCALE_FLOOR mean_j U_j))``
+    (the mean over all K members), with ``U_k`` member k's error scale on the base meshes of ``states`` (every
+    refined object): the sum over their faces of the face's weight x the mean over its three edges of the
+    squared radiance difference under member k. The weight is the face's pixels in the camera's image for a
+    screen priority (as :func:`mesh_priority` counts them, hidden faces none; the camera rays are counted in
+    ``view_rays``), else its area. All factors are 1 when every ``U_k`` is 0."""
     U = 0.0
     for st in states:
         rad = np.asarray(st.rows.radiance(), np.float64)  # (n, K)
@@ -621,11 +628,10 @@ def member_weights(states, prio: str) -> np.ndarray:
             st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
         U = U + w @ d2
     U = np.asarray(U, np.float64)
-    pos = U > 0
-    out = np.ones(U.shape)
-    if pos.any():
-        out[pos] = np.sqrt(U[pos].mean() / U[pos])
-    return out
+    mean = float(U.mean()) if U.size else 0.0
+    if not mean > 0:
+        return np.ones(U.shape)
+    return np.sqrt(mean / np.maximum(U, MEMBER_SCALE_FLOOR * mean))
 
 
 def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, bvh_s) -> RefineResult:

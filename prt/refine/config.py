@@ -72,10 +72,12 @@ class Family:
     """procedural sky only: sun elevations in degrees to combine with every rotation (empty: the sky's own)"""
     weights: FamilyWeights = "relative"
     """how the members count in the RMS edge term: "equal" (each member's radiance differences as they
-    are), "relative" (each member divided by its error scale on the base mesh, the root of the sum over
-    faces of pixels (or area) x mean squared edge difference, so that a member whose shadows the camera
-    barely sees counts as much as one whose shadows fill the view: the relighting experiment's mean of
-    per-lighting ratios weighs every lighting alike)"""
+    are), "relative" (each member's radiance times sqrt(mean U / U_k), U_k its error scale on the base mesh:
+    the sum over the base faces of their pixels in the camera's image, under the screen priority, or their
+    area, times the mean squared edge difference; so that, under the screen priority, a member whose shadows
+    the camera barely sees counts as much as one whose shadows fill the view, as the relighting experiment's
+    mean of per-lighting ratios weighs every lighting alike; prt.refine.adaptive.member_weights). A
+    threshold (``RefineConfig.threshold``) then applies to the weighted edge terms"""
 
     def angles(self) -> np.ndarray:
         """``(rotations,) float64`` rotation angles in degrees (evenly over the window; over a full turn
@@ -151,7 +153,8 @@ class RefineConfig:
     vertices: int | None = None
     """budget: exact vertex count of the refined object (uniform: a square N^2 for a grid)"""
     threshold: float | None = None
-    """threshold mode (the seed): refine until every eps <= threshold (or the vertex budget is reached)"""
+    """threshold mode (the seed): refine until every eps <= threshold (or the vertex budget is reached); for the
+    family and midpoint criteria with ``family.weights = "relative"``, eps of the weighted edge terms"""
     alpha: float = 0.0
     """Eq. 4 constant: eps is divided by 1 + alpha * angle(n_A, normalize(n_A + n_B + n_C)) (radians)"""
     base_vertices: int = 21

@@ -45,8 +45,9 @@ class ColumnLayout:
 
     baseline : the dense part as it was when issue 14 was filed, for the bench's same-run baseline only
     (:mod:`harness.bench_compact`): each dense column's values end to end (``dense`` is a ``(Kd, n)``
-    array raveled), always summed four columns a pass (:func:`prt.relight.product.dense_group`). The sums
-    are the same.
+    array raveled), always summed four columns a pass (:func:`prt.relight.product.dense_group`): the same
+    chunks of the same sums; groups of four give the same bits in either layout
+    (tests/test_fast_paths.py), groups of eight did on the bench transfer here (the compiler's contraction).
     """
 
     def __init__(self, matrix, block: int = RELIGHT_BLOCK, *, baseline: bool = False):
