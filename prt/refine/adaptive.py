@@ -120,13 +120,18 @@ def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *
     if name == "eps":
         return np.asarray(eps, np.float64)
     terms = cache.values[np.asarray(inv, np.int64)].reshape(-1, 3)
-    dens = None
-    if name in SCREEN_PRIORITIES:
-        f = np.asarray(faces, np.int64)
-        p = np.asarray(positions, np.float64)
-        n = normalize(np.asarray(normals, np.float64)[f].sum(axis=1))
-        dens = _crit.screen_density(p[f].mean(axis=1), n, camera, caster)
+    dens = face_density(positions, faces, normals, camera, caster) if name in SCREEN_PRIORITIES else None
     return _crit.priority(eps, terms, face_areas(positions, faces), name, density=dens)
+
+
+def face_density(positions, faces, normals, camera, caster=None) -> np.ndarray:
+    """Pixels per unit area of ``camera``'s image at each face, ``(m,) float64``
+    (:func:`prt.refine.criteria.screen_density` at the centroids of ``faces (m, 3)``, with the normalised sum
+    of their vertex ``normals (n, 3)``; hidden faces, by ``caster``, 0)."""
+    f = np.asarray(faces, np.int64)
+    p = np.asarray(positions, np.float64)
+    n = normalize(np.asarray(normals, np.float64)[f].sum(axis=1))
+    return _crit.screen_density(p[f].mean(axis=1), n, camera, caster)
 
 
 # ----------------------------------------------------------------------------- what a pass refines
@@ -610,7 +615,7 @@ def member_weights(states, prio: str) -> np.ndarray:
     (the mean over all K members), with ``U_k`` member k's error scale on the base meshes of ``states`` (every
     refined object): the sum over their faces of the face's weight x the mean over its three edges of the
     squared radiance difference under member k. The weight is the face's pixels in the camera's image for a
-    screen priority (as :func:`mesh_priority` counts them, hidden faces none; the camera rays are counted in
+    screen priority (:func:`face_density`, as :func:`mesh_priority` counts them; the camera rays are counted in
     ``view_rays``), else its area. All factors are 1 when every ``U_k`` is 0."""
     U = 0.0
     for st in states:
@@ -619,12 +624,10 @@ def member_weights(states, prio: str) -> np.ndarray:
         f = np.asarray(f, np.int64)
         d2 = ((rad[f[:, 0]] - rad[f[:, 1]]) ** 2 + (rad[f[:, 1]] - rad[f[:, 2]]) ** 2
               + (rad[f[:, 2]] - rad[f[:, 0]]) ** 2) / 3.0  # (F, K)
-        p = st.rg.positions
-        w = face_areas(p, f)
+        w = face_areas(st.rg.positions, f)
         if prio in SCREEN_PRIORITIES:
             before = st.caster.rays_cast if st.caster is not None else 0
-            n = normalize(np.asarray(st.rg.normals, np.float64)[f].sum(axis=1))
-            w = w * _crit.screen_density(p[f].mean(axis=1), n, st.camera, st.caster)
+            w = w * face_density(st.rg.positions, f, st.rg.normals, st.camera, st.caster)
             st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
         U = U + w @ d2
     U = np.asarray(U, np.float64)
