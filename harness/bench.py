@@ -257,9 +257,9 @@ def bench_relight(tr, scene, quick: bool) -> dict:
               f"bound {bw / 1e9:.1f} GB/s / {touched / 1e6:.2f} MB = {bound:,.0f} relights/s")
         _line(f"    max |fast - exact| / max|exact| = {err:.1e} (float32 csr @ L: {err_s:.1e}; exact = float64 product)")
     lay = tr.columns()
-    _line(f"  column layout built once in {out['layout_s']:.2f} s ({tr.layout_nbytes() / 1e6:.1f} MB: "
-          f"{len(lay.dense_cols)} dense columns x {tr.n:,} float32, {len(lay.sparse_cols)} sparse columns "
-          f"{len(lay.sval):,} float32 + uint16 rows in {lay.n_blocks} blocks of {lay.block} vertices)")
+    _line(f"  tile layout built once in {out['layout_s']:.2f} s ({tr.layout_nbytes() / 1e6:.1f} MB: {lay.n_tiles} tiles "
+          f"of {lay.block} vertices in a Morton order; {len(lay.dcol):,} dense pieces of float32, "
+          f"{len(lay.scol):,} sparse entries {len(lay.sval):,} float32 + uint8 rows)")
     return out
 
 
@@ -447,7 +447,7 @@ def run_bench(quick: bool = False) -> dict:
             "refine_family_bookkeeping_frac_k1", "refine_family_bookkeeping_frac_k72", "family_projection_s_k72",
             "mitsuba_ns_per_sample",
             "memory_ratio", "scaling_exponent", "relight_nnz_exponent", "bytes_ratio_k200", "bytes_ratio_kall",
-            "rate_ratio_k200", "rate_ratio_kall", "rate_ratio_kall_vs_baseline", "layout_speedup_float32_kall", "rate_ratio_kall_dense_bound", "float16_relight_per_s_k200_chosen", "float16_relight_per_s_k200_1",
+            "rate_ratio_k200", "rate_ratio_kall", "rate_ratio_kall_vs_baseline", "layout_speedup_float32_kall", "float16_relight_per_s_k200_chosen", "float16_relight_per_s_k200_1",
             "float16_relight_per_s_k200_2", "float32_relight_per_s_k200_chosen", "rss_ratio_float32", "rss_ratio_float16"]
     _line(" ".join(f"{k}={res[k]:.4g}" for k in keys if k in res))
     return res

@@ -32,16 +32,16 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
     (the bits the float16 precompute gives: tests/test_compact.py)."""
     from prt.geometry.raytrace import default_threads
     from prt.lighting.coefficients import lighting
-    from prt.relight.product import auto_threads, numba_kernel, relight, work_elements
+    from prt.relight.product import auto_threads, numba_kernel, relight
     from prt.transfer.compact import CompactRows
     from prt.transfer.layout import ColumnLayout
     from prt.transfer.matrix import Transfer
 
     obj = scene.objects[0]
     light = lighting(scene.environment, tr32.R, "all")
-    tr16 = Transfer(CompactRows.from_csr(tr32.matrix), tr32.R, tr32.rel_threshold)
-    # the baseline: float32 in the layout the relight had when issue 14 was filed (dense columns end to end,
-    # four a pass: ColumnLayout(baseline=True)); the same values and sums, read in another order
+    tr16 = Transfer(CompactRows.from_csr(tr32.matrix), tr32.R, tr32.rel_threshold, row_order=tr32.row_order)
+    # the baseline: float32 in the layout the relight had when issue 14 was filed (whole columns dense or sparse,
+    # dense columns end to end, four a pass: ColumnLayout(baseline=True))
     base = Transfer(tr32.stored, tr32.R, tr32.rel_threshold)
     t0 = time.perf_counter()
     base._layout = ColumnLayout(tr32.stored, baseline=True)
@@ -54,17 +54,15 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
           f"float16 ({tr16.nbytes / tr32.nbytes:.3f} x); kernel {kernel}; {default_threads()} cores usable")
     for name, tr in trs.items():
         s = _layout_for(tr) if name != "float32_baseline" else base_s
-        _line(f"  {name} column layout {tr.layout_nbytes() / 1e6:.1f} MB, built once in {s:.2f} s")
+        kind = "column layout (the filing's)" if name == "float32_baseline" else "tile layout"
+        _line(f"  {name} {kind} {tr.layout_nbytes() / 1e6:.1f} MB, built once in {s:.2f} s")
         relight(tr, light.coeffs, obj.albedo, layout=True)  # compile / cache load outside the timers
     rep, min_t = (3, 0.3) if quick else (10, 1.0)
     for k in (200, "all"):
         key = "200" if k == 200 else "all"
         Ls = _lighting_variants(light.coeffs, k)
         cols = [np.flatnonzero(np.any(L != 0, axis=1)) for L in Ls]
-        lay = tr32.columns()
-        d, s_ = lay.pos[cols[0]] >= 0, cols[0][lay.pos[cols[0]] < 0]
-        work = work_elements(lay, lay.pos[cols[0]][d], lay.spos[s_])
-        chosen = auto_threads(work)
+        chosen = auto_threads(int(tr32.columns().col_elems[cols[0]].sum()))
         row = {}
         for name, tr in trs.items():
             touched = float(np.mean([tr.touched_bytes(c) for c in cols]))
@@ -88,33 +86,8 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
         _line(f"  k={k}: float16 / float32 (same run, same layout): bytes read {b16 / b32:.3f} x (goal <= 0.5 at all "
               f"terms), rate {r16['chosen'] / r32['chosen']:.2f} x at the chosen threads (goal >= 1.8 at all terms), "
               f"{r16['1'] / r32['1']:.2f} x at 1 thread; against float32 in the filing's layout "
-              f"{r16['chosen'] / r0['chosen']:.2f} x (the block-major layout and its groups of eight alone: float32 "
+              f"{r16['chosen'] / r0['chosen']:.2f} x (the tile layout alone: float32 "
               f"{r32['chosen'] / r0['chosen']:.2f} x)")
-    out.update(_split_rates(tr16, light.coeffs, obj.albedo, out["float32_relight_per_s_kall_2"], rep, min_t))
-    return out
-
-
-def _split_rates(tr16, coeffs, albedo, rate32, rep: int, min_t: float) -> dict:
-    """All-terms float16 relights/s at 2 threads over its dense columns alone and its sparse columns alone
-    (the lighting of the other columns zeroed), and the ratio to float32's all-terms ``rate32`` that the
-    dense part alone would allow: where the time of the float16 relight goes."""
-    from prt.relight.product import relight
-
-    lay = tr16.columns()
-    Ls = _lighting_variants(coeffs, "all")
-    dense_only, sparse_only = [L.copy() for L in Ls], [L.copy() for L in Ls]
-    for a, b in zip(dense_only, sparse_only):
-        a[lay.sparse_cols] = 0
-        b[lay.dense_cols] = 0
-    out = {}
-    for key, LL in (("dense", dense_only), ("sparse", sparse_only)):
-        t = float(_batch_times(lambda L: relight(tr16, L, albedo, layout=True, threads=2), LL, rep, min_t).min())
-        out[f"float16_relight_ms_kall_{key}_only"] = 1e3 * t
-    d, s = out["float16_relight_ms_kall_dense_only"], out["float16_relight_ms_kall_sparse_only"]
-    out["rate_ratio_kall_dense_bound"] = 1e3 / d / rate32
-    _line(f"  float16 all terms at 2 threads, split: dense columns alone {d:.2f} ms, sparse columns alone {s:.2f} ms; "
-          f"float32 all terms {1e3 / rate32:.2f} ms, so the dense part alone bounds the rate ratio at "
-          f"{out['rate_ratio_kall_dense_bound']:.2f} x")
     return out
 
 

@@ -7,17 +7,17 @@ with its own measured layout factors). The
 non-zeros per vertex depend on the scene (a shadowed vertex needs more wavelets than a lit one), so
 they are measured: :func:`sample_object` runs the real precompute on :data:`SAMPLE_VERTICES` evenly
 spaced vertices of the object itself (a few milliseconds at R = 32), which also gives the share of
-non-zeros in the sparse columns of the relight layout (whose construction costs the most). Around it, every other buffer
+non-zeros in sparse columns of the relight layout (whose construction costs the most). Around it, every other buffer
 of size proportional to a user's flag is counted from its closed form, with constants measured by
 tracemalloc (``prt-harness bench --scale`` prints the estimate beside the measured peak):
 
 ==========================  ==========================================================  =========
 part                        bytes                                                       constant
 ==========================  ==========================================================  =========
-transfer, held              vertices x (nnz x 8 + 4)                                    exact
-transfer, at peak           x :func:`relight_peak_factor` (csr, its csc copy, the      3 + 6.5 s
-                            relight column layout being built; s = the share of        (2.9 .. 6.5
-                            non-zeros in sparse columns)                               measured)
+transfer, held              vertices x (nnz x 8 + 4 + 2)                                exact
+transfer, at peak           x :func:`relight_peak_factor` (csr, the relight layout     1.7 + (2.6 +
+                            being built, one tile's csc copy; s = the share of         3.3 s) f
+                            non-zeros in sparse columns, f = 1,024 / vertices, <= 1)   (1.8 .. 5.3)
 precompute scratch          threads x chunk x 6R^2 x :data:`PRECOMPUTE_BYTES`           64
 render                      width x height x spp_side^2 x :data:`RENDER_BYTES_PER_SAMPLE`  256 (196)
 cube projection             24 x (R sub + 1)^2, sub = ceil(supersample W / 4R)          24 (24.0)
@@ -63,27 +63,18 @@ BYTES_PER_ROW = 4
 STORAGE_BYTES = {"float32": (BYTES_PER_NONZERO, BYTES_PER_ROW), "float16": (2, 12)}
 
 
-#: :data:`TRANSFER_PEAK_FACTOR` and :data:`LAYOUT_SPARSE_FACTOR` of the float16 storage (peak / stored
-#: bytes while its layout is built: the codes and masks, the column indices made from the masks, their
-#: csc copy with int32 indices, the layout): measured by tracemalloc at R = 16 on the default scene,
-#: ground (sparse share 0.016) 5.82, sphere (0.337) 12.70, so 5.48 + 21.4 x share; rounded up (at R = 32
-#: 5.54 at 0.028, 11.54 at 0.428) (tests/test_compact.py::test_float16_layout_peak_factor). Larger than
-#: float32's because the stored bytes are fewer (2 a non-zero against 8), not the peak: 8.9 against
-#: 16.4 KB a ground vertex at R = 16
-F16_PEAK_FACTORS = (5.5, 21.5)
-
-
-#: peak / held bytes of a transfer through precompute and relight when every column of its relight
-#: layout (:class:`prt.transfer.ColumnLayout`) is dense: the csr matrix, the csc copy the layout is
-#: built from and the layout itself (ground grids, 2 .. 5 % of non-zeros in sparse columns: 2.86 .. 3.10
-#: measured by tracemalloc at R = 16 and 32)
-TRANSFER_PEAK_FACTOR = 3.0
-
-
-#: more peak / held bytes per unit share of non-zeros in the layout's sparse columns: their build keeps
-#: a mask and five int64 arrays per non-zero (52 B, / 8 B held); measured: the paper's sphere (share
-#: 0.29 .. 0.32) 4.84 .. 5.01, a torus (0.44 .. 0.56) 5.73 .. 6.48
-LAYOUT_SPARSE_FACTOR = 6.5
+#: peak / held bytes of a transfer while its relight layout (:class:`prt.transfer.blocks.TileLayout`) is built,
+#: ``A + (B + C x s) x f`` by storage: ``A`` the transfer, the layout and what does not depend on the tile;
+#: ``B`` per unit ``f`` = (rows of the largest tile) / (rows), for the one tile's rows and csc copy being
+#: built at a time (a mesh of one tile copies its whole transfer; one of ten tiles a tenth); ``C`` per unit
+#: share ``s`` of non-zeros in sparse columns (:class:`Sample`), for the slices of a tile's sparse columns.
+#: Fitted to tracemalloc peaks on the default scene at R = 16 (checked by
+#: tests/test_memory.py::test_sample_sparse_share_and_the_layout_peak and its float16 twin in
+#: tests/test_compact.py): float32 ground (s = 0.014 .. 0.016) 3.16, 2.38, 1.85 at 1,681, 3,721 and
+#: 10,201 vertices (f = 0.61, 0.28, 0.10), sphere (642 vertices, f = 1, s = 0.337) 5.31; float16 7.25, 4.62,
+#: 2.94 and 13.45; rounded up so that every measurement is below the estimate and above 0.8 of it. float16's
+#: factors are larger because its stored bytes are fewer (2 a non-zero against 8), not its peak
+LAYOUT_PEAK_FACTORS = {"float32": (1.7, 2.6, 3.3), "float16": (2.3, 8.5, 8.6)}
 
 
 #: held / transfer bytes of a transfer that has been relit: the csr matrix and its cached column
@@ -183,12 +174,15 @@ class Estimate:
         return text + (f" + {len(ps) - top} smaller parts {format_size(rest)}" if len(ps) > top else "")
 
 
-def relight_peak_factor(sparse_share: float, storage: str = "float32") -> float:
-    """Peak / held bytes of a transfer while its relight layout is built, for a share ``sparse_share``
-    of its non-zeros in the layout's sparse columns (:data:`TRANSFER_PEAK_FACTOR`,
-    :data:`LAYOUT_SPARSE_FACTOR`; :data:`F16_PEAK_FACTORS` for the float16 storage)."""
-    a, b = F16_PEAK_FACTORS if storage == "float16" else (TRANSFER_PEAK_FACTOR, LAYOUT_SPARSE_FACTOR)
-    return a + b * float(sparse_share)
+def relight_peak_factor(sparse_share: float, storage: str = "float32", vertices: int | None = None) -> float:
+    """Peak / held bytes of a transfer of ``vertices`` rows (None: one tile or fewer, the most) while its
+    relight layout is built, for a share ``sparse_share`` of its non-zeros in sparse columns
+    (:data:`LAYOUT_PEAK_FACTORS`)."""
+    from prt.transfer.blocks import TILE_ROWS
+
+    a, b, c = LAYOUT_PEAK_FACTORS[storage]
+    f = 1.0 if not vertices else min(1.0, TILE_ROWS / float(vertices))
+    return a + (b + c * float(sparse_share)) * f
 
 
 def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32", *, columns: int | None = None,
@@ -199,7 +193,8 @@ def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32
     float16 needs ``columns`` (M): a transfer holds its columns as row masks (``ceil(M / 8)`` bytes a row)
     or as column indices (2 bytes a non-zero, 4 when M > 65536), whichever
     :func:`prt.transfer.compact.mask_is_smaller` picks for rows of this size; the refinement's
-    :class:`prt.transfer.compact.CompactRowStore` (``store``) holds both. The stored size
+    :class:`prt.transfer.compact.CompactRowStore` (``store``) holds both. Every row of a Transfer (not of the
+    store) also holds its place in the relight's row order (:func:`prt.transfer.blocks.order_dtype`). The stored size
     (:attr:`prt.transfer.Transfer.nbytes`) is the same for float32 and 8 bytes a row less (no row
     pointers) for float16 masks."""
     per_nz, per_row = STORAGE_BYTES[storage]
@@ -215,6 +210,10 @@ def transfer_bytes(vertices: int, nnz_per_vertex: float, storage: str = "float32
             per_row += W
         else:
             per_nz += isz
+    from prt.transfer.blocks import order_dtype
+
+    if not store:
+        per_row += np.dtype(order_dtype(vertices)).itemsize  # a Transfer's relight row order
     return int(math.ceil(vertices * (nnz_per_vertex * per_nz + per_row)))
 
 
@@ -291,7 +290,8 @@ def sample_indices(n: int, sample: int = SAMPLE_VERTICES) -> np.ndarray:
 @dataclass(frozen=True)
 class Sample:
     """What :func:`sample_object` measured: mean non-zeros per vertex and the share of them in the
-    relight layout's sparse columns (columns filled below :data:`prt.transfer.layout.DENSE_FILL`)."""
+    relight layout's sparse columns (columns filled below :data:`prt.transfer.blocks.DENSE_FILL` over the
+    sample)."""
 
     nnz: float
     sparse: float = 1.0
@@ -303,7 +303,7 @@ def sample_object(scene, index: int, R: int, rel_threshold: float, *, sample: in
     :func:`sample_indices` of its vertices (one thread, chunks of 8 vertices, so the sample's own
     memory is ``8 x 6 R^2 x 64`` bytes). ``caster``: the scene's ray caster (built when None)."""
     from prt.transfer.context import PrecomputeContext, occluders
-    from prt.transfer.layout import DENSE_FILL
+    from prt.transfer.blocks import DENSE_FILL
     from prt.transfer.precompute import compute_transfer, ray_offset
 
     obj = scene.objects[index]
@@ -355,8 +355,9 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
     storage = getattr(cfg, "storage", "float32")
     for i, o in enumerate(scene.objects):
         sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), samples[i].nnz, storage, columns=texels(R)))
-    # every transfer gets its column layout when relit; the largest peak while one is being built counts
-    peak = [(relight_peak_factor(samples[i].sparse, storage) - TRANSFER_HELD_FACTOR) * b for i, b in enumerate(sizes)]
+    # every transfer gets its tile layout when relit; the largest peak while one is being built counts
+    peak = [(relight_peak_factor(samples[i].sparse, storage, int(vertices.get(i, o.n_vertices))) - TRANSFER_HELD_FACTOR) * b
+            for i, (o, b) in enumerate(zip(scene.objects, sizes))]
     big = int(np.argmax(peak)) if sizes else -1
     for i, o in enumerate(scene.objects):
         f = TRANSFER_HELD_FACTOR + (peak[i] / sizes[i] if i == big and sizes[i] else 0.0)

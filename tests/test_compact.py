@@ -13,6 +13,7 @@ from prt.relight.product import relight, relight_columns, relight_numba, relight
 from prt.scene.model import default_scene
 from prt.transfer.compact import HALF_TINY, SCALE_TOP, CompactRows, decode_values, encode, index_dtype
 from prt.transfer.context import PrecomputeContext, scene_caster
+from prt.transfer.blocks import TileLayout
 from prt.transfer.layout import ColumnLayout
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer, ray_offset
@@ -172,6 +173,7 @@ import numpy as np, scipy.sparse as sp
 from prt.backends.values import native_half
 from prt.relight.product import numba_kernel, relight_numba
 from prt.transfer.compact import CompactRows
+from prt.transfer.blocks import TileLayout
 from prt.transfer.layout import ColumnLayout
 assert numba_kernel() is not None
 m = sp.random(40, 96, density=0.4, format="csr", random_state=1, dtype=np.float32)
@@ -218,9 +220,10 @@ def test_relight_paths_read_the_codes(backend):
     for k in (1, 7, 60, len(L)):
         Lk = truncate(L, k)
         ref = dense @ Lk
-        for block in (1024, 16):
-            lay = ColumnLayout(t.stored, block=block)
-            assert lay.dense.dtype == np.uint16 and lay.sval.dtype == np.uint16 and lay.scale is t.stored.scale
+        for block, lay in [(b, ColumnLayout(t.stored, block=b)) for b in (1024, 16)] + \
+                [(b, TileLayout(t.stored, block=b, order=t.row_order)) for b in (1024, 300, 16)]:
+            assert lay.dense.dtype == np.uint16 and lay.sval.dtype == np.uint16
+            assert np.array_equal(lay.scale, t.stored.scale[getattr(lay, "order", slice(None))])
             assert _rel_max(relight_columns(lay, Lk, use_numba=False), ref) < RELIGHT_TOLERANCE, (k, block)
             if "numba" in backend:
                 one = relight_numba(lay, Lk, alb, threads=1)
@@ -232,23 +235,36 @@ def test_relight_paths_read_the_codes(backend):
 
 
 def test_float16_layout_reads_fewer_bytes():
-    """All terms read from the float16 layout: half the dense bytes, 4 of 6 bytes a sparse non-zero, the same
-    int32 pointers (every kept column's two ends, shared between neighbours: Ks + 1 a block)."""
+    """All terms read the whole tile layout, in closed form: 4 (float32) or 2 (float16) bytes a dense value and 2
+    a dense piece's column id; a sparse non-zero its value and a one-byte row; a sparse entry its id (2) and an
+    offset (4) for each part of the tile; the tiles' two int64 pointers, the row order and (float16) the
+    scales. One column reads its values, its T lookups and two offsets per sparse entry. float16 reads fewer
+    than 0.55 of float32's bytes."""
     scene, g, caster, off = _small()
     ctx = PrecomputeContext(R=8, ray_offset=off)
     t32 = compute_transfer(g.positions, g.normals, ctx, caster=caster)
-    t16 = Transfer(CompactRows.from_csr(t32.matrix), 8)
-    cols = np.arange(t32.stored.shape[1])
-    a, b = t32.columns(), t16.columns()
-    assert np.array_equal(a.dense_cols, b.dense_cols) and np.array_equal(a.sptr, b.sptr)
-    assert a.sptr.dtype == np.int32
-    d = len(a.dense_cols) * t32.n
-    s = int(a.counts[a.sparse_cols].sum())
-    ptr = (len(a.sparse_cols) + 1) * a.n_blocks * 4
-    assert t32.touched_bytes(cols) == 4 * d + 6 * s + ptr
-    assert t16.touched_bytes(cols) == 2 * d + 4 * s + ptr + 4 * t16.n
-    one = a.sparse_cols[:1]  # a single sparse column: its two pointers a block
-    assert t32.touched_bytes(one) == 6 * int(a.counts[one].sum()) + 2 * a.n_blocks * 4
+    t16 = Transfer(CompactRows.from_csr(t32.matrix), 8, row_order=t32.row_order)
+    M = t32.stored.shape[1]
+    for t, vb in ((t32, 4), (t16, 2)):
+        lay = t.columns()
+        T = lay.n_tiles
+        m_of = np.array([lay.tile_rows(i)[1] for i in range(T)])
+        dense = int((np.diff(lay.dptr) * m_of).sum())
+        nnz, E = len(lay.sval), len(lay.scol)
+        assert lay.srow.dtype == np.uint8 and lay.soff.dtype == np.int32 and lay.dcol.dtype == np.uint16
+        want = (vb * dense + 2 * len(lay.dcol) + (vb + 1) * nnz + (2 + 4 * lay.parts) * E + 4
+                + 2 * 8 * (T + 1) + lay.order.nbytes + (0 if lay.scale is None else 4 * t.n))
+        assert t.touched_bytes(np.arange(M)) == lay.nbytes == want
+        c = int(lay.scol[0])  # a column with a sparse entry: its values, lookups and offsets
+        tiles_d = np.repeat(np.arange(T), np.diff(lay.dptr))[lay.dcol == c]
+        tiles_s = np.repeat(np.arange(T), np.diff(lay.sptr))
+        ents = np.flatnonzero(lay.scol == c)
+        vals = int(m_of[tiles_d].sum()) * vb + int(sum(lay.soff[(e + 1) * lay.parts] - lay.soff[e * lay.parts]
+                                                        for e in ents)) * (vb + 1)
+        assert len(set(tiles_s[ents])) == len(ents)
+        assert t.touched_bytes([c]) == vals + T * 2 + len(ents) * (lay.parts + 1) * 4 + lay.order.nbytes + \
+            (0 if lay.scale is None else 4 * t.n)
+    assert t16.touched_bytes(np.arange(M)) < 0.55 * t32.touched_bytes(np.arange(M))
 
 
 # ----------------------------------------------------------------------------- files
@@ -261,6 +277,8 @@ def test_saved_file_holds_exactly_data_bytes(tmp_path):
         p = tmp_path / f"{storage}.npz"
         t.save(p)
         names = list(t.stored.payload_names) if storage == "float16" else ["data", "indices", "indptr"]
+        names.append("row_order")  # the relight's row order, 2 bytes a vertex here
+        assert t.row_order.dtype == np.uint16 and t.payload()["row_order"] is t.row_order
         with np.load(p) as z:
             assert sum(z[a].nbytes for a in names) == t.nbytes
         with zipfile.ZipFile(p) as zf:  # stored uncompressed: the payload is in the file as counted
@@ -392,20 +410,22 @@ def test_float16_layout_peak_factor():
         assert abs(held + 8 * (t.n + 1) - memory.transfer_bytes(t.n, t.nnz / t.n, "float16", columns=t.stored.shape[1])) <= 8
         tracemalloc.start()
         try:
-            ColumnLayout(t.stored)
+            TileLayout(t.stored, order=t.row_order)
             peak = tracemalloc.get_traced_memory()[1]
         finally:
             tracemalloc.stop()
         measured = (peak + held) / held
-        est = memory.relight_peak_factor(x.sparse, "float16")
+        est = memory.relight_peak_factor(x.sparse, "float16", t.n)
         assert measured <= est <= 1.25 * measured, (o.name, x, measured, est)
-        assert est * held < memory.relight_peak_factor(x.sparse) * memory.transfer_bytes(t.n, t.nnz / t.n)
+        assert est * held < memory.relight_peak_factor(x.sparse, vertices=t.n) * memory.transfer_bytes(t.n, t.nnz / t.n)
 
 
 #: estimate / tracemalloc peak of the float16 pipeline below, by backend (numba?): the estimate adds its
-#: parts' peaks as if simultaneous, which the halved transfer no longer dominates; measured 2.16 with
-#: numba (tests/test_memory.py's float32 bound is 2.0 there), so 2.5; without numba as float32 (3.5)
-F16_PIPELINE_FACTOR = {True: 2.5, False: 3.5}
+#: parts' peaks as if simultaneous, which the halved transfer no longer dominates; measured 2.26 with
+#: numba and 2.63 with numba and Embree (whose ray scratch tracemalloc does not see) since the tile layout
+#: (its build peaks lower than the column layout's: tests/test_memory.py), so 2.8; without numba as
+#: float32 (3.5)
+F16_PIPELINE_FACTOR = {True: 2.8, False: 3.5}
 
 
 def test_run_estimate_bounds_a_float16_pipeline(backend):

@@ -55,7 +55,8 @@ def test_parse_and_format_sizes():
 
 def test_closed_forms():
     assert memory.texels(32) == 6144
-    assert memory.transfer_bytes(1000, 2000) == 1000 * (2000 * 8 + 4)
+    assert memory.transfer_bytes(1000, 2000) == 1000 * (2000 * 8 + 4 + 2)  # + the uint16 row order
+    assert memory.transfer_bytes(70_000, 10) == 70_000 * (10 * 8 + 4 + 4)  # uint32 past 65,536 rows
     assert memory.transfer_bytes(0, 2000) == 0
     assert memory.render_bytes(256, 128, 2) == 256 * 128 * 4 * memory.RENDER_BYTES_PER_SAMPLE
     assert memory.reference_bytes(256, 256) == 256 * 256 * memory.REFERENCE_BYTES_PER_PIXEL
@@ -92,28 +93,37 @@ def test_run_estimate_adds_its_parts():
 
     s = default_scene(41, 64, 48)
     cfg = PRTConfig(R=16, spp_side=3, env_supersample=4, storage="float32")  # float32 arithmetic
-    e = memory.run_estimate(s, cfg, nnz=[memory.Sample(100.0, 0.1), 50.0], vertices={0: 10_000}, threads=3,
+    e = memory.run_estimate(s, cfg, nnz=[memory.Sample(100.0, 0.1), 50.0], vertices={0: 1000}, threads=3,
                             store_index=0)
-    t0, t1 = memory.transfer_bytes(10_000, 100.0), memory.transfer_bytes(642, 50.0)
+    t0, t1 = memory.transfer_bytes(1000, 100.0), memory.transfer_bytes(642, 50.0)
     parts = {p.label: p.bytes for p in e.parts}
-    # the largest peak: its layout being built (3 + 6.5 x 0.1 = 3.65); the other held with its layout (x2)
-    assert abs(parts["transfer of 'ground'"] - 3.65 * t0) <= 1
+    # the largest peak: its layout being built (one tile: 1.7 + 2.6 + 3.3 x 0.1 = 4.63, 2.63 x 806,000 B above
+    # held against the sphere's 5.6 x 260,652 B); the other held with its layout (x2)
+    assert abs(parts["transfer of 'ground'"] - 4.63 * t0) <= 1
     assert parts["transfer of 'sphere'"] == int(memory.TRANSFER_HELD_FACTOR * t1)
-    assert parts["refinement row store"] == t0
-    assert parts["meshes"] == 10_642 * memory.MESH_BYTES_PER_VERTEX
+    assert parts["refinement row store"] == t0 - 2 * 1000  # the store holds no row order
+    assert parts["meshes"] == 1_642 * memory.MESH_BYTES_PER_VERTEX
     assert parts["precompute scratch"] == memory.precompute_scratch_bytes(16, 3)
     assert parts["render"] == memory.render_bytes(64, 48, 3)
     assert parts["cube projection"] == memory.projection_bytes(512, 16, 4)
     assert e.total == sum(parts.values()) and e.nnz == (100.0, 50.0) and e.samples[1] == memory.Sample(50.0, 1.0)
     dense = memory.run_estimate(s, cfg, vertices={0: 10_000}, threads=3)
     assert memory.is_dense(dense, 16) and not memory.is_dense(e, 16)
-    assert abs(dict((p.label, p.bytes) for p in dense.parts)["transfer of 'ground'"]
-               - memory.relight_peak_factor(1.0) * memory.transfer_bytes(10_000, 1536)) <= 1
+    # the dense bound: every column sparse (share 1); the larger peak above held is the sphere's (one tile)
+    dparts = dict((p.label, p.bytes) for p in dense.parts)
+    tg, ts = memory.transfer_bytes(10_000, 1536), memory.transfer_bytes(642, 1536)
+    assert (memory.relight_peak_factor(1.0) - 2) * ts > (memory.relight_peak_factor(1.0, vertices=10_000) - 2) * tg
+    assert dparts["transfer of 'ground'"] == int(memory.TRANSFER_HELD_FACTOR * tg)
+    assert abs(dparts["transfer of 'sphere'"] - memory.relight_peak_factor(1.0) * ts) <= 1
 
 
 def test_relight_peak_factor():
-    assert memory.relight_peak_factor(0.0) == memory.TRANSFER_PEAK_FACTOR == 3.0
-    assert memory.relight_peak_factor(1.0) == 3.0 + memory.LAYOUT_SPARSE_FACTOR == 9.5
+    a, b, c = memory.LAYOUT_PEAK_FACTORS["float32"]
+    assert memory.relight_peak_factor(0.0) == a + b == memory.relight_peak_factor(0.0, vertices=1024)
+    assert abs(memory.relight_peak_factor(1.0) - (a + b + c)) < 1e-12
+    assert abs(memory.relight_peak_factor(0.5, vertices=4096) - (a + (b + 0.5 * c) / 4)) < 1e-12
+    a, b, c = memory.LAYOUT_PEAK_FACTORS["float16"]
+    assert abs(memory.relight_peak_factor(0.2, "float16", 2048) - (a + (b + 0.2 * c) / 2)) < 1e-12
 
 
 # ---------------------------------------------------------------------------------------------- constants
@@ -286,14 +296,14 @@ def test_sample_sparse_share_and_the_layout_peak():
     paper's sphere: about a third sparse), within 1.25 x."""
     from prt.pipeline import scene_transfers
     from prt.scene.model import default_scene
-    from prt.transfer.layout import ColumnLayout
+    from prt.transfer.blocks import TileLayout
 
     s = default_scene(41)
     cfg = PRTConfig(R=16, storage="float32")
     for o, x, t in zip(s.objects, memory.sample_scene(s, cfg), scene_transfers(s, cfg)):
         held = t.nbytes
-        measured = (_peak(lambda: ColumnLayout(t.matrix)) + held) / held
-        est = memory.relight_peak_factor(x.sparse)
+        measured = (_peak(lambda: TileLayout(t.stored, order=t.row_order)) + held) / held
+        est = memory.relight_peak_factor(x.sparse, vertices=t.n)
         assert measured <= est <= 1.25 * measured, (o.name, x, measured, est)
 
 
@@ -330,7 +340,8 @@ def test_float16_byte_model_matches_real_rows_and_a_real_store():
                           shape=(n, M))
         c = CompactRows.from_csr(m)
         held = sum(a.nbytes for a in (c.codes, c.indptr, c.scale)) + getattr(c, c.kind).nbytes
-        assert memory.transfer_bytes(n, per_row, "float16", columns=M) == held - 8, c.kind  # n of n + 1 row pointers
+        # n of n + 1 row pointers, and a Transfer's uint16 row order
+        assert memory.transfer_bytes(n, per_row, "float16", columns=M) == held - 8 + 2 * n, c.kind
         st = CompactRowStore(c)
         buffers = sum(a.nbytes for a in (st.codes, st.indices, st.mask, st.indptr[1:], st.scale))
         assert memory.transfer_bytes(n, per_row, "float16", columns=M, store=True) == buffers

@@ -5,12 +5,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from prt.backends.values import h2f
+from prt.backends.values import axpy4, h2f
 
 #: dense columns summed in float32 before the partial sum is added to the float64 accumulators:
 #: float32 FMAs are about twice as fast as float64 ones here (AVX2 on 2 cores), and a 32-term float32
 #: sum keeps the error near 1e-7 of its magnitude (a float32 sum of all 2,000+ terms reaches 1e-5)
 F32_CHUNK = 32
+
+#: sparse entries (columns of a tile stored sparse) summed in float32 before the partial sums are added in
+#: float64: a row takes at most one term from each, so at most this many terms a float32 sum
+SPARSE_CHUNK = 128
 
 
 @njit(cache=True, nogil=True)
@@ -185,3 +189,158 @@ def block_kernel(b0, b1, D, col_major, group, dsel, dL, shift, sptr, srow, sval,
             out[a + v, 0] = np.float32(a0[v] * sc * alb[q, 0])
             out[a + v, 1] = np.float32(a1[v] * sc * alb[q, 1])
             out[a + v, 2] = np.float32(a2[v] * sc * alb[q, 2])
+
+
+@njit(fastmath=True, cache=True, nogil=True)
+def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep, Ld, Ls, shift, block, sub,
+                parts, scale, order, alb, out):  # pragma: no cover - jitted
+    """Tiles t0 .. t1-1 of a :class:`prt.transfer.blocks.TileLayout`: out[order[a + v]] (n, 3) f32 =
+    (sum over the tile's kept dense pieces p of Ld[col p] D[p] + its kept sparse entries) * scale * alb.
+
+    keep (k,) int64: the kept columns in increasing order, read through ``where (M, T)``; empty: every
+    column, read from the tiles' own lists (the same pieces in the same order, so the same bits as
+    ``keep = arange(M)``). Ld (M, 3) f32: the lighting times ``2^shift`` for the dense pieces
+    (:func:`dense_shift`, 0 for float32), undone in float64; Ls (M, 3) f32 the lighting for the sparse
+    entries. D and sval are float32 values or float16 codes (read by :func:`prt.backends.values.h2f` in
+    registers). Each tile: float64 accumulators in L1; its kept dense pieces in chunks of ``F32_CHUNK``
+    summed in float32 eight (or four, when fewer than half the tile's pieces are kept) a pass, each chunk's
+    sum added in float64; the last ``kd % 4`` pieces in float64; then its kept sparse entries, each
+    non-zero one four-lane multiply-add into float32 partial sums (:func:`prt.backends.values.axpy4`, rows
+    of four: the three channels and a zero), added in float64 every ``SPARSE_CHUNK`` entries. srow: uint8
+    rows within parts of ``sub`` rows (``parts`` a tile); scale (n,) f32 in layout order (empty for
+    float32); order (n,): the vertex of each layout row."""
+    n = out.shape[0]
+    per_vertex = alb.shape[0] > 1
+    scaled = scale.shape[0] > 0
+    down = 2.0 ** (-shift)
+    every = keep.shape[0] == 0
+    P = 0
+    for t in range(t0, t1):
+        P = max(P, dptr[t + 1] - dptr[t], sptr[t + 1] - sptr[t])
+    doffs = np.empty(P, np.int64)
+    dg = np.empty((P, 3), np.float32)
+    ents = np.empty(P, np.int64)
+    sg = np.zeros((P, 4), np.float32)  # lane 3 stays 0: four lanes a row, one vector operation
+    for t in range(t0, t1):
+        a = t * block
+        m = min(n, a + block) - a
+        p0 = dptr[t]
+        base = p0 * block
+        e0 = sptr[t]
+        kd = 0
+        ks = 0
+        if every:
+            for p in range(dptr[t + 1] - p0):
+                c = np.int64(dcol[p0 + p])
+                doffs[kd] = base + p * m
+                dg[kd, 0], dg[kd, 1], dg[kd, 2] = Ld[c, 0], Ld[c, 1], Ld[c, 2]
+                kd += 1
+            for e in range(sptr[t + 1] - e0):
+                c = np.int64(scol[e0 + e])
+                ents[ks] = e0 + e
+                sg[ks, 0], sg[ks, 1], sg[ks, 2] = Ls[c, 0], Ls[c, 1], Ls[c, 2]
+                ks += 1
+        else:
+            for jj in range(keep.shape[0]):
+                c = keep[jj]
+                w = np.int64(where[c, t])
+                if w >= 0:
+                    doffs[kd] = base + w * m
+                    dg[kd, 0], dg[kd, 1], dg[kd, 2] = Ld[c, 0], Ld[c, 1], Ld[c, 2]
+                    kd += 1
+                elif w <= -2:
+                    ents[ks] = e0 - 2 - w
+                    sg[ks, 0], sg[ks, 1], sg[ks, 2] = Ls[c, 0], Ls[c, 1], Ls[c, 2]
+                    ks += 1
+        group = 8 if 2 * kd >= dptr[t + 1] - p0 else 4
+        kd4 = kd - kd % 4
+        a0 = np.zeros(m, np.float64)
+        a1 = np.zeros(m, np.float64)
+        a2 = np.zeros(m, np.float64)
+        s0 = np.empty(m, np.float32)
+        s1 = np.empty(m, np.float32)
+        s2 = np.empty(m, np.float32)
+        for c0 in range(0, kd4, F32_CHUNK):
+            s0[:] = 0.0
+            s1[:] = 0.0
+            s2[:] = 0.0
+            end = min(c0 + F32_CHUNK, kd4)
+            jj = c0
+            while group == 8 and jj + 8 <= end:
+                r0 = D[doffs[jj]:doffs[jj] + m]
+                r1 = D[doffs[jj + 1]:doffs[jj + 1] + m]
+                r2 = D[doffs[jj + 2]:doffs[jj + 2] + m]
+                r3 = D[doffs[jj + 3]:doffs[jj + 3] + m]
+                r4 = D[doffs[jj + 4]:doffs[jj + 4] + m]
+                r5 = D[doffs[jj + 5]:doffs[jj + 5] + m]
+                r6 = D[doffs[jj + 6]:doffs[jj + 6] + m]
+                r7 = D[doffs[jj + 7]:doffs[jj + 7] + m]
+                g = dg[jj:jj + 8]
+                for v in range(m):
+                    x0 = h2f(r0[v])
+                    x1 = h2f(r1[v])
+                    x2 = h2f(r2[v])
+                    x3 = h2f(r3[v])
+                    x4 = h2f(r4[v])
+                    x5 = h2f(r5[v])
+                    x6 = h2f(r6[v])
+                    x7 = h2f(r7[v])
+                    s0[v] += (g[0, 0] * x0 + g[1, 0] * x1 + g[2, 0] * x2 + g[3, 0] * x3
+                              + g[4, 0] * x4 + g[5, 0] * x5 + g[6, 0] * x6 + g[7, 0] * x7)
+                    s1[v] += (g[0, 1] * x0 + g[1, 1] * x1 + g[2, 1] * x2 + g[3, 1] * x3
+                              + g[4, 1] * x4 + g[5, 1] * x5 + g[6, 1] * x6 + g[7, 1] * x7)
+                    s2[v] += (g[0, 2] * x0 + g[1, 2] * x1 + g[2, 2] * x2 + g[3, 2] * x3
+                              + g[4, 2] * x4 + g[5, 2] * x5 + g[6, 2] * x6 + g[7, 2] * x7)
+                jj += 8
+            while jj < end:
+                r0 = D[doffs[jj]:doffs[jj] + m]
+                r1 = D[doffs[jj + 1]:doffs[jj + 1] + m]
+                r2 = D[doffs[jj + 2]:doffs[jj + 2] + m]
+                r3 = D[doffs[jj + 3]:doffs[jj + 3] + m]
+                g = dg[jj:jj + 4]
+                for v in range(m):
+                    x0 = h2f(r0[v])
+                    x1 = h2f(r1[v])
+                    x2 = h2f(r2[v])
+                    x3 = h2f(r3[v])
+                    s0[v] += g[0, 0] * x0 + g[1, 0] * x1 + g[2, 0] * x2 + g[3, 0] * x3
+                    s1[v] += g[0, 1] * x0 + g[1, 1] * x1 + g[2, 1] * x2 + g[3, 1] * x3
+                    s2[v] += g[0, 2] * x0 + g[1, 2] * x1 + g[2, 2] * x2 + g[3, 2] * x3
+                jj += 4
+            for v in range(m):
+                a0[v] += np.float64(s0[v]) * down
+                a1[v] += np.float64(s1[v]) * down
+                a2[v] += np.float64(s2[v]) * down
+        for jj in range(kd4, kd):
+            r0 = D[doffs[jj]:doffs[jj] + m]
+            l0, l1, l2 = np.float64(dg[jj, 0]) * down, np.float64(dg[jj, 1]) * down, np.float64(dg[jj, 2]) * down
+            for v in range(m):
+                x = np.float64(h2f(r0[v]))
+                a0[v] += l0 * x
+                a1[v] += l1 * x
+                a2[v] += l2 * x
+        sacc = np.zeros((m, 4), np.float32)
+        s64 = np.zeros(4 * m, np.float64)
+        flat = sacc.reshape(4 * m)
+        for c0 in range(0, ks, SPARSE_CHUNK):  # the sparse entries, SPARSE_CHUNK at a time summed in float32
+            for jj in range(c0, min(c0 + SPARSE_CHUNK, ks)):
+                e = ents[jj] * parts
+                lv = (sg[jj, 0], sg[jj, 1], sg[jj, 2], sg[jj, 3])
+                for q in range(parts):
+                    lo = np.uint64(q * sub)
+                    for i in range(np.uint64(soff[e + q]), np.uint64(soff[e + q + 1])):
+                        axpy4(sacc, lo + np.uint64(srow[i]), lv, h2f(sval[i]))
+            for k in range(4 * m):
+                s64[k] += np.float64(flat[k])
+                flat[k] = 0.0
+        for v in range(m):
+            a0[v] += s64[4 * v]
+            a1[v] += s64[4 * v + 1]
+            a2[v] += s64[4 * v + 2]
+        for v in range(m):
+            row = order[a + v]
+            q = row if per_vertex else 0
+            sc = np.float64(scale[a + v]) if scaled else 1.0
+            out[row, 0] = np.float32(a0[v] * sc * alb[q, 0])
+            out[row, 1] = np.float32(a1[v] * sc * alb[q, 1])
+            out[row, 2] = np.float32(a2[v] * sc * alb[q, 2])

@@ -129,3 +129,32 @@ def _work_buffers(data, n):
     if data.dtype == types.uint16:
         return lambda data, n: (np.empty(n, np.float32), np.zeros(n, np.float32), np.empty(64, np.float32))
     return lambda data, n: (np.empty(n, data.dtype), np.zeros(n, data.dtype), np.empty(64, data.dtype))
+
+
+@intrinsic
+def axpy4(typingctx, acc, r, l, x):
+    """``acc[r, :] += l * x`` for a C-contiguous ``acc (m, 4) float32``, ``l`` a 4-tuple of float32 and ``x``
+    float32, as one four-lane multiply-add (LLVM ``<4 x float>``: one SIMD load, FMA and store where the
+    compiler would emit four scalar ones). ``r`` is not checked: the caller's rows are in range."""
+    if not (isinstance(acc, types.Array) and acc.ndim == 2 and acc.dtype == types.float32 and acc.layout == "C"):
+        return None
+    if not (isinstance(l, types.UniTuple) and l.count == 4 and l.dtype == types.float32 and x == types.float32):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        f4 = ir.VectorType(ir.FloatType(), 4)
+        row = builder.mul(builder.sext(args[1], ir.IntType(64)) if args[1].type.width < 64 else args[1],
+                          ir.Constant(ir.IntType(64), 4))
+        ptr = builder.bitcast(builder.gep(ary.data, [row]), f4.as_pointer())
+        lv = ir.Constant(f4, None)
+        xv = ir.Constant(f4, None)
+        for k in range(4):
+            lv = builder.insert_element(lv, builder.extract_value(args[2], k), ir.Constant(ir.IntType(32), k))
+            xv = builder.insert_element(xv, args[3], ir.Constant(ir.IntType(32), k))
+        old = builder.load(ptr, align=4)
+        new = builder.fadd(old, builder.fmul(lv, xv, flags=("contract",)), flags=("contract",))
+        builder.store(new, ptr, align=4)
+        return context.get_dummy_value()
+
+    return types.void(acc, r, l, x), codegen

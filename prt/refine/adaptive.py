@@ -53,6 +53,7 @@ from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
 from prt.transfer.compact import CompactRowStore
+from prt.transfer.blocks import spatial_order
 from prt.transfer.matrix import Transfer
 from prt.transfer.precompute import compute_transfer
 from prt.transfer.store import RowStore
@@ -545,7 +546,7 @@ class _ObjectState:
         obj = dataclasses.replace(self.obj, positions=self.rg.positions, faces=faces, normals=self.rg.normals,
                                   grid=None)
         T = Transfer(self.rows.final(), self.ctx.R, self.ctx.rel_threshold, self.rays, self.transfer_s,
-                     self.rows.sq)
+                     self.rows.sq, row_order=spatial_order(self.rg.positions))
         return obj, T
 
 

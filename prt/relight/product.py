@@ -16,6 +16,7 @@ from prt import backends
 from prt.basis.cubemap import solid_angles
 from prt.errors import InputError
 from prt.lighting.coefficients import lighting_coefficients, truncate
+from prt.transfer.blocks import TileLayout
 
 #: float32 elements of transfer per tile of the numpy fallback's dense product (about 512 KB: stays in L2)
 _TILE_FLOATS = 1 << 17
@@ -52,7 +53,7 @@ def _load_kernel():
     both stored formats now (:func:`_warm_up`), once per process; ``None`` when any of it fails."""
     try:
         k = importlib.import_module("prt.backends.relight_kernels")  # imports numba
-        kernel = (k.select, k.block_kernel, k.dense_shift)
+        kernel = (k.select, k.block_kernel, k.dense_shift, k.tile_kernel)
         _warm_up(kernel)
     except Exception:  # noqa: BLE001 - numba broken: the scipy path is exact too
         return None
@@ -90,7 +91,7 @@ def _warm_up(kernels) -> None:
     columns) and check it."""
     from types import SimpleNamespace
 
-    select, block_kernel, shift_of = kernels
+    select, block_kernel, shift_of, tile_kernel = kernels
     dsel, dL, ssel, sL = select(np.ones((2, 3)), np.array([0, -1], np.int64), np.array([-1, 0], np.int64))
     one = dict(sptr=np.array([0, 1], np.int32), srow=np.zeros(1, np.uint16), sparse_cols=[1], dense_cols=[0],
                block=1024, baseline=False)
@@ -111,6 +112,47 @@ def _warm_up(kernels) -> None:
         block_kernel(0, 1, *_kernel_args(lay, ds, dl, ss, sl, shift_of, np.ones((1, 3)), out))
         if not np.array_equal(out, np.array(want, np.float32)):
             raise RuntimeError(f"numba relight kernel self-check failed: {out.tolist()} (expected {want})")
+    from prt.transfer.blocks import TileLayout
+    from prt.transfer.compact import CompactRows
+
+    m = sp.csr_matrix(np.array([[1.0, 2.0, 0.0], [3.0, 0.0, 0.0], [0.0, 0.0, 4.0]], np.float32))
+    L = np.array([[1.0, 1, 1], [1, 2, 3], [0.5, 0.5, 0.5]])
+    want = np.asarray(m.toarray(), np.float64) @ L
+    for mat in (m, CompactRows.from_csr(m)):  # both formats, dense and sparse entries, a row order
+        lay = TileLayout(mat, block=2, order=np.array([2, 0, 1]))
+        for keep in (None, np.array([0, 2])):
+            Lk = L if keep is None else np.where(np.isin(np.arange(3), keep)[:, None], L, 0.0)
+            out = np.empty((3, 3), np.float32)
+            tile_kernel(0, lay.n_tiles, *_tile_args(lay, Lk, shift_of, np.ones((1, 3)), out))
+            w = want if keep is None else np.asarray(m.toarray(), np.float64) @ Lk
+            if not np.array_equal(out, w.astype(np.float32)):
+                raise RuntimeError(f"numba tile kernel self-check failed: {out.tolist()} (expected {w.tolist()})")
+
+
+def _kept(L) -> np.ndarray:
+    """``(k,) int64``: the rows of ``L (M, 3)`` that are not all zero."""
+    return np.flatnonzero(np.any(np.asarray(L) != 0, axis=1))
+
+
+def _tile_args(layout, L, shift_of, alb, out) -> tuple:
+    """The tile kernel's arguments after ``(t0, t1)`` (:func:`prt.backends.relight_kernels.tile_kernel`) for a
+    :class:`~prt.transfer.blocks.TileLayout` and ``L (M, 3)``: every column read from the tiles' lists when all
+    of L's rows are non-zero, else the kept ones through :meth:`~prt.transfer.blocks.TileLayout.where`; the
+    dense lighting in float32, times ``2^S`` for float16 codes (``S = shift_of``, a power of two: exact), the
+    sparse lighting in float32 as it is."""
+    kept = _kept(L)
+    every = len(kept) == layout.shape[1]
+    keep = np.zeros(0, np.int64) if every else kept
+    where = np.zeros((1, 1), np.int16) if every else layout.where()
+    Ld = np.ascontiguousarray(L, np.float32)
+    if layout.scale is None:
+        S, scale = 0, np.zeros(0, np.float32)
+    else:
+        S, scale = shift_of(Ld[kept]), layout.scale
+        Ld = (Ld * np.float32(2.0 ** S)).astype(np.float32)
+    return (layout.dense, layout.dptr, layout.dcol, layout.sptr, layout.scol, layout.soff, layout.srow, layout.sval,
+            where, keep, Ld, np.ascontiguousarray(L, np.float32), S, layout.block, layout.sub, layout.parts, scale,
+            layout.order, alb, out)
 
 
 def _albedo_rows(albedo, n: int) -> np.ndarray:
@@ -142,7 +184,8 @@ def _split(layout, L):
 def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndarray:
     """``(T . L) * albedo`` with the numba kernels, ``(n, 3) float32`` (float64 accumulation).
 
-    layout : :class:`prt.transfer.ColumnLayout` (float32, or float16 codes read as they are stored);
+    layout : :class:`prt.transfer.TileLayout` (the relight's) or :class:`prt.transfer.ColumnLayout` (the bench's
+    baseline), float32 or float16 codes read as they are stored;
     L : (M, 3) lighting coefficients (rows that are all zero are not read); albedo : (3,), (n, 3) or
     None. threads : None chooses by work size (one thread below 2 x :data:`MIN_WORK_PER_THREAD`
     elements read, else up to all cores); a number is used as given (at most one per block). The
@@ -158,7 +201,7 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     kernels = numba_kernel()
     if kernels is None:
         raise RuntimeError("the numba backend is not available (pip install numba) or not enabled (prt.backends)")
-    select, block_kernel, shift_of = kernels
+    select, block_kernel, shift_of, tile_kernel = kernels
     n, M = layout.shape
     L = np.asarray(L)
     if L.shape != (M, 3):
@@ -167,21 +210,27 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     out = np.empty((n, 3), dtype=np.float32)
     if n == 0:
         return out
-    dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
-    args = _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out)
-    nb = -(-n // layout.block)
+    if isinstance(layout, TileLayout):
+        kernel, nb = tile_kernel, layout.n_tiles
+        args = _tile_args(layout, L, shift_of, alb, out)
+        work = int(layout.col_elems[_kept(L)].sum())
+    else:  # the column layout (the bench's baseline)
+        dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
+        kernel, nb = block_kernel, -(-n // layout.block)
+        args = _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out)
+        work = work_elements(layout, dsel, ssel)
     if threads is None:
-        threads = auto_threads(work_elements(layout, dsel, ssel))
+        threads = auto_threads(work)
     threads = max(1, min(int(threads), nb))
     if threads == 1:
-        block_kernel(0, nb, *args)
+        kernel(0, nb, *args)
         return out
     state = _Claims(nb)
 
     def work():
         try:
             while (b := state.claim()) is not None:
-                block_kernel(b, b + 1, *args)
+                kernel(b, b + 1, *args)
                 state.finish()
         except BaseException as exc:  # pragma: no cover - surfaced by the caller
             state.fail(exc)
@@ -289,7 +338,8 @@ def _sparse_matvec_half(lay, cols, Lc, out):
 
 
 def relight_columns(layout, L, threads: int | None = None, use_numba: bool | None = None) -> np.ndarray:
-    """``T . L`` from a :class:`prt.transfer.ColumnLayout`, reading only columns where L is non-zero.
+    """``T . L`` from a :class:`prt.transfer.TileLayout` (or a :class:`prt.transfer.ColumnLayout`), reading only
+    columns where L is non-zero.
 
     L : (M, 3) lighting coefficients. Returns ``(n, 3) float32``. use_numba : None (default) uses
     the numba kernel when it is importable, False forces the numpy/scipy path (float32 accumulation).
@@ -299,6 +349,8 @@ def relight_columns(layout, L, threads: int | None = None, use_numba: bool | Non
     if use_numba is not False and numba_kernel() is not None:
         return relight_numba(layout, L, None, threads)
     threads = threads or default_threads()
+    if isinstance(layout, TileLayout):
+        return _tile_columns(layout, L, threads)
     n = layout.shape[0]
     dsel, dL, scols, sL = _split(layout, L)
     dL = np.ascontiguousarray(dL.T)  # (3, kd)
@@ -338,6 +390,57 @@ def relight_columns(layout, L, threads: int | None = None, use_numba: bool | Non
     return out.T
 
 
+def _tile_columns(layout, L, threads: int) -> np.ndarray:
+    """:func:`relight_columns` of a :class:`~prt.transfer.blocks.TileLayout` with numpy/scipy: each tile's kept
+    dense pieces times their lighting in float32 (:func:`numpy.matmul`, the codes of float16 pieces turned
+    into float32 in cache, about :data:`_TILE_FLOATS` at a time), the kept sparse entries by scipy's
+    ``csc_matvec`` (:func:`_sparse_matvec`), then the scales; ``(n, 3) float32`` in vertex order."""
+    L = np.asarray(L)
+    n, M = layout.shape
+    if L.shape != (M, 3):
+        raise InputError(f"L: expected ({M}, 3) lighting coefficients, got {L.shape}")
+    kept = _kept(L)
+    every = len(kept) == M
+    where = None if every else layout.where()
+    L32 = np.ascontiguousarray(L, np.float32)
+    half = layout.scale is not None
+    out = np.zeros((3, n), np.float32)  # layout row order
+
+    def dense_job(tiles):
+        for t in tiles:
+            a, m = layout.tile_rows(t)
+            D = layout.tile_dense(t)
+            if every:
+                cols, rows = layout.dcol[layout.dptr[t]:layout.dptr[t + 1]].astype(np.int64), None
+            else:
+                w = where[kept, t].astype(np.int64)
+                cols, rows = kept[w >= 0], w[w >= 0]
+            step = max(1, _TILE_FLOATS // max(m, 1))
+            for p0 in range(0, len(cols), step):
+                blk = D[p0:p0 + step] if rows is None else D[rows[p0:p0 + step]]
+                if half:
+                    blk = blk.view(np.float16).astype(np.float32)
+                out[:, a:a + m] += L32[cols[p0:p0 + step]].T @ blk
+
+    sparse_out = np.zeros((3, n), np.float32) if len(layout.scol) and len(kept) else None
+    jobs = [lambda g=g: dense_job(range(g, layout.n_tiles, threads)) for g in range(min(threads, layout.n_tiles))]
+    if sparse_out is not None:
+        mv = _sparse_matvec_half if half else _sparse_matvec
+        jobs.append(lambda: mv(layout, kept, L32[kept], sparse_out))
+    if threads == 1 or len(jobs) <= 1:
+        for j in jobs:
+            j()
+    else:
+        list(_pool(threads).map(lambda j: j(), jobs))
+    if sparse_out is not None:
+        out += sparse_out
+    if half:
+        out *= layout.scale
+    res = np.empty((n, 3), np.float32)
+    res[layout.order] = out.T
+    return res
+
+
 def relight(transfer, L, albedo=None, layout: bool | None = None, threads: int | None = None) -> np.ndarray:
     """Per-vertex RGB ``(n, 3) float32``.
 
@@ -346,10 +449,10 @@ def relight(transfer, L, albedo=None, layout: bool | None = None, threads: int |
     layout : how a Transfer is relit (a bare csr matrix always takes the plain product):
 
         * ``None`` (default): the backend's choice (:mod:`prt.backends`): with the ``numba``
-          backend, the Transfer's column layout (:meth:`prt.transfer.Transfer.columns`, which reads
+          backend, the Transfer's tile layout (:meth:`prt.transfer.Transfer.columns`, which reads
           only the kept lighting columns, Ng 2003) through the numba kernel; without it, the plain
           CSR product :func:`relight_simple`;
-        * ``True``: the column layout, through the numba kernel with the ``numba`` backend, else
+        * ``True``: the tile layout, through the numba kernel with the ``numba`` backend, else
           through the numpy/scipy column product (:func:`relight_columns`);
         * ``False``: the plain CSR product :func:`relight_simple`.
 

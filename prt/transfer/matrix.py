@@ -14,7 +14,7 @@ import scipy.sparse as sp
 
 from prt.errors import InputError
 from prt.transfer.compact import CompactRows
-from prt.transfer.layout import ColumnLayout
+from prt.transfer.blocks import TileLayout, check_order, order_dtype, spatial_order
 
 #: Default sparsification: a wavelet coefficient is dropped when its magnitude is below this
 #: fraction of the largest coefficient magnitude of the same vertex. Chosen by measurement on the
@@ -41,7 +41,7 @@ def check_rel_threshold(rel_threshold, name: str = "rel_threshold") -> float:
 #: the file format of :meth:`Transfer.save` (``format`` entry) and its version; a file without them, or
 #: of another version, is not read (one-line :class:`InputError`)
 FILE_FORMAT = "prt-transfer"
-FILE_VERSION = 3
+FILE_VERSION = 4
 
 
 @dataclass
@@ -63,8 +63,22 @@ class Transfer:
     sqnorms: np.ndarray | None = field(default=None, repr=False, compare=False)
     """(n,) float64 squared row norms of the stored (decoded) rows when the precompute gave them
     (bit-identical to :func:`prt.refine.criteria.row_sqnorms`), else None"""
+    row_order: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """(n,) the order in which the relight layout takes the rows (:func:`prt.transfer.blocks.spatial_order` of
+    the vertices, set by the precompute; saved with the rows), None: vertex order"""
     _layout: object = field(default=None, repr=False, compare=False)
-    """cached :class:`ColumnLayout` for relighting (built on first use; rebuild if matrix changes)"""
+    """cached :class:`TileLayout` for relighting (built on first use; rebuild if matrix changes)"""
+
+    def __post_init__(self):
+        if self.row_order is not None:
+            o = check_order(self.row_order, self.stored.shape[0])
+            self.row_order = o.astype(order_dtype(len(o)))  # as saved
+
+    def ordered(self, positions) -> "Transfer":
+        """This transfer with its rows taken in :func:`~prt.transfer.blocks.spatial_order` of ``positions (n, 3)``
+        by the relight layout (the same rows: a relight gives the same numbers up to the order of its sums)."""
+        return Transfer(self.stored, self.R, self.rel_threshold, self.rays, self.seconds, self.sqnorms,
+                        spatial_order(positions))
 
     @property
     def storage(self) -> str:
@@ -79,18 +93,19 @@ class Transfer:
             return self.stored.decoded()
         return self.stored
 
-    def columns(self) -> "ColumnLayout":
-        """The transfer laid out by lighting coefficient (Ng 2003), built once and cached; it keeps the
-        stored format (float16 codes stay codes)."""
+    def columns(self) -> "TileLayout":
+        """The transfer laid out for relighting (:class:`~prt.transfer.blocks.TileLayout`: tiles of rows in
+        :attr:`row_order`, each lighting column dense or sparse per tile, Ng 2003), built once and cached; it
+        keeps the stored format (float16 codes stay codes)."""
         if self._layout is None or self._layout.shape != tuple(self.stored.shape):
-            self._layout = ColumnLayout(self.stored)
+            self._layout = TileLayout(self.stored, order=self.row_order)
         return self._layout
 
     def layout_nbytes(self) -> int:
         return self.columns().nbytes
 
     def touched_bytes(self, cols) -> int:
-        """Bytes of the column layout a relight with lighting coefficients ``cols`` reads."""
+        """Bytes of the tile layout a relight with lighting coefficients ``cols`` reads."""
         return self.columns().touched_bytes(cols)
 
     @property
@@ -101,7 +116,8 @@ class Transfer:
     def nbytes(self) -> int:
         """Bytes of the stored data (the payload a saved file holds, :meth:`payload`): float32 values +
         int32 column indices + row pointers, or float16 codes + per-row column masks (or column indices and row
-        pointers, whichever is smaller) + scales."""
+        pointers, whichever is smaller) + scales; and the relight's row order when it has one (2 bytes a
+        vertex up to 65,536 vertices, else 4)."""
         return int(sum(a.nbytes for a in self.payload().values()))
 
     @property
@@ -110,15 +126,22 @@ class Transfer:
 
     def payload(self) -> dict:
         """The arrays of the stored data by name."""
+        order = {} if self.row_order is None else {"row_order": self.row_order}
         if isinstance(self.stored, CompactRows):
-            return self.stored.to_arrays()
+            return {**self.stored.to_arrays(), **order}
         m = self.stored
-        return {"data": m.data, "indices": m.indices, "indptr": m.indptr}
+        return {"data": m.data, "indices": m.indices, "indptr": m.indptr, **order}
 
     def subset(self, rows) -> "Transfer":
+        """The rows ``rows`` (indices), in that order; the relight order keeps theirs among themselves."""
+        order = None
+        if self.row_order is not None:
+            rank = np.empty(self.n, np.int64)
+            rank[self.row_order.astype(np.int64)] = np.arange(self.n)
+            order = np.argsort(rank[np.asarray(rows, np.int64)], kind="stable")
         if isinstance(self.stored, CompactRows):
-            return Transfer(self.stored.subset(rows), self.R, self.rel_threshold, 0, 0.0)
-        return Transfer(self.stored[rows], self.R, self.rel_threshold, 0, 0.0)
+            return Transfer(self.stored.subset(rows), self.R, self.rel_threshold, 0, 0.0, row_order=order)
+        return Transfer(self.stored[rows], self.R, self.rel_threshold, 0, 0.0, row_order=order)
 
     @staticmethod
     def vstack(parts, R=None, rel_threshold=DEFAULT_REL_THRESHOLD) -> "Transfer":
@@ -136,7 +159,12 @@ class Transfer:
             m = CompactRows.vstack([p.stored for p in parts])
         else:
             m = sp.vstack([p.stored for p in parts], format="csr").astype(np.float32)
-        return Transfer(m, R, parts[0].rel_threshold, sum(p.rays for p in parts), sum(p.seconds for p in parts))
+        order = None  # each part's relight order, the parts one after the other
+        if all(p.row_order is not None for p in parts):
+            starts = np.cumsum([0] + [p.n for p in parts[:-1]])
+            order = np.concatenate([p.row_order.astype(np.int64) + s for p, s in zip(parts, starts)])
+        return Transfer(m, R, parts[0].rel_threshold, sum(p.rays for p in parts), sum(p.seconds for p in parts),
+                        row_order=order)
 
     def to_arrays(self) -> dict:
         """Everything :meth:`save` writes, by name: the format and version, the storage, the shape, the
@@ -167,7 +195,9 @@ class Transfer:
                     raise ValueError("data type")
             else:
                 raise ValueError(f"unknown storage {storage!r}")
-            return Transfer(m, int(z["R"]), float(z["rel_threshold"]), int(z["rays"]), float(z["seconds"]))
+            order = z["row_order"] if "row_order" in set(getattr(z, "files", z)) else None
+            return Transfer(m, int(z["R"]), float(z["rel_threshold"]), int(z["rays"]), float(z["seconds"]),
+                            row_order=order)
         except Exception as exc:  # noqa: BLE001 - truncated or inconsistent: one line naming the file
             raise InputError(f"{where}: not a readable transfer file ({type(exc).__name__}: {exc})") from None
 

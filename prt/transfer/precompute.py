@@ -18,6 +18,7 @@ from prt.basis.cubemap import texel_directions
 from prt.basis.wavelet import haar_cube_f32
 from prt.transfer.context import RAY_OFFSET_FRACTION, PrecomputeContext, ray_offset
 from prt.transfer.compact import CompactRows, CompactRowStore, decode_values, encode, index_dtype, mask_rows, mask_width
+from prt.transfer.blocks import spatial_order
 from prt.transfer.matrix import Transfer
 from prt.transfer.store import RowStore
 
@@ -485,4 +486,5 @@ def compute_transfer(positions, normals, ctx: PrecomputeContext, *, caster=None,
     finally:
         if bar is not None:
             bar.close()
-    return Transfer(out.stored(), ctx.R, ctx.rel_threshold, rays, time.perf_counter() - t0, out.sqn)
+    return Transfer(out.stored(), ctx.R, ctx.rel_threshold, rays, time.perf_counter() - t0, out.sqn,
+                    row_order=spatial_order(p))
