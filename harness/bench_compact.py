@@ -78,15 +78,16 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
             _line(f"  k={k} {name}: reads {touched / 1e6:.2f} MB/relight; {rates['chosen']:,.0f} relights/s at the "
                   f"chosen {chosen} thread(s) = {touched * rates['chosen'] / 1e9:.1f} GB/s; 1 thread "
                   f"{rates['1']:,.0f}/s, 2 threads {rates['2']:,.0f}/s")
-        (b32, r32), (b16, r16), (_, r0) = row["float32"], row["float16"], row["float32_baseline"]
+        (b32, r32), (b16, r16), (b0, r0) = row["float32"], row["float16"], row["float32_baseline"]
         out[f"bytes_ratio_k{key}"] = b16 / b32
+        out[f"bytes_ratio_k{key}_vs_baseline"] = b16 / b0
         out[f"rate_ratio_k{key}"] = r16["chosen"] / r32["chosen"]
         out[f"rate_ratio_k{key}_vs_baseline"] = r16["chosen"] / r0["chosen"]
         out[f"layout_speedup_float32_k{key}"] = r32["chosen"] / r0["chosen"]
         _line(f"  k={k}: float16 / float32 (same run, same layout): bytes read {b16 / b32:.3f} x (goal <= 0.5 at all "
               f"terms), rate {r16['chosen'] / r32['chosen']:.2f} x at the chosen threads (goal >= 1.8 at all terms), "
-              f"{r16['1'] / r32['1']:.2f} x at 1 thread; against float32 in the filing's layout "
-              f"{r16['chosen'] / r0['chosen']:.2f} x (the tile layout alone: float32 "
+              f"{r16['1'] / r32['1']:.2f} x at 1 thread; against float32 in the filing's layout: bytes read {b16 / b0:.3f} x, "
+              f"rate {r16['chosen'] / r0['chosen']:.2f} x (the tile layout alone: float32 "
               f"{r32['chosen'] / r0['chosen']:.2f} x)")
     return out
 

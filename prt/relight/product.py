@@ -131,16 +131,17 @@ def _warm_up(kernels) -> None:
 
 def _kept(L) -> np.ndarray:
     """``(k,) int64``: the rows of ``L (M, 3)`` that are not all zero."""
-    return np.flatnonzero(np.any(np.asarray(L) != 0, axis=1))
+    L = np.asarray(L)
+    return np.flatnonzero((L[:, 0] != 0) | (L[:, 1] != 0) | (L[:, 2] != 0))
 
 
-def _tile_args(layout, L, shift_of, alb, out) -> tuple:
+def _tile_args(layout, L, shift_of, alb, out, kept=None) -> tuple:
     """The tile kernel's arguments after ``(t0, t1)`` (:func:`prt.backends.relight_kernels.tile_kernel`) for a
     :class:`~prt.transfer.blocks.TileLayout` and ``L (M, 3)``: every column read from the tiles' lists when all
     of L's rows are non-zero, else the kept ones through :meth:`~prt.transfer.blocks.TileLayout.where`; the
     dense lighting in float32, times ``2^S`` for float16 codes (``S = shift_of``, a power of two: exact), the
     sparse lighting in float32 as it is."""
-    kept = _kept(L)
+    kept = _kept(L) if kept is None else kept
     every = len(kept) == layout.shape[1]
     keep = np.zeros(0, np.int64) if every else kept
     where = np.zeros((1, 1), np.int16) if every else layout.where()
@@ -211,9 +212,10 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     if n == 0:
         return out
     if isinstance(layout, TileLayout):
+        kept = _kept(L)
         kernel, nb = tile_kernel, layout.n_tiles
-        args = _tile_args(layout, L, shift_of, alb, out)
-        work = int(layout.col_elems[_kept(L)].sum())
+        args = _tile_args(layout, L, shift_of, alb, out, kept)
+        work = int(layout.col_elems[kept].sum())
     else:  # the column layout (the bench's baseline)
         dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
         kernel, nb = block_kernel, -(-n // layout.block)
