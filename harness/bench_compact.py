@@ -84,10 +84,10 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
         out[f"rate_ratio_k{key}"] = r16["chosen"] / r32["chosen"]
         out[f"rate_ratio_k{key}_vs_baseline"] = r16["chosen"] / r0["chosen"]
         out[f"layout_speedup_float32_k{key}"] = r32["chosen"] / r0["chosen"]
-        _line(f"  k={k}: float16 / float32 (same run, same layout): bytes read {b16 / b32:.3f} x (goal <= 0.5 at all "
-              f"terms), rate {r16['chosen'] / r32['chosen']:.2f} x at the chosen threads (goal >= 1.8 at all terms), "
-              f"{r16['1'] / r32['1']:.2f} x at 1 thread; against float32 in the filing's layout: bytes read {b16 / b0:.3f} x, "
-              f"rate {r16['chosen'] / r0['chosen']:.2f} x (the tile layout alone: float32 "
+        _line(f"  k={k}: float16 / float32 (same run, same layout): bytes read {b16 / b32:.3f} x, rate "
+              f"{r16['chosen'] / r32['chosen']:.2f} x at the chosen threads, {r16['1'] / r32['1']:.2f} x at 1 thread; "
+              f"against float32 in the filing's layout (issue 14's goals at all terms: bytes <= 0.5, rate >= 1.8): "
+              f"bytes read {b16 / b0:.3f} x, rate {r16['chosen'] / r0['chosen']:.2f} x (the tile layout alone: float32 "
               f"{r32['chosen'] / r0['chosen']:.2f} x)")
     return out
 
