@@ -14,8 +14,8 @@ tracemalloc (``prt-harness bench --scale`` prints the estimate beside the measur
 ==========================  ==========================================================  =========
 part                        bytes                                                       constant
 ==========================  ==========================================================  =========
-transfer, held              vertices x (nnz x 8 + 4 + 2)                                exact
-transfer, at peak           x :func:`relight_peak_factor` (csr, the relight layout     1.7 + (2.6 +
+transfer, held              vertices x (nnz x 8 + 4 + 2; 4 past 65,536 vertices)       exact
+transfer, at peak           x :func:`relight_peak_factor` (csr, the relight layout     2.0 + (2.6 +
                             being built, one tile's csc copy; s = the share of         3.3 s) f
                             non-zeros in sparse columns, f = 1,024 / vertices, <= 1)   (1.8 .. 5.3)
 precompute scratch          threads x chunk x 6R^2 x :data:`PRECOMPUTE_BYTES`           64
@@ -72,13 +72,16 @@ STORAGE_BYTES = {"float32": (BYTES_PER_NONZERO, BYTES_PER_ROW), "float16": (2, 1
 #: tests/test_memory.py::test_sample_sparse_share_and_the_layout_peak and its float16 twin in
 #: tests/test_compact.py): float32 ground (s = 0.014 .. 0.016) 3.16, 2.38, 1.85 at 1,681, 3,721 and
 #: 10,201 vertices (f = 0.61, 0.28, 0.10), sphere (642 vertices, f = 1, s = 0.337) 5.31; float16 7.25, 4.62,
-#: 2.94 and 13.45; rounded up so that every measurement is below the estimate and above 0.8 of it. float16's
-#: factors are larger because its stored bytes are fewer (2 a non-zero against 8), not its peak
-LAYOUT_PEAK_FACTORS = {"float32": (1.7, 2.6, 3.3), "float16": (2.3, 8.5, 8.6)}
+#: 2.94 and 13.45; rounded up so that every measurement is below the estimate and above 0.8 of it, and ``A``
+#: at least :data:`TRANSFER_HELD_FACTOR` (a peak is never below what is held after it). float16's factors
+#: are larger because its stored bytes are fewer (2 a non-zero against 8), not its peak
+LAYOUT_PEAK_FACTORS = {"float32": (2.0, 2.6, 3.3), "float16": (2.3, 8.5, 8.6)}
 
 
-#: held / transfer bytes of a transfer that has been relit: the csr matrix and its cached column
-#: layout (at most 8 bytes per non-zero more)
+#: held / transfer bytes of a transfer that has been relit: the rows and their cached tile layout (the
+#: layout measured 0.54 x the stored bytes on a float32 ground and 0.81 x on the sphere; a float16 layout
+#: 0.95 and 1.46 x its fewer stored bytes, so a relit float16 sphere holds about 2.5 x: under-counted here,
+#: the estimate of the one being built is the larger)
 TRANSFER_HELD_FACTOR = 2.0
 
 
@@ -356,8 +359,8 @@ def run_estimate(scene, cfg, *, nnz=None, vertices: dict | None = None, threads:
     for i, o in enumerate(scene.objects):
         sizes.append(transfer_bytes(int(vertices.get(i, o.n_vertices)), samples[i].nnz, storage, columns=texels(R)))
     # every transfer gets its tile layout when relit; the largest peak while one is being built counts
-    peak = [(relight_peak_factor(samples[i].sparse, storage, int(vertices.get(i, o.n_vertices))) - TRANSFER_HELD_FACTOR) * b
-            for i, (o, b) in enumerate(zip(scene.objects, sizes))]
+    peak = [max(0.0, relight_peak_factor(samples[i].sparse, storage, int(vertices.get(i, o.n_vertices)))
+                - TRANSFER_HELD_FACTOR) * b for i, (o, b) in enumerate(zip(scene.objects, sizes))]
     big = int(np.argmax(peak)) if sizes else -1
     for i, o in enumerate(scene.objects):
         f = TRANSFER_HELD_FACTOR + (peak[i] / sizes[i] if i == big and sizes[i] else 0.0)

@@ -238,7 +238,7 @@ def test_float16_layout_reads_fewer_bytes():
     """All terms read the whole tile layout, in closed form: 4 (float32) or 2 (float16) bytes a dense value and 2
     a dense piece's column id; a sparse non-zero its value and a one-byte row; a sparse entry its id (2) and an
     offset (4) for each part of the tile; the tiles' two int64 pointers, the row order and (float16) the
-    scales. One column reads its values, its T lookups and two offsets per sparse entry. float16 reads fewer
+    scales. One column reads its values, its T lookups, its sparse entries' offsets and each tile's four pointers. float16 reads fewer
     than 0.55 of float32's bytes."""
     scene, g, caster, off = _small()
     ctx = PrecomputeContext(R=8, ray_offset=off)
@@ -262,8 +262,8 @@ def test_float16_layout_reads_fewer_bytes():
         vals = int(m_of[tiles_d].sum()) * vb + int(sum(lay.soff[(e + 1) * lay.parts] - lay.soff[e * lay.parts]
                                                         for e in ents)) * (vb + 1)
         assert len(set(tiles_s[ents])) == len(ents)
-        assert t.touched_bytes([c]) == vals + T * 2 + len(ents) * (lay.parts + 1) * 4 + lay.order.nbytes + \
-            (0 if lay.scale is None else 4 * t.n)
+        assert t.touched_bytes([c]) == vals + T * 2 + len(ents) * (lay.parts + 1) * 4 + 2 * T * 16 + \
+            lay.order.nbytes + (0 if lay.scale is None else 4 * t.n)
     assert t16.touched_bytes(np.arange(M)) < 0.55 * t32.touched_bytes(np.arange(M))
 
 

@@ -97,9 +97,9 @@ def test_run_estimate_adds_its_parts():
                             store_index=0)
     t0, t1 = memory.transfer_bytes(1000, 100.0), memory.transfer_bytes(642, 50.0)
     parts = {p.label: p.bytes for p in e.parts}
-    # the largest peak: its layout being built (one tile: 1.7 + 2.6 + 3.3 x 0.1 = 4.63, 2.63 x 806,000 B above
-    # held against the sphere's 5.6 x 260,652 B); the other held with its layout (x2)
-    assert abs(parts["transfer of 'ground'"] - 4.63 * t0) <= 1
+    # the largest peak: its layout being built (one tile: 2.0 + 2.6 + 3.3 x 0.1 = 4.93, 2.93 x 806,000 B above
+    # held against the sphere's 5.9 x 260,652 B); the other held with its layout (x2)
+    assert abs(parts["transfer of 'ground'"] - 4.93 * t0) <= 1
     assert parts["transfer of 'sphere'"] == int(memory.TRANSFER_HELD_FACTOR * t1)
     assert parts["refinement row store"] == t0 - 2 * 1000  # the store holds no row order
     assert parts["meshes"] == 1_642 * memory.MESH_BYTES_PER_VERTEX
@@ -109,12 +109,15 @@ def test_run_estimate_adds_its_parts():
     assert e.total == sum(parts.values()) and e.nnz == (100.0, 50.0) and e.samples[1] == memory.Sample(50.0, 1.0)
     dense = memory.run_estimate(s, cfg, vertices={0: 10_000}, threads=3)
     assert memory.is_dense(dense, 16) and not memory.is_dense(e, 16)
-    # the dense bound: every column sparse (share 1); the larger peak above held is the sphere's (one tile)
+    # the dense bound: every column sparse (share 1); the larger peak above held is counted at its peak factor,
+    # the other held
     dparts = dict((p.label, p.bytes) for p in dense.parts)
-    tg, ts = memory.transfer_bytes(10_000, 1536), memory.transfer_bytes(642, 1536)
-    assert (memory.relight_peak_factor(1.0) - 2) * ts > (memory.relight_peak_factor(1.0, vertices=10_000) - 2) * tg
-    assert dparts["transfer of 'ground'"] == int(memory.TRANSFER_HELD_FACTOR * tg)
-    assert abs(dparts["transfer of 'sphere'"] - memory.relight_peak_factor(1.0) * ts) <= 1
+    sizes = {"ground": (memory.transfer_bytes(10_000, 1536), memory.relight_peak_factor(1.0, vertices=10_000)),
+             "sphere": (memory.transfer_bytes(642, 1536), memory.relight_peak_factor(1.0, vertices=642))}
+    big = max(sizes, key=lambda k: (sizes[k][1] - memory.TRANSFER_HELD_FACTOR) * sizes[k][0])
+    for name, (b, f) in sizes.items():
+        want = f * b if name == big else memory.TRANSFER_HELD_FACTOR * b
+        assert abs(dparts[f"transfer of {name!r}"] - want) <= 1, name
 
 
 def test_relight_peak_factor():
@@ -164,9 +167,10 @@ def test_sky_bytes_bound_the_sky():
     assert measured <= est <= 2 * measured, (measured, est)
 
 
-#: estimate / tracemalloc peak of render_prt allowed: the estimate counts the numba relight's column
-#: layout and csc copy (x3, 2.77 measured); the plain CSR product has neither (x1)
-PIPELINE_FACTOR = {True: 2.0, False: 3.5}
+#: estimate / tracemalloc peak of render_prt allowed: the estimate counts the numba relight's tile layout
+#: being built as if at once with every other part (2.07 measured with numba since the tile layout; the
+#: column layout's build peaked higher, 1.8 .. 2.0); the plain CSR product has no layout (x1)
+PIPELINE_FACTOR = {True: 2.3, False: 3.5}
 
 
 def test_run_estimate_bounds_render_prt_peak(backend):

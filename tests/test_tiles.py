@@ -49,6 +49,9 @@ def test_spatial_order_is_the_morton_curve():
     assert set(spatial_order(grid)[:4].tolist()) == {0, 1, 4, 5}
     bad = np.array([[0, 0, 0], [np.nan, 1, 2], [np.inf, 0, 1], [1, 1, 1.0]])
     assert sorted(spatial_order(bad).tolist()) == [0, 1, 2, 3]
+    huge = np.array([[-1e308, 0, 0], [1e308, 0, 0], [0, 0, 0.0]])  # a span past the float range
+    with np.errstate(all="raise"):
+        assert np.array_equal(spatial_order(huge), [0, 2, 1])
     assert spatial_order(np.zeros((0, 3))).shape == (0,)
     with pytest.raises(InputError, match=r"^positions: expected \(n, 3\)"):
         spatial_order(np.zeros((4, 2)))
@@ -143,6 +146,32 @@ def test_tile_relight_equals_the_float64_product(backend, storage):
         assert np.array_equal(outs[0], outs[1])
 
 
+def test_wide_columns_and_a_dark_lighting(backend):
+    """Past 32,766 columns the lookup is int32, past 65,536 the column ids too; an all-zero lighting relights
+    to zeros on every path."""
+    rng = np.random.default_rng(9)
+    for M in (32_767, 70_001):
+        n = 40
+        cols = np.concatenate([np.arange(6), M - 1 - np.arange(30)])  # dense at both ends of the ids
+        A = np.zeros((n, M), np.float32)
+        A[:, cols] = rng.normal(size=(n, len(cols))) * (rng.random((n, len(cols))) < 0.8)
+        A[::7, M // 2] = 1.0  # a sparse column in the middle
+        m = sp.csr_matrix(A)
+        lay = TileLayout(m, block=16, order=rng.permutation(n))
+        assert lay.where().dtype == np.int32 and lay.dcol.dtype == (np.int32 if M > 65_536 else np.uint16)
+        L = np.zeros((M, 3))
+        L[cols[::2]] = rng.normal(size=(len(cols[::2]), 3))
+        L[M // 2] = 2.0
+        ref = A.astype(np.float64) @ L
+        assert _rel(relight_columns(lay, L, use_numba=False), ref) < RELIGHT_TOLERANCE
+        if numba_kernel() is not None:
+            assert _rel(relight_numba(lay, L), ref) < RELIGHT_TOLERANCE
+        dark = np.zeros((M, 3))
+        assert not relight_columns(lay, dark, use_numba=False).any()
+        if numba_kernel() is not None:
+            assert not relight_numba(lay, dark).any()
+
+
 def test_empty_and_one_row_layouts(backend):
     for n in (0, 1):
         m = sp.csr_matrix(np.ones((n, 8), np.float32))
@@ -173,9 +202,32 @@ def test_row_order_is_saved_and_kept_by_subset_and_vstack(tmp_path, backend):
     assert np.array_equal(rows[sub.row_order], rows[np.argsort(rank[rows])])
     both = Transfer.vstack([t, sub])
     assert np.array_equal(both.row_order, np.concatenate([t.row_order, sub.row_order + 300]))
-    assert Transfer.vstack([t, Transfer(stored, 7)]).row_order is None  # one part without: vertex order
+    mixed = Transfer.vstack([t, Transfer(stored, 7)])  # a part without an order: its rows in vertex order
+    assert np.array_equal(mixed.row_order, np.concatenate([t.row_order, np.arange(300) + 300]))
+    assert Transfer.vstack([Transfer(stored, 7), Transfer(stored, 7)]).row_order is None
+    mask = np.zeros(300, bool)
+    mask[rows] = True
+    assert np.array_equal(t.subset(mask).row_order, t.subset(np.sort(rows)).row_order)  # a mask as indices
     z = dict(np.load(tmp_path / "t.npz"))
     z["row_order"] = np.zeros(300, np.uint16)
     np.savez(tmp_path / "bad.npz", **z)
     with pytest.raises(InputError, match=r"bad\.npz: not a readable transfer file \(InputError: row order: not a perm"):
         Transfer.load(tmp_path / "bad.npz")
+
+
+def test_four_lane_add_takes_any_integer_row():
+    """``axpy4`` adds ``l * x`` to row ``r`` of an (m, 4) float32 array, for signed and unsigned rows of any width
+    (an unsigned byte of 150 is row 150, not -106)."""
+    numba = pytest.importorskip("numba")
+    from prt.backends.values import axpy4
+
+    @numba.njit
+    def add(acc, r, x):
+        axpy4(acc, r, (np.float32(1.0), np.float32(2.0), np.float32(3.0), np.float32(0.0)), x)
+
+    acc = np.zeros((200, 4), np.float32)
+    for r in (np.uint8(150), np.int64(3), np.uint64(199), np.int16(7)):
+        add(acc, r, np.float32(0.5))
+    want = np.zeros((200, 4), np.float32)
+    want[[150, 3, 199, 7], :3] = [0.5, 1.0, 1.5]
+    assert np.array_equal(acc, want)

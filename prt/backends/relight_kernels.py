@@ -201,7 +201,7 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
     column, read from the tiles' own lists (the same pieces in the same order, so the same bits as
     ``keep = arange(M)``). Ld (M, 3) f32: the lighting times ``2^shift`` for the dense pieces
     (:func:`dense_shift`, 0 for float32), undone in float64; Ls (M, 3) f32 the lighting for the sparse
-    entries. D and sval are float32 values or float16 codes (read by :func:`prt.backends.values.h2f` in
+    entries, times ``2^shift`` alike (so their float32 partial sums stay finite too). D and sval are float32 values or float16 codes (read by :func:`prt.backends.values.h2f` in
     registers). Each tile: float64 accumulators in L1; its kept dense pieces in chunks of ``F32_CHUNK``
     summed in float32 eight (or four, when fewer than half the tile's pieces are kept) a pass, each chunk's
     sum added in float64; the last ``kd % 4`` pieces in float64; then its kept sparse entries, each
@@ -334,9 +334,9 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
                 s64[k] += np.float64(flat[k])
                 flat[k] = 0.0
         for v in range(m):
-            a0[v] += s64[4 * v]
-            a1[v] += s64[4 * v + 1]
-            a2[v] += s64[4 * v + 2]
+            a0[v] += s64[4 * v] * down
+            a1[v] += s64[4 * v + 1] * down
+            a2[v] += s64[4 * v + 2] * down
         for v in range(m):
             row = order[a + v]
             q = row if per_vertex else 0

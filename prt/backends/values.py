@@ -140,12 +140,16 @@ def axpy4(typingctx, acc, r, l, x):
         return None
     if not (isinstance(l, types.UniTuple) and l.count == 4 and l.dtype == types.float32 and x == types.float32):
         return None
+    if not isinstance(r, types.Integer):
+        return None
+    widen = "sext" if r.signed else "zext"
 
     def codegen(context, builder, signature, args):
         ary = context.make_array(signature.args[0])(context, builder, args[0])
         f4 = ir.VectorType(ir.FloatType(), 4)
-        row = builder.mul(builder.sext(args[1], ir.IntType(64)) if args[1].type.width < 64 else args[1],
-                          ir.Constant(ir.IntType(64), 4))
+        i64 = ir.IntType(64)
+        r64 = getattr(builder, widen)(args[1], i64) if args[1].type.width < 64 else args[1]
+        row = builder.mul(r64, ir.Constant(i64, 4))
         ptr = builder.bitcast(builder.gep(ary.data, [row]), f4.as_pointer())
         lv = ir.Constant(f4, None)
         xv = ir.Constant(f4, None)

@@ -41,7 +41,7 @@ MIN_WORK_PER_THREAD = 4 << 20
 
 
 def numba_kernel():
-    """The compiled relight kernels ``(select, block_kernel, dense_shift)`` when the ``numba`` backend is
+    """The compiled relight kernels ``(select, block_kernel, dense_shift, tile_kernel)`` when the ``numba`` backend is
     enabled (:mod:`prt.backends`) and they load (:func:`_load_kernel`), else None (then the numpy/scipy
     product is used)."""
     return _load_kernel() if backends.enabled("numba") else None
@@ -86,9 +86,10 @@ def dense_group(layout, kd: int) -> int:
 
 
 def _warm_up(kernels) -> None:
-    """Call the kernel once on a 2-vertex, 2-column problem for each stored format (float32 values of 1; float16
-    codes of 1.0 and 2.0 with scales 1 and 0.5; twelve dense float16 columns, the vector paths of eight and four
-    columns) and check it."""
+    """Call the column kernel once on a 2-vertex, 2-column problem for each stored format (float32 values of 1;
+    float16 codes of 1.0 and 2.0 with scales 1 and 0.5; twelve dense float16 columns, the vector paths of eight
+    and four columns), and the tile kernel on a 3 x 3 matrix in both formats (two tiles, a row order, dense and
+    sparse columns, all terms and some), and check them."""
     from types import SimpleNamespace
 
     select, block_kernel, shift_of, tile_kernel = kernels
@@ -139,8 +140,8 @@ def _tile_args(layout, L, shift_of, alb, out, kept=None) -> tuple:
     """The tile kernel's arguments after ``(t0, t1)`` (:func:`prt.backends.relight_kernels.tile_kernel`) for a
     :class:`~prt.transfer.blocks.TileLayout` and ``L (M, 3)``: every column read from the tiles' lists when all
     of L's rows are non-zero, else the kept ones through :meth:`~prt.transfer.blocks.TileLayout.where`; the
-    dense lighting in float32, times ``2^S`` for float16 codes (``S = shift_of``, a power of two: exact), the
-    sparse lighting in float32 as it is."""
+    lighting in float32, times ``2^S`` for float16 codes (``S = shift_of``, a power of two: exact), for the dense
+    pieces and the sparse entries alike. ``kept`` must not be empty (nothing to read: the caller returns zeros)."""
     kept = _kept(L) if kept is None else kept
     every = len(kept) == layout.shape[1]
     keep = np.zeros(0, np.int64) if every else kept
@@ -152,8 +153,7 @@ def _tile_args(layout, L, shift_of, alb, out, kept=None) -> tuple:
         S, scale = shift_of(Ld[kept]), layout.scale
         Ld = (Ld * np.float32(2.0 ** S)).astype(np.float32)
     return (layout.dense, layout.dptr, layout.dcol, layout.sptr, layout.scol, layout.soff, layout.srow, layout.sval,
-            where, keep, Ld, np.ascontiguousarray(L, np.float32), S, layout.block, layout.sub, layout.parts, scale,
-            layout.order, alb, out)
+            where, keep, Ld, Ld, S, layout.block, layout.sub, layout.parts, scale, layout.order, alb, out)
 
 
 def _albedo_rows(albedo, n: int) -> np.ndarray:
@@ -213,6 +213,9 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
         return out
     if isinstance(layout, TileLayout):
         kept = _kept(L)
+        if not len(kept):  # an all-zero lighting: nothing to read
+            out[:] = 0.0
+            return out
         kernel, nb = tile_kernel, layout.n_tiles
         args = _tile_args(layout, L, shift_of, alb, out, kept)
         work = int(layout.col_elems[kept].sum())
@@ -396,7 +399,8 @@ def _tile_columns(layout, L, threads: int) -> np.ndarray:
     """:func:`relight_columns` of a :class:`~prt.transfer.blocks.TileLayout` with numpy/scipy: each tile's kept
     dense pieces times their lighting in float32 (:func:`numpy.matmul`, the codes of float16 pieces turned
     into float32 in cache, about :data:`_TILE_FLOATS` at a time), the kept sparse entries by scipy's
-    ``csc_matvec`` (:func:`_sparse_matvec`), then the scales; ``(n, 3) float32`` in vertex order."""
+    ``csc_matvec`` (:func:`_sparse_matvec`; float16 codes by :func:`_sparse_matvec_half`), then the scales;
+    ``(n, 3) float32`` in vertex order."""
     L = np.asarray(L)
     n, M = layout.shape
     if L.shape != (M, 3):
@@ -458,8 +462,8 @@ def relight(transfer, L, albedo=None, layout: bool | None = None, threads: int |
           through the numpy/scipy column product (:func:`relight_columns`);
         * ``False``: the plain CSR product :func:`relight_simple`.
 
-    The result depends only on (matrix, L, albedo, the enabled backends, layout), never on earlier
-    calls: the layout is built on first use and cached on the Transfer, which changes no number.
+    The result depends only on (matrix, its row order, L, albedo, the enabled backends, layout), never on
+    earlier calls: the layout is built on first use and cached on the Transfer, which changes no number.
     The paths agree to float32 rounding of their partial sums (tests/test_fast_paths.py,
     ``RELIGHT_TOLERANCE``), not bit for bit.
     """

@@ -23,7 +23,8 @@ TILE_ROWS = 1024
 #: rows of a part of a tile: a sparse entry's local row within its part fits one byte
 SUB_ROWS = 256
 
-#: bytes a tile pays for a column stored dense (its id), beside the values
+#: bytes a tile pays for a column stored dense (its id), beside the values (in the choice; past 65,536 columns
+#: the ids are int32, and the byte counts of :meth:`TileLayout.nbytes` are the arrays' own)
 DENSE_ID = 2
 
 #: a tile stores a column dense when at least this share of its rows are non-zero, or when dense takes no
@@ -36,8 +37,9 @@ DENSE_FILL = 0.5
 
 
 def sparse_entry_bytes(parts: int) -> int:
-    """Bytes a tile pays for a column stored sparse beside its values and rows: its id (2) and the end
-    offset of each of its ``parts`` parts (4 each)."""
+    """Bytes a tile pays for a column stored sparse beside its values and rows, in the choice: its id (2) and
+    the end offset of each of its ``parts`` parts (4 each; int32 ids past 65,536 columns and int64 offsets past
+    2^31 values are not counted here)."""
     return 2 + 4 * parts
 
 
@@ -52,6 +54,9 @@ def spatial_order(positions) -> np.ndarray:
     if not len(p):
         return np.zeros(0, np.int64)
     p = np.nan_to_num(p, nan=0.0, posinf=0.0, neginf=0.0)  # an order only: a bad point goes anywhere
+    with np.errstate(over="ignore"):
+        if not np.isfinite(p.max(0) - p.min(0)).all():  # coordinates near the float range: their span overflows
+            p = p * 0.25  # exact, and the span fits again
     lo, hi = p.min(0), p.max(0)
     span = np.where(hi > lo, hi - lo, 1.0)
     q = np.minimum(((p - lo) / span * (1 << 21)).astype(np.uint64), np.uint64((1 << 21) - 1))
@@ -85,7 +90,8 @@ def check_order(order, n: int) -> np.ndarray:
 
 class TileLayout:
     """Transfer stored for relighting: tiles of :data:`TILE_ROWS` rows, each column of a tile dense or
-    sparse (whichever is smaller: :data:`DENSE_ID`, :func:`sparse_entry_bytes`).
+    sparse (dense at a fill of :data:`DENSE_FILL` or when dense is no larger: :data:`DENSE_ID`,
+    :func:`sparse_entry_bytes`).
 
     matrix : csr (n, M) float32, or :class:`prt.transfer.compact.CompactRows` (float16 codes: ``dense`` and
     ``sval`` hold the uint16 codes, ``scale`` the per-row scales, applied once per row after the sum; the
@@ -221,7 +227,8 @@ class TileLayout:
         """Bytes a relight over the lighting columns ``cols`` reads: the values and rows of every kept piece
         and entry with their ids or lookups, the tiles' pointers, the row order and the scales. All columns
         read the tiles' lists (every id, pointer and value); fewer read :meth:`where` at the kept columns
-        (a column's ``T`` entries side by side) and each kept entry's two offsets."""
+        (a column's ``T`` entries side by side), each kept entry's ``parts + 1`` offsets and each tile's two
+        ends of both lists."""
         n, M = self.shape
         cols = np.unique(np.asarray(cols, dtype=np.int64))
         fixed = self.order.nbytes + (0 if self.scale is None else self.scale.nbytes)
@@ -235,7 +242,8 @@ class TileLayout:
         vals = int(np.repeat(m_of, np.diff(self.dptr))[kd].sum()) * self.dense.itemsize
         nz = int(np.diff(self.soff).reshape(-1, self.parts)[ks].sum()) * (self.sval.itemsize + self.srow.itemsize)
         look = len(cols) * self.n_tiles * np.dtype(np.int16 if M <= 32766 else np.int32).itemsize
-        return vals + nz + look + int(ks.sum()) * (self.parts + 1) * self.soff.itemsize + fixed
+        ptrs = 2 * self.n_tiles * (self.dptr.itemsize + self.sptr.itemsize)  # each tile's two ends of both lists
+        return vals + nz + look + int(ks.sum()) * (self.parts + 1) * self.soff.itemsize + ptrs + fixed
 
     def sparse_csc(self):
         """The sparse entries as CSC over all ``M`` columns, rows in layout order (for the scipy fallback), built

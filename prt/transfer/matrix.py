@@ -133,12 +133,14 @@ class Transfer:
         return {"data": m.data, "indices": m.indices, "indptr": m.indptr, **order}
 
     def subset(self, rows) -> "Transfer":
-        """The rows ``rows`` (indices), in that order; the relight order keeps theirs among themselves."""
+        """The rows ``rows`` (indices or a boolean mask), in that order; the relight order keeps theirs among
+        themselves."""
         order = None
         if self.row_order is not None:
+            rows = np.arange(self.n)[rows]  # indices or a boolean mask
             rank = np.empty(self.n, np.int64)
             rank[self.row_order.astype(np.int64)] = np.arange(self.n)
-            order = np.argsort(rank[np.asarray(rows, np.int64)], kind="stable")
+            order = np.argsort(rank[rows], kind="stable")
         if isinstance(self.stored, CompactRows):
             return Transfer(self.stored.subset(rows), self.R, self.rel_threshold, 0, 0.0, row_order=order)
         return Transfer(self.stored[rows], self.R, self.rel_threshold, 0, 0.0, row_order=order)
@@ -159,10 +161,11 @@ class Transfer:
             m = CompactRows.vstack([p.stored for p in parts])
         else:
             m = sp.vstack([p.stored for p in parts], format="csr").astype(np.float32)
-        order = None  # each part's relight order, the parts one after the other
-        if all(p.row_order is not None for p in parts):
+        order = None  # each part's relight order (vertex order for a part without one), the parts one after the other
+        if any(p.row_order is not None for p in parts):
             starts = np.cumsum([0] + [p.n for p in parts[:-1]])
-            order = np.concatenate([p.row_order.astype(np.int64) + s for p, s in zip(parts, starts)])
+            order = np.concatenate([(np.arange(p.n) if p.row_order is None else p.row_order.astype(np.int64)) + s
+                                    for p, s in zip(parts, starts)])
         return Transfer(m, R, parts[0].rel_threshold, sum(p.rays for p in parts), sum(p.seconds for p in parts),
                         row_order=order)
 
