@@ -342,6 +342,29 @@ def _sparse_matvec_half(lay, cols, Lc, out):
         c0 = c1
 
 
+def _run_jobs(layout, dense_jobs, scols, sL, threads: int, out) -> np.ndarray:
+    """The numpy/scipy relight's last steps on either layout: the ``dense_jobs`` (each adds its tiles' dense part
+    into ``out (3, n) float32``) and one job for the sparse columns ``scols`` with their lighting ``sL (k, 3)``
+    (:func:`_sparse_matvec`, or :func:`_sparse_matvec_half` for float16 codes) run on ``threads`` threads, the
+    sparse sum added, then the float16 storage's per-row scales; returns ``out``."""
+    half = layout.scale is not None
+    sparse_out = np.zeros_like(out) if len(scols) else None
+    jobs = list(dense_jobs)
+    if sparse_out is not None:
+        mv = _sparse_matvec_half if half else _sparse_matvec
+        jobs.append(lambda: mv(layout, scols, sL, sparse_out))
+    if threads == 1 or len(jobs) <= 1:
+        for j in jobs:
+            j()
+    else:
+        list(_pool(threads).map(lambda j: j(), jobs))
+    if sparse_out is not None:
+        out += sparse_out
+    if half:
+        out *= layout.scale
+    return out
+
+
 def relight_columns(layout, L, threads: int | None = None, use_numba: bool | None = None) -> np.ndarray:
     """``T . L`` from a :class:`prt.transfer.TileLayout` (or a :class:`prt.transfer.ColumnLayout`), reading only
     columns where L is non-zero.
@@ -378,21 +401,8 @@ def relight_columns(layout, L, threads: int | None = None, use_numba: bool | Non
                 blk = blk.view(np.float16).astype(np.float32)
             np.matmul(dL, blk, out=out[:, a0 + lo:a0 + hi])
 
-    sparse_out = np.zeros((3, n), dtype=np.float32) if len(scols) else None
     jobs = [lambda g=g: dense_job(tiles[g::threads]) for g in range(min(threads, len(tiles)))]
-    if sparse_out is not None:
-        mv = _sparse_matvec_half if half else _sparse_matvec
-        jobs.append(lambda: mv(layout, scols, sL, sparse_out))
-    if threads == 1 or len(jobs) <= 1:
-        for j in jobs:
-            j()
-    else:
-        list(_pool(threads).map(lambda j: j(), jobs))
-    if sparse_out is not None:
-        out += sparse_out
-    if half:
-        out *= layout.scale
-    return out.T
+    return _run_jobs(layout, jobs, scols, sL, threads, out).T
 
 
 def _tile_columns(layout, L, threads: int) -> np.ndarray:
@@ -428,20 +438,8 @@ def _tile_columns(layout, L, threads: int) -> np.ndarray:
                     blk = blk.view(np.float16).astype(np.float32)
                 out[:, a:a + m] += L32[cols[p0:p0 + step]].T @ blk
 
-    sparse_out = np.zeros((3, n), np.float32) if len(layout.scol) and len(kept) else None
     jobs = [lambda g=g: dense_job(range(g, layout.n_tiles, threads)) for g in range(min(threads, layout.n_tiles))]
-    if sparse_out is not None:
-        mv = _sparse_matvec_half if half else _sparse_matvec
-        jobs.append(lambda: mv(layout, kept, L32[kept], sparse_out))
-    if threads == 1 or len(jobs) <= 1:
-        for j in jobs:
-            j()
-    else:
-        list(_pool(threads).map(lambda j: j(), jobs))
-    if sparse_out is not None:
-        out += sparse_out
-    if half:
-        out *= layout.scale
+    out = _run_jobs(layout, jobs, kept if len(layout.scol) else kept[:0], L32[kept], threads, out)
     res = np.empty((n, 3), np.float32)
     res[layout.order] = out.T
     return res
