@@ -140,7 +140,7 @@ def test_tile_relight_equals_the_float64_product(backend, storage):
             out = np.empty((n, 3), np.float32)
             args = list(_tile_args(lay, L, shift_of, np.ones((1, 3)), out))
             if via_where:
-                args[8], args[9] = lay.where(), np.arange(M, dtype=np.int64)
+                args[8], args[9] = lay.where(), np.arange(M, dtype=np.int64)  # where, keep
             tile_kernel(0, lay.n_tiles, *args)
             outs.append(out)
         assert np.array_equal(outs[0], outs[1])

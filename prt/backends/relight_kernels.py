@@ -192,17 +192,17 @@ def block_kernel(b0, b1, D, col_major, group, dsel, dL, shift, sptr, srow, sval,
 
 
 @njit(fastmath=True, cache=True, nogil=True)
-def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep, Ld, Ls, shift, block, sub,
+def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep, Ld, shift, block, sub,
                 parts, scale, order, alb, out):  # pragma: no cover - jitted
     """Tiles t0 .. t1-1 of a :class:`prt.transfer.blocks.TileLayout`: out[order[a + v]] (n, 3) f32 =
     (sum over the tile's kept dense pieces p of Ld[col p] D[p] + its kept sparse entries) * scale * alb.
 
     keep (k,) int64: the kept columns in increasing order, read through ``where (M, T)``; empty: every
     column, read from the tiles' own lists (the same pieces in the same order, so the same bits as
-    ``keep = arange(M)``). Ld (M, 3) f32: the lighting times ``2^shift`` for the dense pieces
-    (:func:`dense_shift`, 0 for float32), undone in float64; Ls (M, 3) f32 the lighting for the sparse
-    entries, times ``2^shift`` alike (so their float32 partial sums stay finite too). D and sval are float32 values or float16 codes (read by :func:`prt.backends.values.h2f` in
-    registers). Each tile: float64 accumulators in L1; its kept dense pieces in chunks of ``F32_CHUNK``
+    ``keep = arange(M)``). Ld (M, 3) f32: the lighting times ``2^shift`` (:func:`dense_shift`, 0 for
+    float32), undone in float64, for the dense pieces and the sparse entries alike (so the float32 partial
+    sums of both stay finite). D and sval are float32 values or float16 codes (read by
+    :func:`prt.backends.values.h2f` in registers). Each tile: float64 accumulators in L1; its kept dense pieces in chunks of ``F32_CHUNK``
     summed in float32 eight (or four, when fewer than half the tile's pieces are kept) a pass, each chunk's
     sum added in float64; the last ``kd % 4`` pieces in float64; then its kept sparse entries, each
     non-zero one four-lane multiply-add into float32 partial sums (:func:`prt.backends.values.axpy4`, rows
@@ -238,7 +238,7 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
             for e in range(sptr[t + 1] - e0):
                 c = np.int64(scol[e0 + e])
                 ents[ks] = e0 + e
-                sg[ks, 0], sg[ks, 1], sg[ks, 2] = Ls[c, 0], Ls[c, 1], Ls[c, 2]
+                sg[ks, 0], sg[ks, 1], sg[ks, 2] = Ld[c, 0], Ld[c, 1], Ld[c, 2]
                 ks += 1
         else:
             for jj in range(keep.shape[0]):
@@ -250,7 +250,7 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
                     kd += 1
                 elif w <= -2:
                     ents[ks] = e0 - 2 - w
-                    sg[ks, 0], sg[ks, 1], sg[ks, 2] = Ls[c, 0], Ls[c, 1], Ls[c, 2]
+                    sg[ks, 0], sg[ks, 1], sg[ks, 2] = Ld[c, 0], Ld[c, 1], Ld[c, 2]
                     ks += 1
         group = 8 if 2 * kd >= dptr[t + 1] - p0 else 4
         kd4 = kd - kd % 4

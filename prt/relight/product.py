@@ -153,7 +153,7 @@ def _tile_args(layout, L, shift_of, alb, out, kept=None) -> tuple:
         S, scale = shift_of(Ld[kept]), layout.scale
         Ld = (Ld * np.float32(2.0 ** S)).astype(np.float32)
     return (layout.dense, layout.dptr, layout.dcol, layout.sptr, layout.scol, layout.soff, layout.srow, layout.sval,
-            where, keep, Ld, Ld, S, layout.block, layout.sub, layout.parts, scale, layout.order, alb, out)
+            where, keep, Ld, S, layout.block, layout.sub, layout.parts, scale, layout.order, alb, out)
 
 
 def _albedo_rows(albedo, n: int) -> np.ndarray:
