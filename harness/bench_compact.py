@@ -2,7 +2,8 @@
 the same run on the same vertices:
 
 - relights/s at k = 200 and all terms for float32 and float16, at the thread count the relight
-  chooses (by work size: :data:`prt.relight.product.MIN_WORK_PER_THREAD`) and at 1 and 2 threads;
+  chooses (by work size: :data:`prt.relight.product.MIN_WORK_PER_THREAD`, the filing's layout by
+  :data:`~prt.relight.product.BASELINE_MIN_WORK_PER_THREAD`) and at 1 and 2 threads;
   bytes read per relight and GB/s; float16 / float32 ratios of bytes and rate;
 - peak resident memory (``VmHWM`` of ``/proc/self/status``, in a fresh process: numba and Embree
   allocate outside tracemalloc) of a uniform precompute in each format against its stored bytes
@@ -32,7 +33,7 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
     (the bits the float16 precompute gives: tests/test_compact.py)."""
     from prt.geometry.raytrace import default_threads
     from prt.lighting.coefficients import lighting
-    from prt.relight.product import auto_threads, numba_kernel, relight
+    from prt.relight.product import BASELINE_MIN_WORK_PER_THREAD, auto_threads, numba_kernel, relight
     from prt.transfer.compact import CompactRows
     from prt.transfer.layout import ColumnLayout
     from prt.transfer.matrix import Transfer
@@ -62,9 +63,11 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
         key = "200" if k == 200 else "all"
         Ls = _lighting_variants(light.coeffs, k)
         cols = [np.flatnonzero(np.any(L != 0, axis=1)) for L in Ls]
-        chosen = auto_threads(int(tr32.columns().col_elems[cols[0]].sum()))
+        work = int(tr32.columns().col_elems[cols[0]].sum())
         row = {}
         for name, tr in trs.items():
+            chosen = (auto_threads(work, BASELINE_MIN_WORK_PER_THREAD) if name == "float32_baseline"
+                      else auto_threads(work))
             touched = float(np.mean([tr.touched_bytes(c) for c in cols]))
             rates = {}
             for label, th in (("chosen", None), ("1", 1), ("2", 2)):

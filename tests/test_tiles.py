@@ -112,6 +112,60 @@ def test_where_finds_every_piece_and_entry():
     assert (w == -1).sum() == w.size - len(lay.dcol) - len(lay.scol)
 
 
+def test_fetch_add_hands_out_each_item_once():
+    """The tile kernel's atomic claim: four threads taking items from one counter until it passes N take
+    every item exactly once, and the counter ends at N plus one failed claim a thread."""
+    nb = pytest.importorskip("numba")
+    import threading
+
+    from prt.backends.values import fetch_add
+
+    @nb.njit(nogil=True)
+    def take(counter, taken):
+        i = fetch_add(counter, 1)
+        while i < taken.shape[0]:
+            taken[i] += 1
+            i = fetch_add(counter, 1)
+
+    N, threads = 200_000, 4
+    counter, taken = np.zeros(1, np.int64), np.zeros(N, np.int64)
+    take(np.zeros(1, np.int64), np.zeros(1, np.int64))  # compiled before the threads start
+    ts = [threading.Thread(target=take, args=(counter, taken)) for _ in range(threads)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert np.all(taken == 1)
+    assert counter[0] == N + threads
+
+
+def test_claimed_tiles_equal_tiles_in_order():
+    """The kernel taking its tiles from a counter (as each thread of a relight does) writes the same bits as
+    the kernel going through them in order, and a call finding the counter past the last tile writes none."""
+    kernels = numba_kernel()
+    if kernels is None:
+        pytest.skip("needs numba")
+    _, _, shift_of, tile_kernel = kernels
+    stored = _matrix("float16")
+    n, M = stored.shape
+    lay = TileLayout(stored, block=64, order=np.random.default_rng(3).permutation(n))
+    L = np.random.default_rng(4).normal(size=(M, 3))
+    outs = []
+    for claimed in (False, True):
+        out = np.full((n, 3), np.nan, np.float32)
+        args = list(_tile_args(lay, L, shift_of, np.ones((1, 3)), out))
+        if claimed:
+            args[0] = np.array([2], np.int64)  # tiles 2 .. : two calls, the second finds nothing left
+            tile_kernel(0, lay.n_tiles, *args)
+            assert args[0][0] == lay.n_tiles + 1
+            tile_kernel(0, lay.n_tiles, *args)
+            tile_kernel(0, 2, *_tile_args(lay, L, shift_of, np.ones((1, 3)), out))
+        else:
+            tile_kernel(0, lay.n_tiles, *args)
+        outs.append(out)
+    assert np.array_equal(outs[0], outs[1])
+
+
 @pytest.mark.parametrize("storage", ["float32", "float16"])
 def test_tile_relight_equals_the_float64_product(backend, storage):
     """Both paths, every kept-column count (one, a few, most, all), albedo per vertex: within the tolerance of
@@ -140,7 +194,7 @@ def test_tile_relight_equals_the_float64_product(backend, storage):
             out = np.empty((n, 3), np.float32)
             args = list(_tile_args(lay, L, shift_of, np.ones((1, 3)), out))
             if via_where:
-                args[8], args[9] = lay.where(), np.arange(M, dtype=np.int64)  # where, keep
+                args[9], args[10] = lay.where(), np.arange(M, dtype=np.int64)  # where, keep
             tile_kernel(0, lay.n_tiles, *args)
             outs.append(out)
         assert np.array_equal(outs[0], outs[1])

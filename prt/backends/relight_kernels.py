@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from prt.backends.values import axpy4, h2f
+from prt.backends.values import axpy4, fetch_add, h2f
 
 #: dense columns summed in float32 before the partial sum is added to the float64 accumulators:
 #: float32 FMAs are about twice as fast as float64 ones here (AVX2 on 2 cores), and a 32-term float32
@@ -192,10 +192,15 @@ def block_kernel(b0, b1, D, col_major, group, dsel, dL, shift, sptr, srow, sval,
 
 
 @njit(fastmath=True, cache=True, nogil=True)
-def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep, Ld, shift, block, sub,
+def tile_kernel(t0, t1, claim, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep, Ld, shift, block, sub,
                 parts, scale, order, alb, out):  # pragma: no cover - jitted
     """Tiles t0 .. t1-1 of a :class:`prt.transfer.blocks.TileLayout`: out[order[a + v]] (n, 3) f32 =
     (sum over the tile's kept dense pieces p of Ld[col p] D[p] + its kept sparse entries) * scale * alb.
+
+    claim: empty, the tiles in order; else a shared ``(1,) int64`` counter (set to ``t0`` by the caller)
+    from which each call takes its next tile (:func:`prt.backends.values.fetch_add`) until it reaches ``t1``:
+    threads each running one call share the tiles dynamically. Each tile is summed alone, by one call, so
+    the bits do not depend on which call takes it.
 
     keep (k,) int64: the kept columns in increasing order, read through ``where (M, T)``; empty: every
     column, read from the tiles' own lists (the same pieces in the same order, so the same bits as
@@ -221,7 +226,13 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
     dg = np.empty((P, 3), np.float32)
     ents = np.empty(P, np.int64)
     sg = np.zeros((P, 4), np.float32)  # lane 3 stays 0: four lanes a row, one vector operation
-    for t in range(t0, t1):
+    rows = min(n, block)  # one tile's scratch, allocated once a call and cleared for each tile
+    A0, A1, A2 = np.empty(rows, np.float64), np.empty(rows, np.float64), np.empty(rows, np.float64)
+    S0, S1, S2 = np.empty(rows, np.float32), np.empty(rows, np.float32), np.empty(rows, np.float32)
+    SACC, S64 = np.zeros((rows, 4), np.float32), np.empty(4 * rows, np.float64)
+    dynamic = claim.shape[0] > 0
+    t = fetch_add(claim, 1) if dynamic else t0
+    while t < t1:
         a = t * block
         m = min(n, a + block) - a
         p0 = dptr[t]
@@ -254,12 +265,11 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
                     ks += 1
         group = 8 if 2 * kd >= dptr[t + 1] - p0 else 4
         kd4 = kd - kd % 4
-        a0 = np.zeros(m, np.float64)
-        a1 = np.zeros(m, np.float64)
-        a2 = np.zeros(m, np.float64)
-        s0 = np.empty(m, np.float32)
-        s1 = np.empty(m, np.float32)
-        s2 = np.empty(m, np.float32)
+        a0, a1, a2 = A0[:m], A1[:m], A2[:m]
+        a0[:] = 0.0
+        a1[:] = 0.0
+        a2[:] = 0.0
+        s0, s1, s2 = S0[:m], S1[:m], S2[:m]
         for c0 in range(0, kd4, F32_CHUNK):
             s0[:] = 0.0
             s1[:] = 0.0
@@ -319,8 +329,9 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
                 a0[v] += l0 * x
                 a1[v] += l1 * x
                 a2[v] += l2 * x
-        sacc = np.zeros((m, 4), np.float32)
-        s64 = np.zeros(4 * m, np.float64)
+        sacc = SACC[:m]  # zero: every flush below clears it
+        s64 = S64[:4 * m]
+        s64[:] = 0.0
         flat = sacc.reshape(4 * m)
         for c0 in range(0, ks, SPARSE_CHUNK):  # the sparse entries, SPARSE_CHUNK at a time summed in float32
             for jj in range(c0, min(c0 + SPARSE_CHUNK, ks)):
@@ -344,3 +355,4 @@ def tile_kernel(t0, t1, D, dptr, dcol, sptr, scol, soff, srow, sval, where, keep
             out[row, 0] = np.float32(a0[v] * sc * alb[q, 0])
             out[row, 1] = np.float32(a1[v] * sc * alb[q, 1])
             out[row, 2] = np.float32(a2[v] * sc * alb[q, 2])
+        t = fetch_add(claim, 1) if dynamic else t + 1

@@ -162,3 +162,25 @@ def axpy4(typingctx, acc, r, l, x):
         return context.get_dummy_value()
 
     return types.void(acc, r, l, x), codegen
+
+
+@intrinsic
+def fetch_add(typingctx, counter, step):
+    """``counter[0] += step`` as one atomic read-modify-write (LLVM ``atomicrmw add``, sequentially
+    consistent), returning the value before: threads running one kernel call each take work items from a
+    shared ``counter (1,) int64`` without going back to Python (a claim through the interpreter waits for
+    the GIL's hand-over, tens of microseconds on a busy machine)."""
+    if not (isinstance(counter, types.Array) and counter.ndim == 1 and counter.dtype == types.int64):
+        return None
+    if not isinstance(step, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        i64 = ir.IntType(64)
+        s = args[1]
+        if s.type.width < 64:
+            s = builder.sext(s, i64) if signature.args[1].signed else builder.zext(s, i64)
+        return builder.atomic_rmw("add", ary.data, s, "seq_cst")
+
+    return types.int64(counter, step), codegen

@@ -33,11 +33,15 @@ def _pool(threads: int):
     return _POOL[threads]
 
 
-#: elements (dense column entries + sparse non-zeros) a relight reads per thread before a second thread
-#: pays: below 2 x this a relight with ``threads=None`` runs on the calling thread alone (handing blocks
-#: to a pool costs more than it saves on small jobs: ``prt-harness bench`` prints k = 200 at 1 and 2
-#: threads beside the chosen count; k = 200 of 10,201 vertices reads about 2 M elements)
-MIN_WORK_PER_THREAD = 4 << 20
+#: elements (dense column entries + sparse non-zeros) a tile-layout relight reads per thread before a second
+#: thread pays: below 2 x this a relight with ``threads=None`` runs on the calling thread alone. A second
+#: thread costs one pool hand-off per relight (its tiles are taken inside the kernel, without the GIL), so
+#: the break-even is low: ``prt-harness bench`` prints k = 200 at 1 and 2 threads
+#: beside the chosen count (k = 200 of 10,201 vertices reads about 1.5 M elements in float16)
+MIN_WORK_PER_THREAD = 1 << 19
+#: the same for the filing's column layout (the bench's baseline), whose blocks are claimed through Python
+#: one kernel call each: its choice as filed
+BASELINE_MIN_WORK_PER_THREAD = 4 << 20
 
 
 def numba_kernel():
@@ -133,11 +137,14 @@ def _warm_up(kernels) -> None:
 def _kept(L) -> np.ndarray:
     """``(k,) int64``: the rows of ``L (M, 3)`` that are not all zero."""
     L = np.asarray(L)
+    if L.all():  # every coefficient non-zero (the usual lighting): one contiguous pass
+        return np.arange(len(L))
     return np.flatnonzero((L[:, 0] != 0) | (L[:, 1] != 0) | (L[:, 2] != 0))
 
 
 def _tile_args(layout, L, shift_of, alb, out, kept=None) -> tuple:
-    """The tile kernel's arguments after ``(t0, t1)`` (:func:`prt.backends.relight_kernels.tile_kernel`) for a
+    """The tile kernel's arguments after ``(t0, t1)`` (:func:`prt.backends.relight_kernels.tile_kernel`; its tiles
+    in order: an empty ``claim``) for a
     :class:`~prt.transfer.blocks.TileLayout` and ``L (M, 3)``: every column read from the tiles' lists when all
     of L's rows are non-zero, else the kept ones through :meth:`~prt.transfer.blocks.TileLayout.where`; the
     lighting in float32, times ``2^S`` for float16 codes (``S = shift_of``, a power of two: exact), for the dense
@@ -149,11 +156,13 @@ def _tile_args(layout, L, shift_of, alb, out, kept=None) -> tuple:
     Ld = np.ascontiguousarray(L, np.float32)
     if layout.scale is None:
         S, scale = 0, np.zeros(0, np.float32)
-    else:
-        S, scale = shift_of(Ld[kept]), layout.scale
-        Ld = (Ld * np.float32(2.0 ** S)).astype(np.float32)
-    return (layout.dense, layout.dptr, layout.dcol, layout.sptr, layout.scol, layout.soff, layout.srow, layout.sval,
-            where, keep, Ld, S, layout.block, layout.sub, layout.parts, scale, layout.order, alb, out)
+    else:  # the rows left out are zero: the largest kept coefficient is the largest of all
+        S, scale = shift_of(Ld), layout.scale
+        if S:
+            Ld = Ld * np.float32(2.0 ** S)  # float32, a new array (L is never written)
+    return (np.zeros(0, np.int64), layout.dense, layout.dptr, layout.dcol, layout.sptr, layout.scol, layout.soff,
+            layout.srow, layout.sval, where, keep, Ld, S, layout.block, layout.sub, layout.parts, scale, layout.order,
+            alb, out)
 
 
 def _albedo_rows(albedo, n: int) -> np.ndarray:
@@ -189,12 +198,14 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     baseline), float32 or float16 codes read as they are stored;
     L : (M, 3) lighting coefficients (rows that are all zero are not read); albedo : (3,), (n, 3) or
     None. threads : None chooses by work size (one thread below 2 x :data:`MIN_WORK_PER_THREAD`
-    elements read, else up to all cores); a number is used as given (at most one per block). The
+    elements read, :data:`BASELINE_MIN_WORK_PER_THREAD` for the column layout, else up to all cores); a number is used as given (at most one per block). The
     result does not depend on the thread count (each block is summed by one thread, in one order).
     Raises RuntimeError without numba.
 
-    Vertex blocks are claimed one at a time by the calling thread and ``threads - 1`` pool workers
-    (each block is one GIL-free kernel call). The caller never waits for a worker to start: on a
+    Vertex blocks (tiles) are claimed one at a time by the calling thread and ``threads - 1`` pool workers:
+    for the tile layout, each thread makes one GIL-free kernel call that takes tiles from a shared atomic
+    counter (a claim through Python waits for the GIL's hand-over between threads); for the baseline,
+    each block is one kernel call. The caller never waits for a worker to start: on a
     machine whose cores are busy with other work, a worker that is not scheduled in time simply
     claims nothing, so a relight is never slower than the single-threaded one (a fixed split over
     threads, e.g. numba's ``prange``, waits for the slowest thread: 10x slower under such load).
@@ -218,17 +229,26 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
             return out
         kernel, nb = tile_kernel, layout.n_tiles
         args = _tile_args(layout, L, shift_of, alb, out, kept)
-        work = int(layout.col_elems[kept].sum())
+        work = int(layout.col_elems.sum() if len(kept) == M else layout.col_elems[kept].sum())
     else:  # the column layout (the bench's baseline)
         dsel, dL, ssel, sL = select(np.ascontiguousarray(L, dtype=np.float64), layout.pos, layout.spos)
         kernel, nb = block_kernel, -(-n // layout.block)
         args = _kernel_args(layout, dsel, dL, ssel, sL, shift_of, alb, out)
         work = work_elements(layout, dsel, ssel)
     if threads is None:
-        threads = auto_threads(work)
+        threads = auto_threads(work, MIN_WORK_PER_THREAD if isinstance(layout, TileLayout)
+                               else BASELINE_MIN_WORK_PER_THREAD)
     threads = max(1, min(int(threads), nb))
     if threads == 1:
         kernel(0, nb, *args)
+        return out
+    if isinstance(layout, TileLayout):  # one kernel call a thread, taking tiles from a shared counter
+        args = (np.zeros(1, np.int64),) + args[1:]
+        pending = [_pool(threads - 1).submit(kernel, 0, nb, *args) for _ in range(threads - 1)]
+        kernel(0, nb, *args)  # returns when every tile is taken
+        for f in pending:  # a worker not yet started is cancelled; one started finishes the tiles it took
+            if not f.cancel():
+                f.result()
         return out
     state = _Claims(nb)
 
@@ -248,12 +268,12 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     return out
 
 
-def auto_threads(work: int) -> int:
-    """Threads for a relight reading ``work`` elements: one per :data:`MIN_WORK_PER_THREAD`, at least one,
-    at most the usable cores."""
+def auto_threads(work: int, per_thread: int = MIN_WORK_PER_THREAD) -> int:
+    """Threads for a relight reading ``work`` elements: one per ``per_thread`` (:data:`MIN_WORK_PER_THREAD`),
+    at least one, at most the usable cores."""
     from prt.geometry.raytrace import default_threads
 
-    return int(min(default_threads(), max(1, int(work) // MIN_WORK_PER_THREAD)))
+    return int(min(default_threads(), max(1, int(work) // per_thread)))
 
 
 def work_elements(layout, dsel, ssel) -> int:
