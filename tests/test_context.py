@@ -124,7 +124,8 @@ def test_command_line_offers_the_literal_choices():
     assert literal_choices(PRTConfig) == {"weighting": ("area", "magnitude"), "storage": ("float32", "float16")}
     assert literal_choices(RefineConfig) == {"method": ("uniform", "adaptive"),
                                              "criterion": ("paper", "lighting", "family", "midpoint"),
-                                             "priority": ("auto", "eps", "sqrt_area", "area_rms", "screen")}
+                                             "priority": ("auto", "eps", "sqrt_area", "area_rms", "screen"),
+                                             "split": ("red_green", "edge")}
     p = argparse.ArgumentParser(exit_on_error=False)
     add_dataclass_args(p, RefineConfig)
     assert "{uniform,adaptive}" in p.format_help() and "{paper,lighting,family,midpoint}" in p.format_help()

@@ -248,20 +248,23 @@ class SceneRun:
         return img
 
     def variant(self, method, criterion="-", vertices=None, lighting_env=None, alpha=None, family=None,
-                priority="auto") -> Variant:
+                priority="auto", split="red_green") -> Variant:
         """The receiver meshed uniformly (``vertices`` = N^2 for a grid, a midpoint level's count
         otherwise) or adaptively with ``criterion`` to exactly ``vertices`` (memoised); ``alpha``: Eq. 4's
         constant (default ``cfg.alpha``; adaptive only); ``family``: the lighting family
         (:class:`prt.refine.config.Family`, default its defaults) of the family and midpoint criteria,
-        over ``lighting_env`` (default the scene's environment); ``priority``: the face ranking.
+        over ``lighting_env`` (default the scene's environment); ``priority``: the face ranking; ``split``:
+        red-green or edge splits (:attr:`prt.refine.config.RefineConfig.split`).
         Adaptive meshes refine every object with ``refine`` under one budget."""
         env = lighting_env or self.scene.environment
         a = float(self.cfg.alpha if alpha is None else alpha)
-        rc = self.refine_config(method, criterion, vertices, a, family=family, priority=priority)
+        rc = self.refine_config(method, criterion, vertices, a, family=family, priority=priority, split=split)
         prior = rc.method == "adaptive" and rc.criterion in ("lighting", "family", "midpoint")
         key = (method, criterion, int(vertices), env.key() if prior else None,
                a if method == "adaptive" else None,
                (rc.family, rc.priority) if method == "adaptive" else None)
+        if method == "adaptive" and rc.split != "red_green":
+            key = key + (rc.split,)
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
@@ -273,13 +276,14 @@ class SceneRun:
         self._variants[key] = v
         return v
 
-    def refine_config(self, method, criterion, vertices, alpha, *, family=None, priority="auto"):
+    def refine_config(self, method, criterion, vertices, alpha, *, family=None, priority="auto", split="red_green"):
         """The :class:`prt.refine.config.RefineConfig` of :meth:`variant`'s mesh (what its cache key hashes)."""
         from prt.refine.config import Family, RefineConfig
 
         fam = (family or Family()) if method == "adaptive" and criterion in ("family", "midpoint") else Family()
         return RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
-                            vertices=int(vertices), alpha=float(alpha), family=fam, priority=priority)
+                            vertices=int(vertices), alpha=float(alpha), family=fam, priority=priority,
+                            split=split if method == "adaptive" else "red_green")
 
     def refined_mesh(self, rc, env):
         """The mesh of ``rc`` (lighting ``env`` for the lighting, family and midpoint criteria), from the disk

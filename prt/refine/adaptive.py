@@ -48,6 +48,7 @@ from prt.errors import InputError
 from prt.geometry.mesh import face_areas, normalize
 from prt.refine import criteria as _crit
 from prt.refine.config import PASS_BAND, SCREEN_PRIORITIES, RefineConfig, RefineResult, _check, resolved_priority
+from prt.refine.edgesplit import EdgeMesh, edge_pass
 from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_ends, midpoints, min_angle
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
@@ -484,7 +485,8 @@ class _ObjectState:
         self.obj, self.ctx, self.caster, self.camera = obj, ctx, caster, camera
         base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
         self.nb = base.n_vertices
-        self.rg = RedGreenMesh(base.positions, base.normals, base.faces)
+        mesh = EdgeMesh if cfg.split == "edge" else RedGreenMesh
+        self.rg = mesh(base.positions, base.normals, base.faces)
         T0, self.transfer_s = _timed_transfer(self.rg.positions, self.rg.normals, ctx, caster=caster)
         self.rays = T0.rays
         self.rows = _RefinedRows(T0, cfg.criterion, L, rows_hint)
@@ -526,15 +528,20 @@ class _ObjectState:
         new_keys = np.asarray(plan[1], np.int64)
         ids = self.rg.apply(*plan)
         if self.probes is None:
-            Tn, dt = _timed_transfer(self.rg.positions[ids], self.rg.normals[ids], self.ctx, caster=self.caster,
-                                     store=self.rows.store)
-            self.rows.appended(Tn)
-            self.rays += Tn.rays
-            self.transfer_s += dt
+            self.trace(ids)
         else:  # every split edge was probed: its row is the new vertex's (keys in id order)
             Tn, rad = self.probes.take(new_keys)
             self.rows.store.append(Tn.stored)
             self.rows.appended(Tn, rad=rad)
+        return len(ids)
+
+    def trace(self, ids) -> int:
+        """Trace the new vertices ``ids (k,) int64`` of the mesh and append their rows; returns ``k``."""
+        Tn, dt = _timed_transfer(self.rg.positions[ids], self.rg.normals[ids], self.ctx, caster=self.caster,
+                                 store=self.rows.store)
+        self.rows.appended(Tn)
+        self.rays += Tn.rays
+        self.transfer_s += dt
         return len(ids)
 
     def finish(self):
@@ -672,12 +679,21 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
         if remaining <= 0:  # decided without a look at the final meshes (their eps are reporting)
             stop = "budget" if cfg.vertices is not None else "max_vertices"
             break
+        cap = pass_cap(n_now, remaining, cfg)
+        if cfg.split == "edge":  # the ranked edges split (prt.refine.edgesplit), no views kept
+            split = edge_pass(states, prio, cap, band=cfg.band, min_angle_deg=cfg.edge_min_angle_deg)
+            if not split:
+                stop = "stalled"
+                break
+            added.append(sum(st.trace(ids) for st, ids in split))
+            if bar is not None:
+                bar.update(added[-1])
+            continue
         views = [st.view(cfg.alpha, prio) for st in states]
         cands = [candidates(v[5], cfg.threshold) for v in views]
         if not any(c.any() for c in cands):
             stop = "threshold"
             break
-        cap = pass_cap(n_now, remaining, cfg)
         lp = [leaf_priorities(v[5], c, v[1]) for v, c in zip(views, cands)]
         if cfg.threshold is None and cfg.band:
             keep = in_band([x[1] for x in lp], PASS_BAND[prio])
@@ -722,7 +738,7 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
                            rays=rays, caster_rays=(caster.rays_cast - rays0) if caster is not None else 0,
                            transfer_s=transfer_s, total_s=total,
                            edges_evaluated=sum(st.cache.evaluated for st in states), stop=stop)
-    stats.update(priority=prio, view_rays=sum(st.view_rays for st in states), **extra)
+    stats.update(priority=prio, split=cfg.split, view_rays=sum(st.view_rays for st in states), **extra)
     if len(indices) > 1:
         stats.update(objects=[scene.objects[i].name for i in indices],
                      object_vertices=[o.n_vertices for o, _ in done])

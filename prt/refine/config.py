@@ -16,6 +16,9 @@ from prt.transfer.matrix import Transfer
 #: the subdivision methods: the one list of their names
 Method = Literal["uniform", "adaptive"]
 
+#: how an adaptive pass splits (:attr:`RefineConfig.split`): the one list of their names
+Split = Literal["red_green", "edge"]
+
 #: how a pass ranks the triangles (:func:`prt.refine.criteria.priority`): the one list of their names
 Priority = Literal["auto", "eps", "sqrt_area", "area_rms", "screen"]
 
@@ -163,6 +166,14 @@ class RefineConfig:
     budget to adapt. Measured on the default scene (R=16, k=200, image RMSE on the ground against uniform
     161 x 161): lighting criterion 0.012 with base 21 against 0.086 with base 11 (uniform 41 x 41: 0.090);
     the 0.2 spacing of 11 x 11 misses the thin end of the sun's shadow, which no vertex criterion can see"""
+    split: Split = "red_green"
+    """how an adaptive pass refines: "red_green" (the paper's 1-to-4 splits of the ranked triangles, with 1-to-2
+    closure), "edge" (each of the ranked edges split at its midpoint, cutting the triangles beside it in two:
+    triangles long along a shadow boundary and short across it, one vertex a split; angles not bounded;
+    budget mode with alpha 0 and the paper, lighting or family criterion: :mod:`prt.refine.edgesplit`)"""
+    edge_min_angle_deg: float = 0.0
+    """split "edge" only: an edge whose split would make a triangle angle below this (degrees, in [0, 30)) is
+    not split; 0: no bound (the smallest angle is in the stats)"""
     growth: float = 0.5
     """budget mode: a pass adds at most this fraction of the current vertex count"""
     band: bool = True
@@ -219,6 +230,7 @@ def _check(cfg: RefineConfig):
     check_choice("method", cfg.method, Method)
     check_choice("criterion", cfg.criterion, Criterion)
     check_choice("priority", cfg.priority, Priority)
+    check_choice("split", cfg.split, Split)
     check_family(cfg.family)
     if cfg.vertices is not None and int(cfg.vertices) < 1:
         raise InputError(f"vertices: must be a positive count, got {cfg.vertices}")
@@ -227,3 +239,7 @@ def _check(cfg: RefineConfig):
     if not (0 < cfg.growth):
         raise InputError(f"growth: must be > 0, got {cfg.growth}")
     _crit.combine(np.zeros(0), np.zeros((0, 3), np.int64), np.zeros((0, 3)), cfg.alpha)  # validates alpha
+    if cfg.method == "adaptive" and cfg.split == "edge":
+        from prt.refine.edgesplit import check_edge_config
+
+        check_edge_config(cfg)

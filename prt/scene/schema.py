@@ -311,6 +311,8 @@ class RefineSpec(_Model):
     criterion: Literal["paper", "lighting", "family", "midpoint"] | None = None
     priority: Literal["auto", "eps", "sqrt_area", "area_rms", "screen"] | None = None
     alpha: float | None = _finite(default=None, ge=0.0, le=1e6)
+    split: Literal["red_green", "edge"] | None = None
+    edge_min_angle_deg: float | None = _finite(default=None, ge=0.0, lt=30.0)
     family: FamilySpec | None = None
 
 

@@ -1,0 +1,242 @@
+"""Refinement by edge splits (``RefineConfig.split = "edge"``): a pass splits the mesh's edges with the largest
+criterion term at their midpoints, each split cutting the one or two triangles beside the edge in two.
+
+The paper's 1-to-4 splits refine a triangle in every direction at once: to halve the spacing across a shadow
+boundary they quarter it along the boundary too, at three new vertices a triangle. An edge split halves only
+the edge that crosses the boundary (its term, the radiance difference of its ends, is large there), so the
+triangles it makes are long along the boundary and short across it: the anisotropic shape that linear
+interpolation of an edge-like signal wants, at one new vertex per edge. The mesh stays conforming by
+construction (every split cuts both triangles of its edge; no triangle has two edges split in one pass), so
+it needs no closure. What it gives up is the angle bound of red-green refinement: the angles are not bounded
+below (the stats report the smallest).
+
+Pure functions on arrays (shapes in their docstrings), the mesh :class:`EdgeMesh` an object state holds in
+place of a red-green mesh, and one pass, :func:`edge_pass`, which :func:`prt.refine.adaptive.refine_scene`
+runs where ``split = "edge"``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from prt.errors import InputError
+from prt.geometry.mesh import face_areas
+from prt.refine.config import SCREEN_PRIORITIES
+from prt.refine.subdivide import face_edge_keys, key_ends, midpoints
+
+
+def mesh_edges(faces):
+    """``(keys (E,) int64, face_edges (m, 3) int64)``: the sorted unique undirected edge keys of ``faces (m, 3)``
+    (:func:`prt.refine.subdivide.edge_keys`) and the index in ``keys`` of each face's edge ``j`` = ``(f[j],
+    f[j+1])``."""
+    k = face_edge_keys(faces)
+    keys, inv = np.unique(k.ravel(), return_inverse=True)
+    return keys, inv.reshape(-1, 3).astype(np.int64)
+
+
+def edge_faces(face_edges, n_edges: int) -> np.ndarray:
+    """``(E, 2) int64``: the faces beside each edge, -1 in the second column for a boundary edge (in a manifold
+    mesh an edge has one or two faces). Raises ValueError for an edge with more than two."""
+    fe = np.asarray(face_edges, np.int64).ravel()
+    fid = np.repeat(np.arange(len(face_edges), dtype=np.int64), 3)
+    o = np.argsort(fe, kind="stable")
+    counts = np.bincount(fe, minlength=n_edges)
+    if len(counts) and counts.max() > 2:
+        raise ValueError("edge_faces: an edge with more than two faces (not a manifold mesh)")
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out = np.full((n_edges, 2), -1, np.int64)
+    has = counts > 0
+    out[has, 0] = fid[o][start[has]]
+    two = counts == 2
+    out[two, 1] = fid[o][start[two] + 1]
+    return out
+
+
+def choose_edges(priority, faces_of_edge, cap: int) -> np.ndarray:
+    """At most ``cap`` edges with ``priority (E,) > 0``, no two beside one face, in descending priority:
+    ``(k,) int64``. A greedy matching in rounds: each round takes the edges that rank first among the
+    candidates beside both their faces (ties by index), best first, then drops the edges beside a taken face."""
+    pri = np.asarray(priority, np.float64)
+    fof = np.asarray(faces_of_edge, np.int64)
+    E = len(pri)
+    if cap <= 0 or E == 0:
+        return np.zeros(0, np.int64)
+    order = np.argsort(-pri, kind="stable")
+    rank = np.empty(E, np.int64)
+    rank[order] = np.arange(E)
+    m = int(fof.max()) + 1 if fof.size else 0
+    alive = pri > 0
+    taken = np.zeros(m + 1, bool)  # index m: the missing face of a boundary edge, never taken
+    f0, f1 = fof[:, 0], np.where(fof[:, 1] >= 0, fof[:, 1], m)
+    chosen = []
+    left = int(cap)
+    while left > 0:
+        alive &= ~(taken[f0] | taken[f1])
+        cand = np.flatnonzero(alive)
+        if not len(cand):
+            break
+        best = np.full(m + 1, E, np.int64)
+        np.minimum.at(best, f0[cand], rank[cand])
+        np.minimum.at(best, f1[cand], rank[cand])
+        r = rank[cand]
+        win = cand[(best[f0[cand]] == r) & ((f1[cand] == m) | (best[f1[cand]] == r))]
+        win = win[np.argsort(rank[win], kind="stable")][:left]
+        chosen.append(win)
+        left -= len(win)
+        taken[f0[win]] = True
+        taken[f1[win]] = True
+        taken[m] = False
+        alive[win] = False
+    return np.sort(np.concatenate(chosen)) if chosen else np.zeros(0, np.int64)
+
+
+def split_faces(faces, face_edges, mid_of_edge) -> np.ndarray:
+    """Faces after splitting: ``faces (m, 3)``, ``face_edges (m, 3)`` (:func:`mesh_edges`), ``mid_of_edge (E,)
+    int64`` the new vertex of each split edge (-1: not split; at most one split edge a face). A face whose
+    edge ``j`` = ``(v_j, v_j+1)`` is split at ``c`` becomes ``(v_j, c, v_j+2)`` and ``(c, v_j+1, v_j+2)``
+    (the orientation kept); ``(m + s, 3) int64``, the unsplit faces first, in order."""
+    f = np.asarray(faces, np.int64)
+    mids = np.asarray(mid_of_edge, np.int64)[np.asarray(face_edges, np.int64)]  # (m, 3)
+    if ((mids >= 0).sum(axis=1) > 1).any():
+        raise ValueError("split_faces: a face with two split edges")
+    hit = (mids >= 0).any(axis=1)
+    out = [f[~hit]]
+    for j in range(3):
+        s = mids[:, j] >= 0
+        if s.any():
+            v0, v1, v2, c = f[s, j], f[s, (j + 1) % 3], f[s, (j + 2) % 3], mids[s, j]
+            out.append(np.stack([np.stack([v0, c, v2], 1), np.stack([c, v1, v2], 1)], 1).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+def split_min_angles(positions, faces, face_edges, n_edges: int) -> np.ndarray:
+    """``(E,) float64`` degrees: the smallest angle of the triangles a split of each edge at its midpoint would
+    make (the two halves of each face beside it)."""
+    p = np.asarray(positions, np.float64)
+    f = np.asarray(faces, np.int64)
+    out = np.full(n_edges, 180.0)
+    for j in range(3):
+        v0, v1, v2 = p[f[:, j]], p[f[:, (j + 1) % 3]], p[f[:, (j + 2) % 3]]
+        c = 0.5 * (v0 + v1)
+        m = np.minimum(_min_angle(v0, c, v2), _min_angle(c, v1, v2))
+        np.minimum.at(out, np.asarray(face_edges, np.int64)[:, j], m)
+    return out
+
+
+def _min_angle(a, b, c) -> np.ndarray:
+    def ang(p, q, r):
+        u, v = q - p, r - p
+        cos = np.einsum("ij,ij->i", u, v) / np.maximum(np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-300)
+        return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+    return np.minimum(np.minimum(ang(a, b, c), ang(b, c, a)), ang(c, a, b))
+
+
+def edge_priority(terms, faces_of_edge, face_weights) -> np.ndarray:
+    """``(E,) float64``: each edge's term times the square root of the summed weight of its faces (``face_weights
+    (m,)``: pixels in the camera's image for the screen priority, areas for the area priorities, ones for
+    ``eps``), the edge's estimate of the L2 error the triangles beside it hold (as
+    :func:`prt.refine.criteria.priority` weighs a face)."""
+    fof = np.asarray(faces_of_edge, np.int64)
+    w = np.asarray(face_weights, np.float64)
+    tot = w[fof[:, 0]] + np.where(fof[:, 1] >= 0, w[np.maximum(fof[:, 1], 0)], 0.0)
+    return np.asarray(terms, np.float64) * np.sqrt(tot)
+
+
+def face_weights(positions, faces, normals, prio: str, camera=None, caster=None) -> np.ndarray:
+    """``(m,) float64`` weights of :func:`edge_priority` under priority ``prio``."""
+    if prio == "eps":
+        return np.ones(len(faces))
+    a = face_areas(positions, faces)
+    if prio in SCREEN_PRIORITIES:
+        from prt.refine.adaptive import face_density
+
+        return a * face_density(positions, faces, normals, camera, caster)
+    return a
+
+
+def check_edge_config(cfg) -> None:
+    """The settings :func:`refine_edges` does not take, as one-line errors naming them."""
+    if cfg.criterion == "midpoint":
+        raise InputError("split edge: the midpoint criterion probes the red-green splits' midpoints; use "
+                         "criterion paper, lighting or family, or split red_green")
+    if cfg.vertices is None or cfg.threshold is not None:
+        raise InputError("split edge: needs a vertex budget (--vertices N) and no threshold (threshold mode is "
+                         "red-green's)")
+    if not (0 <= cfg.edge_min_angle_deg < 30):
+        raise InputError(f"edge_min_angle_deg: must be in [0, 30) degrees (a midpoint split of an equilateral "
+                         f"triangle makes 30), got {cfg.edge_min_angle_deg!r}")
+    if cfg.alpha != 0:
+        raise InputError(f"split edge: alpha (Eq. 4's normal-angle term, {cfg.alpha}) is not used by edge splits; "
+                         "set alpha 0 or split red_green")
+
+
+class EdgeMesh:
+    """An edge-split mesh as the refinement's object states read it (in place of a red-green mesh): ``positions
+    (n, 3)``, ``normals (n, 3)`` float64 and ``faces (m, 3)`` int64, always conforming."""
+
+    def __init__(self, positions, normals, faces):
+        self.positions = np.asarray(positions, np.float64)
+        self.normals = np.asarray(normals, np.float64)
+        self.faces = np.asarray(faces, np.int64)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.positions)
+
+    def conforming(self):
+        """``(faces (m, 3), parent (m,))``: every face is its own leaf."""
+        return self.faces, np.arange(len(self.faces), dtype=np.int64)
+
+    def split(self, keys, face_edges, chosen) -> np.ndarray:
+        """Split the edges ``keys[chosen]`` (:func:`mesh_edges`' ``keys, face_edges`` of :attr:`faces`) at their
+        midpoints (:func:`prt.refine.subdivide.midpoints`): returns the new vertices' ids ``(k,) int64``."""
+        a, b = key_ends(np.asarray(keys, np.int64)[chosen])
+        p, nn = midpoints(self.positions, self.normals, a, b)
+        ids = len(self.positions) + np.arange(len(chosen), dtype=np.int64)
+        mid = np.full(len(keys), -1, np.int64)
+        mid[chosen] = ids
+        self.faces = split_faces(self.faces, face_edges, mid)
+        self.positions = np.concatenate([self.positions, p])
+        self.normals = np.concatenate([self.normals, nn])
+        return ids
+
+
+#: a pass's band for edge splits (the red-green one is :data:`prt.refine.config.PASS_BAND`): splitting an edge
+#: halves the pixels beside each of its halves, so the half that keeps a hard boundary's jump ranks at most
+#: ``sqrt(1/2)`` of it; one split at a time, every edge above that bound is split before either half, so a
+#: pass takes those (area and screen priorities; None for ``eps``, whose ranking no split lowers)
+EDGE_PASS_BAND = {"eps": None, "sqrt_area": 0.5 ** 0.5, "area_rms": 0.5 ** 0.5, "screen": 0.5 ** 0.5}
+
+
+def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: float = 0.0):
+    """One pass over every object's :class:`EdgeMesh` (``states``: the refinement's object states, each with
+    ``rg`` an EdgeMesh, ``cache`` and ``evaluate`` its edge terms, ``caster``, ``camera``, ``view_rays``):
+    the edges in one priority order (:func:`edge_priority`), cut at the ``cap``-th and, with ``band``, at
+    :data:`EDGE_PASS_BAND` x the best, each object's above the cut matched (:func:`choose_edges`) and split;
+    an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`) is left. Returns ``[(state, new ids), ...]`` (the caller traces the new
+    vertices); empty when no edge has a positive priority."""
+    views = []
+    for st in states:
+        keys, fe = mesh_edges(st.rg.faces)
+        fof = edge_faces(fe, len(keys))
+        terms = st.cache.terms(keys, st.evaluate)
+        before = st.caster.rays_cast if st.caster is not None else 0
+        w = face_weights(st.rg.positions, st.rg.faces, st.rg.normals, prio, st.camera, st.caster)
+        st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
+        pri = edge_priority(terms, fof, w)
+        if min_angle_deg > 0:  # an edge whose split would make a sharper angle is not split
+            pri = np.where(split_min_angles(st.rg.positions, st.rg.faces, fe, len(keys)) >= min_angle_deg, pri, 0.0)
+        views.append((keys, fe, fof, pri))
+    allp = np.concatenate([v[3] for v in views]) if views else np.zeros(0)
+    if not (allp > 0).any():
+        return []
+    cut = np.partition(allp, len(allp) - cap)[len(allp) - cap] if len(allp) > cap else 0.0
+    if band and EDGE_PASS_BAND.get(prio) is not None:
+        cut = max(cut, EDGE_PASS_BAND[prio] * float(allp.max()))
+    out, left = [], int(cap)
+    for st, (keys, fe, fof, pri) in zip(states, views):
+        chosen = choose_edges(np.where(pri >= cut, pri, 0.0), fof, left)
+        if len(chosen):
+            out.append((st, st.rg.split(keys, fe, chosen)))
+            left -= len(chosen)
+    return out
