@@ -28,6 +28,8 @@ def main(argv=None) -> int:
     ap.add_argument("--family", default="45:19", help="the family whose in-between rotations are the test set (W:K)")
     ap.add_argument("--criteria", default="family", help="comma-separated: paper, lighting, family")
     ap.add_argument("--growth", type=float, default=None, help="a pass's largest growth (default RefineConfig's)")
+    ap.add_argument("--edge-min-angle", type=float, default=None,
+                    help="edge splits' angle floor in degrees (RefineConfig.edge_min_angle_deg; default none)")
     a = ap.parse_args(argv)
 
     import dataclasses
@@ -40,14 +42,18 @@ def main(argv=None) -> int:
     cfg = ReproduceConfig(quick=a.quick).resolved()
     scene = load_scene(a.scene, cfg.width, cfg.width)
     run = SceneRun(scene, cfg)
-    if a.growth is not None:  # every adaptive mesh of this run with that growth (its cache key hashes it)
+    over = {k: v for k, v in (("growth", a.growth), ("edge_min_angle_deg", a.edge_min_angle)) if v is not None}
+    if over:  # every adaptive mesh of this run with these settings (its cache key hashes them)
         base = run.refine_config
 
-        def with_growth(*args, **kw):
+        def with_settings(*args, **kw):
             rc = base(*args, **kw)
-            return dataclasses.replace(rc, growth=a.growth) if rc.method == "adaptive" else rc
+            if rc.method != "adaptive":
+                return rc
+            return dataclasses.replace(rc, **{k: v for k, v in over.items() if k != "edge_min_angle_deg"
+                                              or rc.split == "edge"})
 
-        run.refine_config = with_growth
+        run.refine_config = with_settings
     fam = rl.parse_families(a.family)[0]
     tests = [t for t in rl.lighting_set(run.scene, [fam]) if rl.held_out_kind(t, fam) == "inside"]
     envs = [scene.environment] + [t.environment for t in tests]

@@ -182,7 +182,7 @@ def test_edge_priority_weighs_by_the_faces_beside_the_edge():
     np.testing.assert_allclose(edge_priority([2.0, 3.0], fof, [4.0, 5.0]), [2.0 * 3.0, 3.0 * np.sqrt(5.0)])
 
 
-@pytest.mark.parametrize("criterion", ["paper", "lighting", "family"])
+@pytest.mark.parametrize("criterion", ["paper", "lighting", "family", "midpoint"])
 def test_refine_scene_with_edge_splits(criterion):
     scene = default_scene(grid_vertices=11, width=24, height=24)
     caster = scene_caster(scene)
@@ -191,7 +191,10 @@ def test_refine_scene_with_edge_splits(criterion):
     obj = res.scene.objects[res.index]
     assert obj.n_vertices == 300 == res.transfer.n == res.stats["vertices"]
     assert res.stats["split"] == "edge" and res.stats["stop"] == "budget" and res.stats["passes"] >= 2
-    assert caster.rays_cast == res.stats["rays"] + res.stats["view_rays"]  # each vertex traced once
+    # each vertex traced once; the midpoint criterion's new vertices are its probes (never traced twice)
+    assert caster.rays_cast == res.stats["rays"] + res.stats["view_rays"]
+    if criterion == "midpoint":
+        assert res.stats["probes_split"] == 300 - 49 and res.stats["probes"] >= res.stats["probes_split"]
     _, count = edge_face_counts(obj.faces)
     assert count.max() == 2 and len(hanging_vertices(obj.positions, obj.faces)) == 0
     assert np.isclose(face_areas(obj.positions, obj.faces).sum(),
@@ -204,7 +207,6 @@ def test_refine_scene_with_edge_splits(criterion):
 
 @pytest.mark.parametrize("cfg, msg", [
     (dict(split="bisect"), "split: "),
-    (dict(criterion="midpoint", split="edge"), "split edge: the midpoint criterion"),
     (dict(threshold=0.5, split="edge"), "split edge: needs a vertex budget"),
     (dict(alpha=0.5, split="edge"), "split edge: alpha"),
     (dict(edge_min_angle_deg=30.0, split="edge"), "edge_min_angle_deg: must be in"),

@@ -62,11 +62,10 @@ def receiver_variants(scene, cfg) -> dict:
             for c in crits:
                 add("adaptive", n, c)
     if "relighting" in exps:
-        from harness.experiments.relighting import FAMILY_CRITERIA, family_name, parse_families
+        from harness.experiments.relighting import family_meshes, parse_families, parse_splits
 
-        for c in [c for c in crits if c in FAMILY_CRITERIA] or ["family"]:
-            for fam in parse_families(cfg.families):
-                add("adaptive", b.equal_count, family_name(c, fam))
+        for _, _, _, label in family_meshes(crits, parse_families(cfg.families), parse_splits(cfg.splits)):
+            add("adaptive", b.equal_count, label)
     if ("alpha" in exps or "fig2" in exps) and is_curved(rec):
         for a in (0.0, 1.0, 4.0):
             add("adaptive", b.equal_count, f"paper alpha={a:g}")

@@ -62,12 +62,13 @@ def _reference_job(run, env, variant, stage) -> Job:
     return Job("reference", key, stage, (env, variant))
 
 
-def mesh_job(run, stage, method, criterion, vertices, lighting_env=None, alpha=None, *, family=None) -> Job:
+def mesh_job(run, stage, method, criterion, vertices, lighting_env=None, alpha=None, *, family=None,
+             split="red_green") -> Job:
     from harness.cache import refined_key
 
     env = lighting_env or run.scene.environment
     a = float(run.cfg.alpha if alpha is None else alpha)
-    rc = run.refine_config(method, criterion, vertices, a, family=family)
+    rc = run.refine_config(method, criterion, vertices, a, family=family, split=split)
     return Job("mesh", refined_key(run.scene, run.index, rc, run.prt, env), stage, (rc, env))
 
 
@@ -97,13 +98,13 @@ def planned_jobs(run, variant: str) -> list:
             jobs.append(mesh_job(run, "sweep", "uniform", "-", n))
             jobs += [mesh_job(run, "sweep", "adaptive", c, n) for c in criteria if n >= b.base]
     if "relighting" in exps:  # harness.experiments.relighting.meshes: no reference per held-out lighting
-        from harness.experiments.relighting import FAMILY_CRITERIA, parse_families
+        from harness.experiments.relighting import FAMILY_CRITERIA, family_meshes, parse_families, parse_splits
 
         n = b.equal_count
         jobs.append(mesh_job(run, "relighting", "uniform", "-", n))
         jobs += [mesh_job(run, "relighting", "adaptive", c, n) for c in criteria if c not in FAMILY_CRITERIA]
-        for c in [c for c in criteria if c in FAMILY_CRITERIA] or ["family"]:
-            jobs += [mesh_job(run, "relighting", "adaptive", c, n, family=f) for f in parse_families(cfg.families)]
+        jobs += [mesh_job(run, "relighting", "adaptive", c, n, family=f, split=s)
+                 for c, f, s, _ in family_meshes(criteria, parse_families(cfg.families), parse_splits(cfg.splits))]
     seen, out = set(), []
     for j in jobs:
         if (j.kind, j.key) not in seen:

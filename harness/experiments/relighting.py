@@ -212,25 +212,50 @@ class Mesh(NamedTuple):
 FAMILY_CRITERIA = ("family", "midpoint")
 
 
-def meshes(run, criteria, families) -> list:
-    """The experiment's meshes (:class:`Mesh`) at ``run.budgets.equal_count``: uniform, each criterion of
-    ``criteria`` without a prior (``paper``, ``lighting``), and for each family-prior criterion of
-    ``criteria`` (``family``, ``midpoint``; ``family`` when there is none) one mesh per family."""
-    n = run.budgets.equal_count
-    out = [Mesh(run.variant("uniform", "-", n), "-", None)]
-    fam_crits = [c for c in criteria if c in FAMILY_CRITERIA] or ["family"]
-    for c in criteria:
-        if c not in FAMILY_CRITERIA:
-            out.append(Mesh(run.variant("adaptive", c, n), c, None))
-    for c in fam_crits:
+def parse_splits(text: str, option: str = "--splits") -> list:
+    """``"red_green,edge"`` -> ``["red_green", "edge"]`` (:attr:`prt.refine.config.RefineConfig.split`'s
+    names, each once); a one-line InputError naming ``option`` otherwise."""
+    from typing import get_args
+
+    from prt.refine.config import Split
+
+    names = [s.strip() for s in str(text).split(",") if s.strip()]
+    if not names:
+        raise InputError(f"{option}: expected at least one of {', '.join(get_args(Split))}, got {text!r}")
+    for s in names:
+        if s not in get_args(Split):
+            raise InputError(f"{option}: expected {' or '.join(get_args(Split))}, got {s!r}")
+    if len(set(names)) != len(names):
+        raise InputError(f"{option}: the same split twice in {text!r}")
+    return names
+
+
+def family_meshes(criteria, families, splits=("red_green",)) -> list:
+    """``[(criterion, family, split, label), ...]``: the experiment's family meshes, one per family-prior
+    criterion of ``criteria`` (``family``, ``midpoint``; ``family`` when there is none), family and split."""
+    out = []
+    for c in [c for c in criteria if c in FAMILY_CRITERIA] or ["family"]:
         for fam in families:
-            v = run.variant("adaptive", c, n, family=fam)
-            label = family_name(c, fam)
-            out.append(Mesh(dataclasses.replace(v, criterion=label), label, fam))
+            for split in splits:
+                out.append((c, fam, split, family_name(c, fam) + ("" if split == "red_green" else f" {split}")))
     return out
 
 
-def run_relighting(run, criteria, families, *, step=None) -> tuple:
+def meshes(run, criteria, families, splits=("red_green",)) -> list:
+    """The experiment's meshes (:class:`Mesh`) at ``run.budgets.equal_count``: uniform, each criterion of
+    ``criteria`` without a prior (``paper``, ``lighting``), and the family meshes (:func:`family_meshes`)."""
+    n = run.budgets.equal_count
+    out = [Mesh(run.variant("uniform", "-", n), "-", None)]
+    for c in criteria:
+        if c not in FAMILY_CRITERIA:
+            out.append(Mesh(run.variant("adaptive", c, n), c, None))
+    for c, fam, split, label in family_meshes(criteria, families, splits):
+        v = run.variant("adaptive", c, n, family=fam, split=split)
+        out.append(Mesh(dataclasses.replace(v, criterion=label), label, fam))
+    return out
+
+
+def run_relighting(run, criteria, families, *, splits=("red_green",), step=None) -> tuple:
     """The experiment on one :class:`~harness.experiments.run.SceneRun` (through its memoised meshes,
     lightings and mesh errors): ``(rows, info)``. ``rows``: metrics.csv rows (``experiment =
     "relighting"``, ``environment`` the test lighting's name, ``rotation_deg``, ``held_out``), one per
@@ -241,7 +266,7 @@ def run_relighting(run, criteria, families, *, step=None) -> tuple:
     ``run.relighting`` (what the report reads). ``step(text)``, if given, is told the progress (the
     reproduction's progress bar)."""
     t0 = time.perf_counter()
-    ms = meshes(run, criteria, families)
+    ms = meshes(run, criteria, families, splits)
     t1 = time.perf_counter()
     tests = lighting_set(run.scene, families)
     primary = families[0]

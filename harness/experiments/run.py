@@ -655,10 +655,11 @@ def run_scene(scene, cfg: ReproduceConfig, progress=None) -> SceneRun:
         step("mitsuba time")
         run.mitsuba_curve = mitsuba_error_vs_time(run, [int(x) for x in cfg.list("spp_sweep")])
     if "relighting" in exps:
-        from harness.experiments.relighting import parse_families, run_relighting
+        from harness.experiments.relighting import parse_families, parse_splits, run_relighting
 
         step("relighting")
-        rows, run.relighting = run_relighting(run, criteria, parse_families(cfg.families), step=step)
+        rows, run.relighting = run_relighting(run, criteria, parse_families(cfg.families),
+                                              splits=parse_splits(cfg.splits), step=step)
         run.rows.extend(rows)
     run.release()
     return run

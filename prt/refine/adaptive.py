@@ -535,6 +535,16 @@ class _ObjectState:
             self.rows.appended(Tn, rad=rad)
         return len(ids)
 
+    def take_split(self, ids, keys) -> int:
+        """The rows of the vertices ``ids (k,)`` an edge pass added at the midpoints of the edges ``keys (k,)``:
+        traced, or (midpoint criterion) the probes of those edges; returns ``k``."""
+        if self.probes is None:
+            return self.trace(ids)
+        Tn, rad = self.probes.take(np.asarray(keys, np.int64))
+        self.rows.store.append(Tn.stored)
+        self.rows.appended(Tn, rad=rad)
+        return len(ids)
+
     def trace(self, ids) -> int:
         """Trace the new vertices ``ids (k,) int64`` of the mesh and append their rows; returns ``k``."""
         Tn, dt = _timed_transfer(self.rg.positions[ids], self.rg.normals[ids], self.ctx, caster=self.caster,
@@ -685,7 +695,7 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             if not split:
                 stop = "stalled"
                 break
-            added.append(sum(st.trace(ids) for st, ids in split))
+            added.append(sum(st.take_split(ids, keys) for st, ids, keys in split))
             if bar is not None:
                 bar.update(added[-1])
             continue

@@ -170,7 +170,7 @@ class RefineConfig:
     """how an adaptive pass refines: "red_green" (the paper's 1-to-4 splits of the ranked triangles, with 1-to-2
     closure), "edge" (each of the ranked edges split at its midpoint, cutting the triangles beside it in two:
     triangles long along a shadow boundary and short across it, one vertex a split; angles not bounded;
-    budget mode with alpha 0 and the paper, lighting or family criterion: :mod:`prt.refine.edgesplit`)"""
+    budget mode with alpha 0: :mod:`prt.refine.edgesplit`)"""
     edge_min_angle_deg: float = 0.0
     """split "edge" only: an edge whose split would make a triangle angle below this (degrees, in [0, 30)) is
     not split; 0: no bound (the smallest angle is in the stats)"""

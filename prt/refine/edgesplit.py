@@ -156,9 +156,6 @@ def face_weights(positions, faces, normals, prio: str, camera=None, caster=None)
 
 def check_edge_config(cfg) -> None:
     """The settings :func:`refine_edges` does not take, as one-line errors naming them."""
-    if cfg.criterion == "midpoint":
-        raise InputError("split edge: the midpoint criterion probes the red-green splits' midpoints; use "
-                         "criterion paper, lighting or family, or split red_green")
     if cfg.vertices is None or cfg.threshold is not None:
         raise InputError("split edge: needs a vertex budget (--vertices N) and no threshold (threshold mode is "
                          "red-green's)")
@@ -213,8 +210,10 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
     ``rg`` an EdgeMesh, ``cache`` and ``evaluate`` its edge terms, ``caster``, ``camera``, ``view_rays``):
     the edges in one priority order (:func:`edge_priority`), cut at the ``cap``-th and, with ``band``, at
     :data:`EDGE_PASS_BAND` x the best, each object's above the cut matched (:func:`choose_edges`) and split;
-    an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`) is left. Returns ``[(state, new ids), ...]`` (the caller traces the new
-    vertices); empty when no edge has a positive priority."""
+    an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`) is left.
+    Returns ``[(state, new ids, their edges' keys), ...]`` (the caller traces the new vertices, or takes their
+    probed rows: the midpoint criterion probed exactly these points); empty when no edge has a positive
+    priority."""
     views = []
     for st in states:
         keys, fe = mesh_edges(st.rg.faces)
@@ -237,6 +236,6 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
     for st, (keys, fe, fof, pri) in zip(states, views):
         chosen = choose_edges(np.where(pri >= cut, pri, 0.0), fof, left)
         if len(chosen):
-            out.append((st, st.rg.split(keys, fe, chosen)))
+            out.append((st, st.rg.split(keys, fe, chosen), keys[chosen]))
             left -= len(chosen)
     return out
