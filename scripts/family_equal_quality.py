@@ -28,6 +28,8 @@ def main(argv=None) -> int:
     ap.add_argument("--side", type=int, default=101, help="the uniform mesh's side (N x N vertices)")
     ap.add_argument("--base-vertices", type=int, default=None,
                     help="base grid side of the adaptive meshes (default RefineConfig's)")
+    ap.add_argument("--split", default="red_green", choices=("red_green", "edge"),
+                    help="how the adaptive meshes are split (RefineConfig.split)")
     a = ap.parse_args(argv)
 
     from harness.cli.scenes import load_scene
@@ -53,10 +55,10 @@ def main(argv=None) -> int:
     ue = np.array([run.mesh_rmse_under(u, t.environment)["mesh_rmse"] for t in tests])
     base = a.base_vertices or "default"
     print(f"{scene.name}: uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±45°/19: "
-          f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}")
+          f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}, {a.split} splits")
     for fam in rl.parse_families(a.families):
         for n in (int(x) for x in a.vertices.split(",")):
-            v = run.variant("adaptive", "family", n, family=fam)
+            v = run.variant("adaptive", "family", n, family=fam, split=a.split)
             r = np.array([run.mesh_rmse_under(v, t.environment)["mesh_rmse"] for t in tests]) / ue
             print(f"  family {fam.label()} at {n:,} vertices ({n / a.side ** 2:.0%} of uniform's): ratio mean {r.mean():.3f}, "
                   f"max {r.max():.3f}, worse on {int((r > 1).sum())} of {len(r)}", flush=True)
