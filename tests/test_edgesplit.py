@@ -210,6 +210,7 @@ def test_refine_scene_with_edge_splits(criterion):
     (dict(threshold=0.5, split="edge"), "split edge: needs a vertex budget"),
     (dict(alpha=0.5, split="edge"), "split edge: alpha"),
     (dict(edge_min_angle_deg=30.0, split="edge"), "edge_min_angle_deg: must be in"),
+    (dict(edge_min_angle_deg=5.0), "edge_min_angle_deg: applies to split edge only"),
 ])
 def test_edge_split_settings_it_does_not_take(cfg, msg):
     scene = default_scene(grid_vertices=11, width=24, height=24)

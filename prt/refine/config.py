@@ -243,3 +243,6 @@ def _check(cfg: RefineConfig):
         from prt.refine.edgesplit import check_edge_config
 
         check_edge_config(cfg)
+    elif cfg.method == "adaptive" and cfg.edge_min_angle_deg != 0:
+        raise InputError(f"edge_min_angle_deg: applies to split edge only (got {cfg.edge_min_angle_deg!r} with split "
+                         f"{cfg.split}); set split edge or leave it out")
