@@ -1,6 +1,8 @@
 """Refinement by edge splits (prt/refine/edgesplit.py, ``RefineConfig(split="edge")``): the edge tables and the
 matching in closed form on small meshes, splits that keep the mesh conforming and oriented, a step across a
 line splitting exactly the edges that cross it, and refine_scene's budget, rays and rows."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -149,12 +151,45 @@ def test_a_step_splits_exactly_the_edges_across_it():
         d = np.linalg.norm(0.5 * (st.rg.positions[a] + st.rg.positions[b]) - c, axis=1)
         assert int(np.argmin(d)) in crossing and d.min() < 1e-12
     assert len(st.rg.positions) == n0 + len(ids)
-    assert edge_pass([_Flat()], "eps", cap=10) == []  # nothing to split: the caller stops ("stalled")
 
 
 class _Flat(_Step):
     def evaluate(self, a, b):
         return np.zeros(len(a))
+
+
+def test_a_flat_field_splits_the_longest_edges_and_meets_the_budget():
+    """With every term zero, a pass splits the longest edges (the grid's diagonals), so a budget is met; with an
+    angle floor no split can keep, nothing is split (the caller stops, "stalled")."""
+    st = _Flat()
+    keys, _ = mesh_edges(st.rg.faces)
+    a, b = key_ends(keys)
+    length = np.linalg.norm(st.rg.positions[a] - st.rg.positions[b], axis=1)
+    out = edge_pass([st], "eps", cap=5)
+    assert len(out[0][1]) == 5
+    assert np.allclose(length[np.searchsorted(keys, out[0][2])], length.max())
+    sliver = _Flat()  # one triangle with a 5.7 degree angle: any split keeps an angle at most that
+    sliver.rg = EdgeMesh([[0.0, 0, 0], [0, 0, 10], [1, 0, 0]], np.tile([0.0, 1.0, 0.0], (3, 1)), [[0, 1, 2]])
+    assert edge_pass([sliver], "eps", cap=5, min_angle_deg=10.0) == []
+    ground = default_scene(grid_vertices=11, width=24, height=24)
+    ground = ground.replace_object(1, dataclasses.replace(ground.objects[1], positions=ground.objects[1].positions[:0],
+                                                          faces=ground.objects[1].faces[:0],
+                                                          normals=ground.objects[1].normals[:0]))
+    res = refine_scene(ground, RefineConfig(criterion="lighting", vertices=200, base_vertices=7, split="edge"), PRT)
+    assert res.stats["vertices"] == 200 and res.stats["stop"] == "budget"
+
+
+def test_a_non_manifold_mesh_is_a_one_line_error():
+    scene = default_scene(grid_vertices=11, width=24, height=24)
+    g = scene.objects[0]
+    f0 = g.faces[0]
+    fin = np.array([[f0[0], f0[1], len(g.positions)]])  # a face on the first face's first edge
+    fins = np.vstack([fin, [[f0[1], f0[0], len(g.positions)]]])  # and a second: that edge is in three or four faces
+    obj = g.with_mesh(np.vstack([g.positions, [[0.0, 1.0, 0.0]]]), np.vstack([g.faces, fins]),
+                      np.vstack([g.normals, [[0.0, 1.0, 0.0]]]))
+    scene = scene.replace_object(0, dataclasses.replace(obj, grid=None))
+    with pytest.raises(InputError, match="split edge needs every edge in at most two faces"):
+        refine_scene(scene, RefineConfig(criterion="paper", vertices=200, split="edge"), PRT)
 
 
 def test_split_min_angles_in_closed_form():
@@ -209,8 +244,11 @@ def test_refine_scene_with_edge_splits(criterion):
     (dict(split="bisect"), "split: "),
     (dict(threshold=0.5, split="edge"), "split edge: needs a vertex budget"),
     (dict(alpha=0.5, split="edge"), "split edge: alpha"),
-    (dict(edge_min_angle_deg=30.0, split="edge"), "edge_min_angle_deg: must be in"),
+    (dict(edge_min_angle_deg=30.0, split="edge"), "edge_min_angle_deg: must be a number in"),
     (dict(edge_min_angle_deg=5.0), "edge_min_angle_deg: applies to split edge only"),
+    (dict(method="uniform", split="edge", edge_min_angle_deg=45.0), "edge_min_angle_deg: must be a number in"),
+    (dict(edge_min_angle_deg=True, split="edge"), "edge_min_angle_deg: must be a number in"),
+    (dict(edge_min_angle_deg="10", split="edge"), "edge_min_angle_deg: must be a number in"),
 ])
 def test_edge_split_settings_it_does_not_take(cfg, msg):
     scene = default_scene(grid_vertices=11, width=24, height=24)

@@ -142,6 +142,13 @@ def test_window_claim_agrees_with_the_rows(tiny_relit):
         ratios = [r["mesh_rmse"] / uni[r["environment"]] for r in inside]
         assert t["inside_mean"] == pytest.approx(np.mean(ratios), rel=1e-12)
         assert t["inside_max"] == pytest.approx(np.max(ratios), rel=1e-12)
+        if c["criterion"].startswith("family"):  # the window is the family's, never the split's label
+            window = c["measured_value"].rsplit(" rotations of ", 1)[1]
+            assert window in info_families(run) and not window.endswith(" edge"), c["measured_value"]
+
+
+def info_families(run):
+    return run.relighting["families"]
 
 
 def test_report_renders_the_table_the_csv_and_the_plot(tiny_relit, tmp_path):
@@ -173,3 +180,6 @@ def test_reproduce_paper_checks_families_before_any_work():
     check_config(ReproduceConfig(families="45:19,180:72+alt,alt"))
     with pytest.raises(InputError, match="^--families: expected WINDOW:COUNT"):
         check_config(ReproduceConfig(families="45"))
+    with pytest.raises(InputError, match="^--splits: expected red_green or edge, got 'bisect'"):
+        check_config(ReproduceConfig(splits="red_green,bisect"))
+    check_config(ReproduceConfig(alpha=1.0))  # the edge meshes are made with alpha 0 (family_meshes)

@@ -198,9 +198,10 @@ def check_config(cfg) -> None:
                 raise InputError(f"{opt}: expected comma-separated integers, got {v!r}") from None
             if iv < lo:
                 raise InputError(f"{opt}: each value must be >= {lo}, got {iv}")
-    from harness.experiments.relighting import parse_families
+    from harness.experiments.relighting import parse_families, parse_splits
 
     parse_families(cfg.families)  # one line naming --families
+    parse_splits(cfg.splits)  # one line naming --splits
     if os.path.exists(cfg.cache_dir) and not os.path.isdir(cfg.cache_dir):
         raise InputError(f"--cache-dir: {cfg.cache_dir} exists and is not a directory")
 

@@ -51,8 +51,8 @@ class ReproduceConfig:
     """comma-separated experiments to run"""
     splits: str = "red_green,edge"
     """how the relighting experiment's family meshes are split, comma-separated: red_green (the paper's 1-to-4
-    splits), edge (edge splits, prt.refine.edgesplit: the mesh's column reads e.g. "family ±45°/19 edge");
-    one mesh per family and split"""
+    splits), edge (edge splits, prt.refine.edgesplit: the mesh's column reads e.g. "family ±45°/19 edge"; made
+    with alpha 0, which edge splits do not take); one mesh per family and split"""
     families: str = "45:19"
     """lighting families of the relighting experiment's family meshes, comma-separated: WINDOW:COUNT is the
     scene's environment rotated about +y by COUNT angles evenly spaced over +-WINDOW degrees (endpoints

@@ -98,12 +98,13 @@ def planned_jobs(run, variant: str) -> list:
             jobs.append(mesh_job(run, "sweep", "uniform", "-", n))
             jobs += [mesh_job(run, "sweep", "adaptive", c, n) for c in criteria if n >= b.base]
     if "relighting" in exps:  # harness.experiments.relighting.meshes: no reference per held-out lighting
-        from harness.experiments.relighting import FAMILY_CRITERIA, family_meshes, parse_families, parse_splits
+        from harness.experiments.relighting import (FAMILY_CRITERIA, family_meshes, parse_families, parse_splits,
+                                                    split_alpha)
 
         n = b.equal_count
         jobs.append(mesh_job(run, "relighting", "uniform", "-", n))
         jobs += [mesh_job(run, "relighting", "adaptive", c, n) for c in criteria if c not in FAMILY_CRITERIA]
-        jobs += [mesh_job(run, "relighting", "adaptive", c, n, family=f, split=s)
+        jobs += [mesh_job(run, "relighting", "adaptive", c, n, alpha=split_alpha(s), family=f, split=s)
                  for c, f, s, _ in family_meshes(criteria, parse_families(cfg.families), parse_splits(cfg.splits))]
     seen, out = set(), []
     for j in jobs:

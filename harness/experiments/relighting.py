@@ -210,6 +210,8 @@ class Mesh(NamedTuple):
 
 
 FAMILY_CRITERIA = ("family", "midpoint")
+#: the splits whose name ends a family mesh's label (:func:`family_meshes`; red-green, the default, adds none)
+SPLIT_SUFFIXES = ("edge",)
 
 
 def parse_splits(text: str, option: str = "--splits") -> list:
@@ -237,8 +239,15 @@ def family_meshes(criteria, families, splits=("red_green",)) -> list:
     for c in [c for c in criteria if c in FAMILY_CRITERIA] or ["family"]:
         for fam in families:
             for split in splits:
-                out.append((c, fam, split, family_name(c, fam) + ("" if split == "red_green" else f" {split}")))
+                suffix = f" {split}" if split in SPLIT_SUFFIXES else ""
+                out.append((c, fam, split, family_name(c, fam) + suffix))
     return out
+
+
+def split_alpha(split: str):
+    """Eq. 4's alpha of a family mesh with ``split``: None (the run's ``--alpha``) for red-green, 0 for edge
+    splits, which do not take the normal-angle term (:func:`prt.refine.edgesplit.check_edge_config`)."""
+    return 0.0 if split == "edge" else None
 
 
 def meshes(run, criteria, families, splits=("red_green",)) -> list:
@@ -250,7 +259,7 @@ def meshes(run, criteria, families, splits=("red_green",)) -> list:
         if c not in FAMILY_CRITERIA:
             out.append(Mesh(run.variant("adaptive", c, n), c, None))
     for c, fam, split, label in family_meshes(criteria, families, splits):
-        v = run.variant("adaptive", c, n, family=fam, split=split)
+        v = run.variant("adaptive", c, n, alpha=split_alpha(split), family=fam, split=split)
         out.append(Mesh(dataclasses.replace(v, criterion=label), label, fam))
     return out
 
@@ -388,6 +397,8 @@ def window_claims(run) -> list:
         worse = [r for r, _ in inside if worse_than_uniform(r, uni[r["environment"]])]
         mean, mx, n = _stats([x for _, x in inside])
         window = crit.split(" ", 1)[1] if crit.split(" ", 1)[0] in FAMILY_CRITERIA else f"{first} (the first family's)"
+        for split in SPLIT_SUFFIXES:  # "family ±45°/19 edge": the window is the family's, ±45°/19
+            window = window.removesuffix(f" {split}")
         holds = "yes" if not worse else "no"
         out.append({"scene": run.scene.name, "claim": "better than uniform under every held-out lighting of its window",
                     "criterion": crit, "region": "whole", "judged_by": MESH_ERROR,

@@ -49,7 +49,8 @@ from prt.geometry.mesh import face_areas, normalize
 from prt.refine import criteria as _crit
 from prt.refine.config import PASS_BAND, SCREEN_PRIORITIES, RefineConfig, RefineResult, _check, resolved_priority
 from prt.refine.edgesplit import EdgeMesh, edge_pass
-from prt.refine.subdivide import RedGreenMesh, edge_keys, face_edge_keys, key_ends, midpoints, min_angle
+from prt.refine.subdivide import (RedGreenMesh, edge_face_counts, edge_keys, face_edge_keys, key_ends, midpoints,
+                                  min_angle)
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
@@ -485,8 +486,14 @@ class _ObjectState:
         self.obj, self.ctx, self.caster, self.camera = obj, ctx, caster, camera
         base = uniform_object(obj, cfg.base_vertices) if obj.grid is not None else obj
         self.nb = base.n_vertices
-        mesh = EdgeMesh if cfg.split == "edge" else RedGreenMesh
-        self.rg = mesh(base.positions, base.normals, base.faces)
+        if cfg.split == "edge":
+            _, uses = edge_face_counts(base.faces)
+            if len(uses) and uses.max() > 2:
+                raise InputError(f"object {obj.name!r}: split edge needs every edge in at most two faces (this mesh "
+                                 f"has one in {int(uses.max())}); use split red_green")
+            self.rg = EdgeMesh(base.positions, base.normals, base.faces)
+        else:
+            self.rg = RedGreenMesh(base.positions, base.normals, base.faces)
         T0, self.transfer_s = _timed_transfer(self.rg.positions, self.rg.normals, ctx, caster=caster)
         self.rays = T0.rays
         self.rows = _RefinedRows(T0, cfg.criterion, L, rows_hint)

@@ -184,7 +184,8 @@ class RefineConfig:
     max_vertices: int = 200_000
     """threshold mode without a budget: stop at this many vertices"""
     max_passes: int = 100
-    """stop after this many passes"""
+    """stop after this many passes (edge splits take several times red-green's passes: about 20 to 1,681 and 68
+    to 60,000 vertices on the default scene; raise it for larger budgets; the stats' ``stop`` says why)"""
 
     @classmethod
     def for_scene(cls, scene, base: "RefineConfig | None" = None) -> "RefineConfig":
@@ -239,6 +240,10 @@ def _check(cfg: RefineConfig):
     if not (0 < cfg.growth):
         raise InputError(f"growth: must be > 0, got {cfg.growth}")
     _crit.combine(np.zeros(0), np.zeros((0, 3), np.int64), np.zeros((0, 3)), cfg.alpha)  # validates alpha
+    a = cfg.edge_min_angle_deg
+    if isinstance(a, bool) or not isinstance(a, (int, float, np.integer, np.floating)) or not (0 <= a < 30):
+        raise InputError(f"edge_min_angle_deg: must be a number in [0, 30) degrees (a midpoint split of an "
+                         f"equilateral triangle makes 30), got {a!r}")
     if cfg.method == "adaptive" and cfg.split == "edge":
         from prt.refine.edgesplit import check_edge_config
 

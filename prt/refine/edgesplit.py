@@ -52,9 +52,12 @@ def edge_faces(face_edges, n_edges: int) -> np.ndarray:
 
 
 def choose_edges(priority, faces_of_edge, cap: int) -> np.ndarray:
-    """At most ``cap`` edges with ``priority (E,) > 0``, no two beside one face, in descending priority:
-    ``(k,) int64``. A greedy matching in rounds: each round takes the edges that rank first among the
-    candidates beside both their faces (ties by index), best first, then drops the edges beside a taken face."""
+    """At most ``cap`` edges with ``priority (E,) > 0``, no two beside one face: ``(k,) int64``, sorted. A greedy
+    matching in rounds: each round takes the edges that rank first among the candidates beside both their faces
+    (ties by index), then drops the edges beside a taken face. Without a binding cap it is the sequential greedy
+    matching; when ``cap`` cuts a round short, that round's best winners are kept, which may differ from the
+    sequential order's first ``cap`` (the edge pass cuts its candidates at the cap-th priority beforehand, so
+    the cap binds there only at ties)."""
     pri = np.asarray(priority, np.float64)
     fof = np.asarray(faces_of_edge, np.int64)
     E = len(pri)
@@ -143,7 +146,8 @@ def edge_priority(terms, faces_of_edge, face_weights) -> np.ndarray:
 
 
 def face_weights(positions, faces, normals, prio: str, camera=None, caster=None) -> np.ndarray:
-    """``(m,) float64`` weights of :func:`edge_priority` under priority ``prio``."""
+    """``(m,) float64`` weights of :func:`edge_priority` under priority ``prio``: ones (``eps``), pixels
+    (``screen``), areas (``sqrt_area``; ``area_rms`` too: an edge has one term, so the two are the same)."""
     if prio == "eps":
         return np.ones(len(faces))
     a = face_areas(positions, faces)
@@ -159,9 +163,6 @@ def check_edge_config(cfg) -> None:
     if cfg.vertices is None or cfg.threshold is not None:
         raise InputError("split edge: needs a vertex budget (--vertices N) and no threshold (threshold mode is "
                          "red-green's)")
-    if not (0 <= cfg.edge_min_angle_deg < 30):
-        raise InputError(f"edge_min_angle_deg: must be in [0, 30) degrees (a midpoint split of an equilateral "
-                         f"triangle makes 30), got {cfg.edge_min_angle_deg!r}")
     if cfg.alpha != 0:
         raise InputError(f"split edge: alpha (Eq. 4's normal-angle term, {cfg.alpha}) is not used by edge splits; "
                          "set alpha 0 or split red_green")
@@ -198,10 +199,12 @@ class EdgeMesh:
         return ids
 
 
-#: a pass's band for edge splits (the red-green one is :data:`prt.refine.config.PASS_BAND`): splitting an edge
-#: halves the pixels beside each of its halves, so the half that keeps a hard boundary's jump ranks at most
-#: ``sqrt(1/2)`` of it; one split at a time, every edge above that bound is split before either half, so a
-#: pass takes those (area and screen priorities; None for ``eps``, whose ranking no split lowers)
+#: a pass's band for edge splits (the red-green one is :data:`prt.refine.config.PASS_BAND`): a pass takes only
+#: edges ranked at least this x the best. Splitting an edge halves the pixels beside each of its halves, so the
+#: half that keeps a hard boundary's jump ranks at most ``sqrt(1/2)`` of it. The new edge from the midpoint to
+#: the opposite corner keeps the whole face beside it and can rank up to the parent, so unlike red-green's the
+#: band is a heuristic, not a bound; measured (quick default scene, 1,681 vertices, own lighting over uniform
+#: 41 x 41): ``lighting`` 0.229 with it, 0.476 without (area and screen priorities; None for ``eps``)
 EDGE_PASS_BAND = {"eps": None, "sqrt_area": 0.5 ** 0.5, "area_rms": 0.5 ** 0.5, "screen": 0.5 ** 0.5}
 
 
@@ -212,8 +215,9 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
     :data:`EDGE_PASS_BAND` x the best, each object's above the cut matched (:func:`choose_edges`) and split;
     an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`) is left.
     Returns ``[(state, new ids, their edges' keys), ...]`` (the caller traces the new vertices, or takes their
-    probed rows: the midpoint criterion probed exactly these points); empty when no edge has a positive
-    priority."""
+    probed rows: the midpoint criterion probed exactly these points). When no edge has a positive priority
+    (a flat field, or only faces no pixel sees), the longest edges are split instead, so that a budget is met;
+    empty only when the angle floor leaves no edge at all."""
     views = []
     for st in states:
         keys, fe = mesh_edges(st.rg.faces)
@@ -222,18 +226,23 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
         before = st.caster.rays_cast if st.caster is not None else 0
         w = face_weights(st.rg.positions, st.rg.faces, st.rg.normals, prio, st.camera, st.caster)
         st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
-        pri = edge_priority(terms, fof, w)
-        if min_angle_deg > 0:  # an edge whose split would make a sharper angle is not split
-            pri = np.where(split_min_angles(st.rg.positions, st.rg.faces, fe, len(keys)) >= min_angle_deg, pri, 0.0)
-        views.append((keys, fe, fof, pri))
+        ok = (split_min_angles(st.rg.positions, st.rg.faces, fe, len(keys)) >= min_angle_deg
+              if min_angle_deg > 0 else np.ones(len(keys), bool))  # a split making a sharper angle is left
+        views.append([keys, fe, fof, np.where(ok, edge_priority(terms, fof, w), 0.0), ok, st])
     allp = np.concatenate([v[3] for v in views]) if views else np.zeros(0)
-    if not (allp > 0).any():
-        return []
+    ranked = bool((allp > 0).any())
+    if not ranked:  # nothing the criterion ranks (a flat field, faces no pixel sees): the longest edges,
+        for v in views:  # so that a budget is met, as red-green meets it
+            a, b = key_ends(v[0])
+            v[3] = np.where(v[4], np.linalg.norm(v[5].rg.positions[a] - v[5].rg.positions[b], axis=1), 0.0)
+        allp = np.concatenate([v[3] for v in views]) if views else np.zeros(0)
+        if not (allp > 0).any():
+            return []
     cut = np.partition(allp, len(allp) - cap)[len(allp) - cap] if len(allp) > cap else 0.0
-    if band and EDGE_PASS_BAND.get(prio) is not None:
+    if ranked and band and EDGE_PASS_BAND.get(prio) is not None:
         cut = max(cut, EDGE_PASS_BAND[prio] * float(allp.max()))
     out, left = [], int(cap)
-    for st, (keys, fe, fof, pri) in zip(states, views):
+    for keys, fe, fof, pri, _, st in views:
         chosen = choose_edges(np.where(pri >= cut, pri, 0.0), fof, left)
         if len(chosen):
             out.append((st, st.rg.split(keys, fe, chosen), keys[chosen]))
