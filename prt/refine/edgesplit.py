@@ -21,7 +21,7 @@ import numpy as np
 from prt.errors import InputError
 from prt.geometry.mesh import face_areas
 from prt.refine.config import SCREEN_PRIORITIES
-from prt.refine.subdivide import face_edge_keys, key_ends, midpoints
+from prt.refine.subdivide import face_edge_keys, key_ends, midpoints, triangle_angles
 
 
 def mesh_edges(faces):
@@ -116,22 +116,15 @@ def split_min_angles(positions, faces, face_edges, n_edges: int) -> np.ndarray:
     make (the two halves of each face beside it)."""
     p = np.asarray(positions, np.float64)
     f = np.asarray(faces, np.int64)
+    m, ids = len(f), np.arange(len(f), dtype=np.int64)
     out = np.full(n_edges, 180.0)
     for j in range(3):
-        v0, v1, v2 = p[f[:, j]], p[f[:, (j + 1) % 3]], p[f[:, (j + 2) % 3]]
-        c = 0.5 * (v0 + v1)
-        m = np.minimum(_min_angle(v0, c, v2), _min_angle(c, v1, v2))
-        np.minimum.at(out, np.asarray(face_edges, np.int64)[:, j], m)
+        v0, v1, v2 = f[:, j], f[:, (j + 1) % 3], f[:, (j + 2) % 3]
+        c = len(p) + ids  # the edge's midpoint, appended
+        halves = np.concatenate([np.stack([v0, c, v2], 1), np.stack([c, v1, v2], 1)])
+        ang = triangle_angles(np.vstack([p, 0.5 * (p[v0] + p[v1])]), halves).min(axis=1)
+        np.minimum.at(out, np.asarray(face_edges, np.int64)[:, j], np.minimum(ang[:m], ang[m:]))
     return out
-
-
-def _min_angle(a, b, c) -> np.ndarray:
-    def ang(p, q, r):
-        u, v = q - p, r - p
-        cos = np.einsum("ij,ij->i", u, v) / np.maximum(np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-300)
-        return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-
-    return np.minimum(np.minimum(ang(a, b, c), ang(b, c, a)), ang(c, a, b))
 
 
 def edge_priority(terms, faces_of_edge, face_weights) -> np.ndarray:
@@ -159,7 +152,7 @@ def face_weights(positions, faces, normals, prio: str, camera=None, caster=None)
 
 
 def check_edge_config(cfg) -> None:
-    """The settings :func:`refine_edges` does not take, as one-line errors naming them."""
+    """The settings edge splits do not take (:func:`edge_pass`), as one-line errors naming them."""
     if cfg.vertices is None or cfg.threshold is not None:
         raise InputError("split edge: needs a vertex budget (--vertices N) and no threshold (threshold mode is "
                          "red-green's)")

@@ -198,7 +198,8 @@ def relight_numba(layout, L, albedo=None, threads: int | None = None) -> np.ndar
     baseline), float32 or float16 codes read as they are stored;
     L : (M, 3) lighting coefficients (rows that are all zero are not read); albedo : (3,), (n, 3) or
     None. threads : None chooses by work size (one thread below 2 x :data:`MIN_WORK_PER_THREAD`
-    elements read, :data:`BASELINE_MIN_WORK_PER_THREAD` for the column layout, else up to all cores); a number is used as given (at most one per block). The
+    elements read, :data:`BASELINE_MIN_WORK_PER_THREAD` for the column layout, else up to all cores); a
+    number is used as given (at most one per block). The
     result does not depend on the thread count (each block is summed by one thread, in one order).
     Raises RuntimeError without numba.
 
