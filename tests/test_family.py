@@ -332,3 +332,42 @@ def test_screen_priority_refines_what_the_camera_sees():
     base_seen = int((criteria.screen_density(refine_scene(s, RefineConfig(method="uniform", vertices=81), PRT)
                                              .scene.objects[0].positions, np.tile([0, 1.0, 0], (81, 1)), cam) > 0).sum())
     assert seen["screen"] - base_seen > 2 * (seen["sqrt_area"] - base_seen)
+
+
+def test_face_density_cache_holds_the_bits_of_face_density():
+    # the cache computes only faces it has not seen, and a face's density (and key) does not depend on where its
+    # vertex loop starts or which way it winds: the values are face_density's, bit for bit
+    from prt.geometry.raytrace import RayCaster
+    from prt.refine.adaptive import FaceDensityCache, face_density, face_keys
+
+    s = _scene()
+    rec = s.objects[0]
+    caster = RayCaster([(o.positions, o.faces) for o in s.objects])
+    f = np.asarray(rec.faces, np.int64)
+    c = FaceDensityCache()
+    first = c.density(rec.positions, f[: len(f) // 2], rec.normals, s.camera, caster)
+    rays = caster.rays_cast
+    rolled = np.concatenate([np.roll(f[: len(f) // 4], 1, axis=1), f[len(f) // 2:][:, ::-1]])  # seen and unseen
+    got = c.density(rec.positions, rolled, rec.normals, s.camera, caster)
+    assert caster.rays_cast - rays <= len(f) - len(f) // 2  # no ray for a face already held
+    want = face_density(rec.positions, rolled, rec.normals, s.camera, caster)
+    assert np.array_equal(got, want) and np.array_equal(got[: len(f) // 4], first[: len(f) // 4])
+    assert (got > 0).any() and not got.flags.writeable
+    assert np.array_equal(face_keys(rolled[: len(f) // 4], rec.n_vertices), face_keys(f[: len(f) // 4], rec.n_vertices))
+    assert face_keys(f, 1 << 22) is None  # ids that need more than 21 bits: no key, every face computed anew
+
+
+@pytest.mark.parametrize("split", ["red_green", "edge"])
+def test_face_density_cache_changes_no_bit_of_the_mesh(split, monkeypatch):
+    # the screen priority through the cache (faces a pass kept are not measured again) gives the mesh that
+    # measuring every face every pass gives, with fewer camera rays
+    from prt.refine import adaptive
+
+    s = _scene()
+    rc = RefineConfig(criterion="lighting", vertices=200, priority="screen", base_vertices=9, split=split)
+    a = refine_scene(s, rc, PRT)
+    monkeypatch.setattr(adaptive.FaceDensityCache, "density", lambda self, *args: adaptive.face_density(*args))
+    b = refine_scene(s, rc, PRT)
+    ra, rb = a.scene.objects[a.index], b.scene.objects[b.index]
+    assert np.array_equal(ra.faces, rb.faces) and np.array_equal(ra.positions, rb.positions)
+    assert 0 < a.stats["view_rays"] < b.stats["view_rays"]

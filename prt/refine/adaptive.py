@@ -115,26 +115,74 @@ def mesh_eps(faces, normals, alpha: float, cache: EdgeTermCache, evaluate):
 
 
 def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *, normals=None, camera=None,
-                  caster=None) -> np.ndarray:
+                  caster=None, densities: FaceDensityCache | None = None) -> np.ndarray:
     """The ranking of the faces (:func:`prt.refine.criteria.priority`) from :func:`mesh_eps`'s ``eps (m,)``
     and ``inv (3m,)``, the edge terms ``cache`` holds (its last call's) and the faces' areas (the screen
     priorities: their pixels in ``camera``'s image, hidden ones by ``caster``, at the centroids with the mean
-    of the vertex ``normals (n, 3)``)."""
+    of the vertex ``normals (n, 3)``: :func:`face_density`, through ``densities`` when given)."""
     if name == "eps":
         return np.asarray(eps, np.float64)
     terms = cache.values[np.asarray(inv, np.int64)].reshape(-1, 3)
-    dens = face_density(positions, faces, normals, camera, caster) if name in SCREEN_PRIORITIES else None
+    dens = None
+    if name in SCREEN_PRIORITIES:
+        dens = (densities.density if densities is not None else face_density)(positions, faces, normals, camera,
+                                                                              caster)
     return _crit.priority(eps, terms, face_areas(positions, faces), name, density=dens)
 
 
 def face_density(positions, faces, normals, camera, caster=None) -> np.ndarray:
     """Pixels per unit area of ``camera``'s image at each face, ``(m,) float64``
     (:func:`prt.refine.criteria.screen_density` at the centroids of ``faces (m, 3)``, with the normalised sum
-    of their vertex ``normals (n, 3)``; hidden faces, by ``caster``, 0)."""
-    f = np.asarray(faces, np.int64)
+    of their vertex ``normals (n, 3)``; hidden faces, by ``caster``, 0). The vertices are summed in increasing
+    id order, so a face's density does not depend on where its loop starts or which way it winds (the bits
+    :class:`FaceDensityCache` keeps)."""
+    f = np.sort(np.asarray(faces, np.int64), axis=1)
     p = np.asarray(positions, np.float64)
     n = normalize(np.asarray(normals, np.float64)[f].sum(axis=1))
     return _crit.screen_density(p[f].mean(axis=1), n, camera, caster)
+
+
+#: bits of each vertex id in a face key (:func:`face_keys`): meshes below 2^21 vertices have keys
+FACE_KEY_BITS = 21
+
+
+def face_keys(faces, n_vertices: int) -> np.ndarray | None:
+    """``(m,) int64`` keys of ``faces (m, 3)``, the same for any order of a face's vertices (their sorted ids
+    packed :data:`FACE_KEY_BITS` bits each); ``None`` when ``n_vertices`` needs more bits."""
+    if n_vertices > (1 << FACE_KEY_BITS):
+        return None
+    f = np.sort(np.asarray(faces, np.int64), axis=1)
+    return (f[:, 0] << (2 * FACE_KEY_BITS)) | (f[:, 1] << FACE_KEY_BITS) | f[:, 2]
+
+
+class FaceDensityCache:
+    """:func:`face_density` of a mesh's faces by face key (:func:`face_keys`).
+
+    A vertex never moves during a refinement, so a face's density, once computed, holds: :meth:`density`
+    computes (and casts camera rays for) only the faces it does not hold, the faces a pass made. It keeps the
+    faces of its last call only. The bits are :func:`face_density`'s of the same faces."""
+
+    def __init__(self):
+        self.keys = np.zeros(0, np.int64)
+        self.values = np.zeros(0)
+
+    def density(self, positions, faces, normals, camera, caster=None) -> np.ndarray:
+        """:func:`face_density` of ``faces (m, 3)``: ``(m,) float64``, read-only."""
+        f = np.asarray(faces, np.int64)
+        keys = face_keys(f, len(positions))
+        if keys is None:  # too many vertices for a key: every face anew
+            return face_density(positions, f, normals, camera, caster)
+        ck, cv = self.keys, self.values
+        i = np.searchsorted(ck, keys).clip(0, max(len(ck) - 1, 0))
+        have = (ck[i] == keys) if len(ck) else np.zeros(len(keys), bool)
+        out = np.empty(len(keys))
+        out[have] = cv[i[have]]
+        if not have.all():
+            out[~have] = face_density(positions, f[~have], normals, camera, caster)
+        order = np.argsort(keys, kind="stable")
+        self.keys, self.values = keys[order], out[order]
+        out.setflags(write=False)
+        return out
 
 
 # ----------------------------------------------------------------------------- what a pass refines
@@ -499,6 +547,8 @@ class _ObjectState:
         self.rows = _RefinedRows(T0, cfg.criterion, L, rows_hint)
         self.probes = _Probes(ctx, caster, L) if cfg.criterion == "midpoint" else None
         self.cache = EdgeTermCache()
+        self.densities = FaceDensityCache()
+        """the faces' pixel densities (screen priorities), kept across passes"""
         self.view_rays = 0
         """rays cast from the camera to tell the faces it sees (the screen priority), all passes together"""
 
@@ -520,7 +570,7 @@ class _ObjectState:
         eps, uk, inv = mesh_eps(faces, self.rg.normals, alpha, self.cache, self.evaluate)
         before = self.caster.rays_cast if self.caster is not None else 0
         pri = mesh_priority(eps, self.cache, inv, self.rg.positions, faces, prio, normals=self.rg.normals,
-                            camera=self.camera, caster=self.caster)
+                            camera=self.camera, caster=self.caster, densities=self.densities)
         self.view_rays += (self.caster.rays_cast - before) if self.caster is not None else 0
         return faces, parent, eps, uk, inv, pri
 

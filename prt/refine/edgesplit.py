@@ -138,16 +138,19 @@ def edge_priority(terms, faces_of_edge, face_weights) -> np.ndarray:
     return np.asarray(terms, np.float64) * np.sqrt(tot)
 
 
-def face_weights(positions, faces, normals, prio: str, camera=None, caster=None) -> np.ndarray:
+def face_weights(positions, faces, normals, prio: str, camera=None, caster=None, densities=None) -> np.ndarray:
     """``(m,) float64`` weights of :func:`edge_priority` under priority ``prio``: ones (``eps``), pixels
-    (``screen``), areas (``sqrt_area``; ``area_rms`` too: an edge has one term, so the two are the same)."""
+    (``screen``: :func:`prt.refine.adaptive.face_density`, through ``densities``, a
+    :class:`~prt.refine.adaptive.FaceDensityCache`, when given), areas (``sqrt_area``; ``area_rms`` too: an
+    edge has one term, so the two are the same)."""
     if prio == "eps":
         return np.ones(len(faces))
     a = face_areas(positions, faces)
     if prio in SCREEN_PRIORITIES:
         from prt.refine.adaptive import face_density
 
-        return a * face_density(positions, faces, normals, camera, caster)
+        return a * (densities.density if densities is not None else face_density)(positions, faces, normals,
+                                                                                  camera, caster)
     return a
 
 
@@ -217,7 +220,8 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
         fof = edge_faces(fe, len(keys))
         terms = st.cache.terms(keys, st.evaluate)
         before = st.caster.rays_cast if st.caster is not None else 0
-        w = face_weights(st.rg.positions, st.rg.faces, st.rg.normals, prio, st.camera, st.caster)
+        w = face_weights(st.rg.positions, st.rg.faces, st.rg.normals, prio, st.camera, st.caster,
+                         getattr(st, "densities", None))
         st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
         ok = (split_min_angles(st.rg.positions, st.rg.faces, fe, len(keys)) >= min_angle_deg
               if min_angle_deg > 0 else np.ones(len(keys), bool))  # a split making a sharper angle is left
