@@ -28,6 +28,10 @@ def _layout_for(tr):
     return time.perf_counter() - t0
 
 
+#: pairs (float16, float32 baseline) behind the headline rate ratio (:func:`bench_storage`): its median is reported
+PAIRED_ROUNDS = 3
+
+
 def bench_storage(tr32, scene, quick: bool) -> dict:
     """Relight figures of ``tr32`` (a float32 :class:`prt.transfer.Transfer`) and of its float16 encoding
     (the bits the float16 precompute gives: tests/test_compact.py)."""
@@ -85,13 +89,23 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
         out[f"bytes_ratio_k{key}"] = b16 / b32
         out[f"bytes_ratio_k{key}_vs_baseline"] = b16 / b0
         out[f"rate_ratio_k{key}"] = r16["chosen"] / r32["chosen"]
-        out[f"rate_ratio_k{key}_vs_baseline"] = r16["chosen"] / r0["chosen"]
+        # the headline ratio: the median over PAIRED_ROUNDS pairs (float16, then the baseline, each measured as
+        # above), the first pair the figures above; the formats' measurements lie seconds apart, and a shared
+        # host's load moves between them (one pair's ratio moved from 1.57 to 2.10 between runs)
+        pairs = [r16["chosen"] / r0["chosen"]]
+        for _ in range(1 if quick else PAIRED_ROUNDS - 1):
+            t16 = float(_batch_times(lambda L: relight(tr16, L, obj.albedo, layout=True), Ls, rep, min_t).min())
+            t0 = float(_batch_times(lambda L: relight(base, L, obj.albedo, layout=True), Ls, rep, min_t).min())
+            pairs.append(t0 / t16)
+        pairs = np.array(pairs)
+        out[f"rate_ratio_k{key}_vs_baseline"] = float(np.median(pairs))
+        out[f"rate_ratio_k{key}_vs_baseline_min"] = float(pairs.min())
         out[f"layout_speedup_float32_k{key}"] = r32["chosen"] / r0["chosen"]
         _line(f"  k={k}: float16 / float32 (same run, same layout): bytes read {b16 / b32:.3f} x, rate "
               f"{r16['chosen'] / r32['chosen']:.2f} x at the chosen threads, {r16['1'] / r32['1']:.2f} x at 1 thread; "
               f"against float32 in the filing's layout (issue 14's goals at all terms: bytes <= 0.5, rate >= 1.8): "
-              f"bytes read {b16 / b0:.3f} x, rate {r16['chosen'] / r0['chosen']:.2f} x (the tile layout alone: float32 "
-              f"{r32['chosen'] / r0['chosen']:.2f} x)")
+              f"bytes read {b16 / b0:.3f} x, rate {np.median(pairs):.2f} x (median of {len(pairs)} pairs, range "
+              f"{pairs.min():.2f}-{pairs.max():.2f}; the tile layout alone: float32 {r32['chosen'] / r0['chosen']:.2f} x)")
     return out
 
 
