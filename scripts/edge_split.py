@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     ap.add_argument("--vertices", type=int, default=1681, help="vertices of the adaptive meshes (all refined objects)")
     ap.add_argument("--side", type=int, default=41, help="the uniform mesh's side (N x N vertices; grid receivers)")
     ap.add_argument("--family", default="45:19", help="the family whose in-between rotations are the test set (W:K)")
-    ap.add_argument("--criteria", default="family", help="comma-separated: paper, lighting, family")
+    ap.add_argument("--criteria", default="family", help="comma-separated: paper, lighting, family, midpoint")
     ap.add_argument("--growth", type=float, default=None, help="a pass's largest growth (default RefineConfig's)")
     ap.add_argument("--edge-min-angle", type=float, default=None,
                     help="edge splits' angle floor in degrees (RefineConfig.edge_min_angle_deg; default none)")
@@ -60,16 +60,21 @@ def main(argv=None) -> int:
     run.lightings_of(envs)
     u = run.variant("uniform", "-", a.side * a.side)
     ue = np.array([run.mesh_rmse_under(u, e)["mesh_rmse"] for e in envs])
+    une = run.mesh_rmse_under(u, envs[0])
     print(f"{scene.name}: mesh RMSE / uniform {a.side}x{a.side}'s at {a.vertices} vertices "
           f"({'quick' if a.quick else 'full'} settings): own lighting, {fam.label()}'s in-between rotations "
-          f"mean / max / worse, smallest angle")
+          f"mean / max / worse, smallest angle; own lighting near / far the occluders (harness.experiments.run's "
+          f"near_mesh_rmse, far_mesh_rmse) over uniform's")
     for crit in a.criteria.split(","):
         for split in ("red_green", "edge"):
             v = run.variant("adaptive", crit, a.vertices, family=fam, split=split)
             r = np.array([run.mesh_rmse_under(v, e)["mesh_rmse"] for e in envs]) / ue
+            own = run.mesh_rmse_under(v, envs[0])
             print(f"  {crit:8s} {split:9s}  own {r[0]:.3f}   in-between {r[1:].mean():.3f} / {r[1:].max():.3f} / "
                   f"worse on {int((r[1:] > 1).sum())} of {len(r) - 1}   smallest angle "
-                  f"{v.stats.get('min_angle_deg', float('nan')):.1f} deg, {v.stats.get('passes')} passes", flush=True)
+                  f"{v.stats.get('min_angle_deg', float('nan')):.1f} deg, {v.stats.get('passes')} passes; near "
+                  f"{own['near_mesh_rmse'] / une['near_mesh_rmse']:.3f}, far {own['far_mesh_rmse'] / une['far_mesh_rmse']:.3f}",
+                  flush=True)
     return 0
 
 
