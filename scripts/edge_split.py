@@ -30,6 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--growth", type=float, default=None, help="a pass's largest growth (default RefineConfig's)")
     ap.add_argument("--edge-min-angle", type=float, default=None,
                     help="edge splits' angle floor in degrees (RefineConfig.edge_min_angle_deg; default none)")
+    ap.add_argument("--cache-dir", default=None, help="the transfer cache (default the reproduction's, .cache)")
     a = ap.parse_args(argv)
 
     import dataclasses
@@ -40,6 +41,8 @@ def main(argv=None) -> int:
     from harness.experiments.run import SceneRun
 
     cfg = ReproduceConfig(quick=a.quick).resolved()
+    if a.cache_dir:
+        cfg = dataclasses.replace(cfg, cache_dir=a.cache_dir)
     scene = load_scene(a.scene, cfg.width, cfg.width)
     run = SceneRun(scene, cfg)
     over = {k: v for k, v in (("growth", a.growth), ("edge_min_angle_deg", a.edge_min_angle)) if v is not None}

@@ -338,7 +338,7 @@ def test_face_density_cache_holds_the_bits_of_face_density():
     # the cache computes only faces it has not seen, and a face's density (and key) does not depend on where its
     # vertex loop starts or which way it winds: the values are face_density's, bit for bit
     from prt.geometry.raytrace import RayCaster
-    from prt.refine.adaptive import FaceDensityCache, face_density, face_keys
+    from prt.refine.adaptive import DENSITY_POINTS, FaceDensityCache, face_density, face_keys
 
     s = _scene()
     rec = s.objects[0]
@@ -349,7 +349,7 @@ def test_face_density_cache_holds_the_bits_of_face_density():
     rays = caster.rays_cast
     rolled = np.concatenate([np.roll(f[: len(f) // 4], 1, axis=1), f[len(f) // 2:][:, ::-1]])  # seen and unseen
     got = c.density(rec.positions, rolled, rec.normals, s.camera, caster)
-    assert caster.rays_cast - rays <= len(f) - len(f) // 2  # no ray for a face already held
+    assert caster.rays_cast - rays <= len(DENSITY_POINTS) * (len(f) - len(f) // 2)  # no ray for a face held
     want = face_density(rec.positions, rolled, rec.normals, s.camera, caster)
     assert np.array_equal(got, want) and np.array_equal(got[: len(f) // 4], first[: len(f) // 4])
     assert (got > 0).any() and not got.flags.writeable
@@ -371,3 +371,40 @@ def test_face_density_cache_changes_no_bit_of_the_mesh(split, monkeypatch):
     ra, rb = a.scene.objects[a.index], b.scene.objects[b.index]
     assert np.array_equal(ra.faces, rb.faces) and np.array_equal(ra.positions, rb.positions)
     assert 0 < a.stats["view_rays"] < b.stats["view_rays"]
+
+
+def test_subtriangle_centroids_closed_form():
+    from prt.refine.adaptive import DENSITY_POINTS, subtriangle_centroids
+
+    np.testing.assert_allclose(subtriangle_centroids(0), [[1 / 3, 1 / 3, 1 / 3]])
+    # level 1: the centroids of the three corner children (2/3 at their corner, 1/6 elsewhere) and the middle one
+    want = sorted(map(tuple, [[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3], [1 / 3, 1 / 3, 1 / 3]]))
+    np.testing.assert_allclose(sorted(map(tuple, subtriangle_centroids(1))), want, atol=1e-15)
+    np.testing.assert_array_equal(DENSITY_POINTS, subtriangle_centroids(1))
+    for level in (2, 3):  # 4^level equal-area children: distinct, inside, their mean the centroid
+        p = subtriangle_centroids(level)
+        assert p.shape == (4 ** level, 3) and len(np.unique(p.round(12), axis=0)) == 4 ** level
+        assert (p > 0).all()
+        np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-15)
+        np.testing.assert_allclose(p.mean(axis=0), [1 / 3] * 3, atol=1e-15)
+
+
+def test_face_density_counts_the_part_of_a_face_the_camera_sees():
+    # a face on the plane z = 1 before the fov-90 camera of test_screen_density_closed_form (100 pixels per unit
+    # area everywhere on that plane); a wall at z = 0.5 hides the half-space y < 0. Of the face's four sample
+    # points (its 1-to-4 children's centroids) one has y > 0 (y = 0.2; the others -0.2, -0.4, -0.4): 1/4 of
+    # 100. Its centroid is hidden, so sampled there alone it would count no pixel.
+    from prt.geometry.raytrace import RayCaster
+    from prt.refine.adaptive import face_density
+
+    cam = _cam()
+    pos = np.array([[-0.6, -0.6, 1.0], [0.6, -0.6, 1.0], [0.0, 0.6, 1.0]])
+    nrm = np.tile([0, 0, -1.0], (3, 1))
+    face = np.array([[0, 1, 2]])
+    np.testing.assert_allclose(face_density(pos, face, nrm, cam), [100.0], rtol=1e-12)
+    wall = (np.array([[-3, -3, 0.5], [3, -3, 0.5], [3, 0, 0.5], [-3, 0, 0.5]], np.float64),
+            np.array([[0, 1, 2], [0, 2, 3]]))
+    caster = RayCaster([wall])
+    np.testing.assert_allclose(face_density(pos, face, nrm, cam, caster), [25.0], rtol=1e-12)
+    assert caster.rays_cast == 4
+    assert criteria.screen_density(pos.mean(axis=0)[None], nrm[:1], cam, caster)[0] == 0.0

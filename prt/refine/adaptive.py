@@ -130,16 +130,43 @@ def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *
     return _crit.priority(eps, terms, face_areas(positions, faces), name, density=dens)
 
 
+def subtriangle_centroids(level: int) -> np.ndarray:
+    """``(4^level, 3) float64`` barycentric centroids of the ``4^level`` triangles of ``level`` regular 1-to-4
+    subdivisions of a triangle (equal areas; ``level`` 0: the centroid)."""
+    n = 1 << int(level)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    up = i + j <= n - 1
+    down = i + j <= n - 2
+    pu = np.stack([i[up] + 1 / 3, j[up] + 1 / 3, n - 1 - i[up] - j[up] + 1 / 3], 1)
+    pd = np.stack([i[down] + 2 / 3, j[down] + 2 / 3, n - 2 - i[down] - j[down] + 2 / 3], 1)
+    return np.vstack([pu, pd]) / n
+
+
+#: barycentric points at which :func:`face_density` samples a face, with equal weights: the centroids of the
+#: four children of a 1-to-4 split, so a face an occluder hides in part counts the part the camera sees.
+#: Sampled at its centroid alone, a face straddling the contact line under an object counted as wholly hidden
+#: or wholly seen, and an edge split there, whose two faces' centroids were both hidden, was never ranked:
+#: edge splits on potsdamer_overcast (quick, family +-45 deg / 19, 1,681 vertices, own / in-between mean over
+#: uniform 41 x 41) went from 1.030 / 1.024 to 0.605 / 0.609 with these 4 points (16 points, two levels:
+#: 0.601 / 0.606; the other suite scenes moved by at most 0.03 either way with 4 or 16 points).
+DENSITY_POINTS = subtriangle_centroids(1)
+
+
 def face_density(positions, faces, normals, camera, caster=None) -> np.ndarray:
-    """Pixels per unit area of ``camera``'s image at each face, ``(m,) float64``
-    (:func:`prt.refine.criteria.screen_density` at the centroids of ``faces (m, 3)``, with the normalised sum
-    of their vertex ``normals (n, 3)``; hidden faces, by ``caster``, 0). The vertices are summed in increasing
-    id order, so a face's density does not depend on where its loop starts or which way it winds (the bits
+    """Pixels per unit area of ``camera``'s image over each face, ``(m,) float64``: the mean of
+    :func:`prt.refine.criteria.screen_density` at the face's :data:`DENSITY_POINTS` (points hidden by
+    ``caster`` or outside the field of view count 0), with the normalised sum of its vertex ``normals (n, 3)``,
+    for ``faces (m, 3)``; one camera ray a point. The vertices are taken in increasing id order, so a face's
+    density does not depend on where its loop starts or which way it winds (the bits
     :class:`FaceDensityCache` keeps)."""
     f = np.sort(np.asarray(faces, np.int64), axis=1)
     p = np.asarray(positions, np.float64)
     n = normalize(np.asarray(normals, np.float64)[f].sum(axis=1))
-    return _crit.screen_density(p[f].mean(axis=1), n, camera, caster)
+    corners = p[f]  # (m, 3, 3)
+    pts = np.einsum("sj,mjk->smk", DENSITY_POINTS, corners).reshape(-1, 3)  # (S m, 3), point-major
+    d = _crit.screen_density(pts, np.tile(n, (len(DENSITY_POINTS), 1)), camera, caster)
+    return d.reshape(len(DENSITY_POINTS), len(f)).mean(axis=0)
 
 
 #: bits of each vertex id in a face key (:func:`face_keys`): meshes below 2^21 vertices have keys

@@ -49,7 +49,9 @@ PASS_BAND = {"eps": None, "sqrt_area": 0.5, "area_rms": 0.5, "screen": 0.5}
 #: default and bunny_rooitou (1.214 -> 1.246, 1.149 -> 1.162): it fits its own lighting better. It ties the
 #: mesh to the scene's camera (a far, grazing or hidden face gets little or nothing); sqrt_area is the
 #: view-independent choice (area_rms within 0.02 of sqrt_area everywhere, a screen form of area_rms within
-#: 0.02 of screen). The relighting experiment of reproduce-paper measures the defaults on every run.
+#: 0.02 of screen). These figures predate the pixel density sampled at four points of a face
+#: (:data:`prt.refine.adaptive.DENSITY_POINTS`; before, at its centroid). The relighting experiment of
+#: reproduce-paper measures the defaults on every run.
 AUTO_PRIORITY = {"paper": "eps", "lighting": "screen", "family": "screen", "midpoint": "screen"}
 
 
