@@ -62,6 +62,17 @@ from prt.transfer.store import RowStore
 
 
 # ----------------------------------------------------------------------------- eps of the current mesh
+def held_values(held_keys, held, keys):
+    """What a cache holds of ``keys (k,) int64``: ``(values (k,) float64, have (k,) bool)``, with ``values[have]``
+    the entries of ``held (h,)`` at the same keys in ``held_keys (h,) int64`` (sorted, unique) and the rest
+    unset (to be computed)."""
+    i = np.searchsorted(held_keys, keys).clip(0, max(len(held_keys) - 1, 0))
+    have = (held_keys[i] == keys) if len(held_keys) else np.zeros(len(keys), bool)
+    values = np.empty(len(keys))
+    values[have] = held[i[have]]
+    return values, have
+
+
 class EdgeTermCache:
     """Edge terms (e.g. ``||T_a - T_b||``) of a mesh's edges by sorted int64 edge key
     (:func:`prt.refine.subdivide.edge_keys`).
@@ -84,11 +95,7 @@ class EdgeTermCache:
         ``evaluate(a, b) -> (k,) float64`` gives the terms of the edges with ends ``a, b (k,) int64``
         (``a <= b``); it is called once, with the edges not held, or not at all."""
         keys = np.asarray(keys, np.int64)
-        ck, cv = self.keys, self.values
-        i = np.searchsorted(ck, keys).clip(0, max(len(ck) - 1, 0))
-        have = (ck[i] == keys) if len(ck) else np.zeros(len(keys), bool)
-        terms = np.empty(len(keys))
-        terms[have] = cv[i[have]]
+        terms, have = held_values(self.keys, self.values, keys)
         miss = ~have
         self.evaluated += int(miss.sum())
         if miss.any():
@@ -199,11 +206,7 @@ class FaceDensityCache:
         keys = face_keys(f, len(positions))
         if keys is None:  # too many vertices for a key: every face anew
             return face_density(positions, f, normals, camera, caster)
-        ck, cv = self.keys, self.values
-        i = np.searchsorted(ck, keys).clip(0, max(len(ck) - 1, 0))
-        have = (ck[i] == keys) if len(ck) else np.zeros(len(keys), bool)
-        out = np.empty(len(keys))
-        out[have] = cv[i[have]]
+        out, have = held_values(self.keys, self.values, keys)
         if not have.all():
             out[~have] = face_density(positions, f[~have], normals, camera, caster)
         order = np.argsort(keys, kind="stable")
