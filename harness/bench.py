@@ -447,8 +447,8 @@ def run_bench(quick: bool = False) -> dict:
             "refine_family_bookkeeping_frac_k1", "refine_family_bookkeeping_frac_k72", "family_projection_s_k72",
             "mitsuba_ns_per_sample",
             "memory_ratio", "scaling_exponent", "relight_nnz_exponent", "bytes_ratio_k200", "bytes_ratio_kall",
-            "rate_ratio_k200", "rate_ratio_kall", "rate_ratio_kall_vs_baseline",
-            "rate_ratio_kall_vs_baseline_min", "bytes_ratio_kall_vs_baseline", "layout_speedup_float32_kall", "float16_relight_per_s_k200_chosen", "float16_relight_per_s_k200_1",
+            "rate_ratio_k200", "rate_ratio_kall", "rate_ratio_kall_vs_baseline", "rate_ratio_kall_vs_baseline_min",
+            "bytes_ratio_kall_vs_baseline", "layout_speedup_float32_kall", "float16_relight_per_s_k200_chosen", "float16_relight_per_s_k200_1",
             "float16_relight_per_s_k200_2", "float32_relight_per_s_k200_chosen", "rss_ratio_float32", "rss_ratio_float16"]
     _line(" ".join(f"{k}={res[k]:.4g}" for k in keys if k in res))
     return res

@@ -95,8 +95,8 @@ def bench_storage(tr32, scene, quick: bool) -> dict:
         pairs = [r16["chosen"] / r0["chosen"]]
         for _ in range(1 if quick else PAIRED_ROUNDS - 1):
             t16 = float(_batch_times(lambda L: relight(tr16, L, obj.albedo, layout=True), Ls, rep, min_t).min())
-            t0 = float(_batch_times(lambda L: relight(base, L, obj.albedo, layout=True), Ls, rep, min_t).min())
-            pairs.append(t0 / t16)
+            tb = float(_batch_times(lambda L: relight(base, L, obj.albedo, layout=True), Ls, rep, min_t).min())
+            pairs.append(tb / t16)
         pairs = np.array(pairs)
         out[f"rate_ratio_k{key}_vs_baseline"] = float(np.median(pairs))
         out[f"rate_ratio_k{key}_vs_baseline_min"] = float(pairs.min())

@@ -76,7 +76,8 @@ def main(argv=None) -> int:
             print(f"  {crit:8s} {split:9s}  own {r[0]:.3f}   in-between {r[1:].mean():.3f} / {r[1:].max():.3f} / "
                   f"worse on {int((r[1:] > 1).sum())} of {len(r) - 1}   smallest angle "
                   f"{v.stats.get('min_angle_deg', float('nan')):.1f} deg, {v.stats.get('passes')} passes; near "
-                  f"{own['near_mesh_rmse'] / une['near_mesh_rmse']:.3f}, far {own['far_mesh_rmse'] / une['far_mesh_rmse']:.3f}",
+                  f"{own['near_mesh_rmse'] / une['near_mesh_rmse']:.3f}, "
+                  f"far {own['far_mesh_rmse'] / une['far_mesh_rmse']:.3f}",
                   flush=True)
     return 0
 

@@ -349,12 +349,21 @@ def test_face_density_cache_holds_the_bits_of_face_density():
     rays = caster.rays_cast
     rolled = np.concatenate([np.roll(f[: len(f) // 4], 1, axis=1), f[len(f) // 2:][:, ::-1]])  # seen and unseen
     got = c.density(rec.positions, rolled, rec.normals, s.camera, caster)
-    assert caster.rays_cast - rays <= len(DENSITY_POINTS) * (len(f) - len(f) // 2)  # no ray for a face held
+    fresh = RayCaster([(o.positions, o.faces) for o in s.objects])
+    face_density(rec.positions, f[len(f) // 2:], rec.normals, s.camera, fresh)
+    assert caster.rays_cast - rays == fresh.rays_cast > 0  # rays for the faces not held only
     want = face_density(rec.positions, rolled, rec.normals, s.camera, caster)
     assert np.array_equal(got, want) and np.array_equal(got[: len(f) // 4], first[: len(f) // 4])
     assert (got > 0).any() and not got.flags.writeable
     assert np.array_equal(face_keys(rolled[: len(f) // 4], rec.n_vertices), face_keys(f[: len(f) // 4], rec.n_vertices))
-    assert face_keys(f, 1 << 22) is None  # ids that need more than 21 bits: no key, every face computed anew
+    assert face_keys(f, 1 << 21) is not None and face_keys(f, (1 << 21) + 1) is None  # ids beyond 21 bits: no key
+    n_big = (1 << 21) + 1  # a mesh too large for keys: the cache computes every face, with the same bits
+    p_big, n_big_ = np.zeros((n_big, 3)), np.zeros((n_big, 3))
+    p_big[: rec.n_vertices], n_big_[: rec.n_vertices] = rec.positions, rec.normals
+    c_big = FaceDensityCache()
+    big = c_big.density(p_big, f, n_big_, s.camera, caster)
+    assert np.array_equal(big, face_density(rec.positions, f, rec.normals, s.camera, caster))
+    assert not big.flags.writeable and len(c_big.keys) == 0
 
 
 @pytest.mark.parametrize("split", ["red_green", "edge"])
@@ -378,7 +387,8 @@ def test_subtriangle_centroids_closed_form():
 
     np.testing.assert_allclose(subtriangle_centroids(0), [[1 / 3, 1 / 3, 1 / 3]])
     # level 1: the centroids of the three corner children (2/3 at their corner, 1/6 elsewhere) and the middle one
-    want = sorted(map(tuple, [[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3], [1 / 3, 1 / 3, 1 / 3]]))
+    want = sorted(map(tuple, [[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3],
+                              [1 / 3, 1 / 3, 1 / 3]]))
     np.testing.assert_allclose(sorted(map(tuple, subtriangle_centroids(1))), want, atol=1e-15)
     np.testing.assert_array_equal(DENSITY_POINTS, subtriangle_centroids(1))
     for level in (2, 3):  # 4^level equal-area children: distinct, inside, their mean the centroid
@@ -408,3 +418,29 @@ def test_face_density_counts_the_part_of_a_face_the_camera_sees():
     np.testing.assert_allclose(face_density(pos, face, nrm, cam, caster), [25.0], rtol=1e-12)
     assert caster.rays_cast == 4
     assert criteria.screen_density(pos.mean(axis=0)[None], nrm[:1], cam, caster)[0] == 0.0
+    # a wall hiding y < -0.5 hides none of the four points (the corners at y = -0.6 would be): all 100 pixels
+    low = (np.array([[-3, -3, 0.5], [3, -3, 0.5], [3, -0.25, 0.5], [-3, -0.25, 0.5]], np.float64), wall[1])
+    np.testing.assert_allclose(face_density(pos, face, nrm, cam, RayCaster([low])), [100.0], rtol=1e-12)
+
+
+def normalize_rows(v):
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_face_density_is_the_mean_at_each_faces_own_points_and_normal():
+    # several faces at different depths and tilts, their vertices in any order: each face's density is the mean
+    # of screen_density at its own DENSITY_POINTS (of its vertices in id order) with its own normal
+    from prt.refine.adaptive import DENSITY_POINTS, face_density
+
+    rng = np.random.default_rng(3)
+    cam = _cam()
+    pos = rng.uniform([-0.6, -0.6, 1.0], [0.6, 0.6, 3.0], (30, 3))
+    nrm = normalize_rows(rng.normal(size=(30, 3)) + [0, 0, -2.0])
+    faces = np.array([rng.permutation(30)[:3] for _ in range(12)])
+    got = face_density(pos, faces, nrm, cam)
+    for i, f in enumerate(np.sort(faces, axis=1)):
+        n = nrm[f].sum(axis=0)
+        n = n / np.linalg.norm(n)
+        want = criteria.screen_density(DENSITY_POINTS @ pos[f], np.tile(n, (len(DENSITY_POINTS), 1)), cam).mean()
+        assert got[i] == pytest.approx(want, rel=1e-12)
+    assert len(np.unique(got.round(9))) == len(faces)  # faces that differ: no face took another's normal

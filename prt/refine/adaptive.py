@@ -25,7 +25,9 @@ Modes:
   split edge is exactly one new vertex, so the count is exact.
 
 The pieces, each tested alone (tests/test_refine_pieces.py): :class:`EdgeTermCache` (edge terms by
-edge key, only new edges evaluated) and :func:`mesh_eps`; :func:`candidates`, :func:`leaf_order`,
+edge key, only new edges evaluated) and :func:`mesh_eps`; :class:`FaceDensityCache` (the screen priority's pixel densities by face key,
+:func:`face_keys`, only new faces measured; both caches look up through :func:`held_values`; tested in
+tests/test_family.py); :func:`candidates`, :func:`leaf_order`,
 :func:`pass_cap` and :func:`fit_prefix` (the leaves a pass refines); :func:`fill_single_edges` (the
 exact-budget fill); :func:`adaptive_stats` / :func:`uniform_stats` (the reported statistics).
 :func:`refine_scene` drives them.
@@ -64,8 +66,8 @@ from prt.transfer.store import RowStore
 # ----------------------------------------------------------------------------- eps of the current mesh
 def held_values(held_keys, held, keys):
     """What a cache holds of ``keys (k,) int64``: ``(values (k,) float64, have (k,) bool)``, with ``values[have]``
-    the entries of ``held (h,)`` at the same keys in ``held_keys (h,) int64`` (sorted, unique) and the rest
-    unset (to be computed)."""
+    the entries of ``held (h,)`` at the same keys in ``held_keys (h,) int64`` (sorted; equal keys hold equal
+    values) and the rest unset (to be computed)."""
     i = np.searchsorted(held_keys, keys).clip(0, max(len(held_keys) - 1, 0))
     have = (held_keys[i] == keys) if len(held_keys) else np.zeros(len(keys), bool)
     values = np.empty(len(keys))
@@ -125,8 +127,9 @@ def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *
                   caster=None, densities: FaceDensityCache | None = None) -> np.ndarray:
     """The ranking of the faces (:func:`prt.refine.criteria.priority`) from :func:`mesh_eps`'s ``eps (m,)``
     and ``inv (3m,)``, the edge terms ``cache`` holds (its last call's) and the faces' areas (the screen
-    priorities: their pixels in ``camera``'s image, hidden ones by ``caster``, at the centroids with the mean
-    of the vertex ``normals (n, 3)``: :func:`face_density`, through ``densities`` when given)."""
+    priorities: their pixels in ``camera``'s image over each face, hidden parts by ``caster``, with the
+    normalised sum of the vertex ``normals (n, 3)``: :func:`face_density`, the mean at :data:`DENSITY_POINTS`,
+    through ``densities`` when given)."""
     if name == "eps":
         return np.asarray(eps, np.float64)
     terms = cache.values[np.asarray(inv, np.int64)].reshape(-1, 3)
@@ -164,7 +167,7 @@ def face_density(positions, faces, normals, camera, caster=None) -> np.ndarray:
     """Pixels per unit area of ``camera``'s image over each face, ``(m,) float64``: the mean of
     :func:`prt.refine.criteria.screen_density` at the face's :data:`DENSITY_POINTS` (points hidden by
     ``caster`` or outside the field of view count 0), with the normalised sum of its vertex ``normals (n, 3)``,
-    for ``faces (m, 3)``; one camera ray a point. The vertices are taken in increasing id order, so a face's
+    for ``faces (m, 3)``; one camera ray per point in the field of view. The vertices are taken in increasing id order, so a face's
     density does not depend on where its loop starts or which way it winds (the bits
     :class:`FaceDensityCache` keeps)."""
     f = np.sort(np.asarray(faces, np.int64), axis=1)
@@ -176,7 +179,7 @@ def face_density(positions, faces, normals, camera, caster=None) -> np.ndarray:
     return d.reshape(len(DENSITY_POINTS), len(f)).mean(axis=0)
 
 
-#: bits of each vertex id in a face key (:func:`face_keys`): meshes below 2^21 vertices have keys
+#: bits of each vertex id in a face key (:func:`face_keys`): meshes of at most 2^21 vertices have keys
 FACE_KEY_BITS = 21
 
 
@@ -194,7 +197,8 @@ class FaceDensityCache:
 
     A vertex never moves during a refinement, so a face's density, once computed, holds: :meth:`density`
     computes (and casts camera rays for) only the faces it does not hold, the faces a pass made. It keeps the
-    faces of its last call only. The bits are :func:`face_density`'s of the same faces."""
+    faces of its last call only. The bits are :func:`face_density`'s of the same faces. One cache serves one
+    mesh: the same positions (appended to, never moved), normals, camera and caster on every call."""
 
     def __init__(self):
         self.keys = np.zeros(0, np.int64)
@@ -205,7 +209,9 @@ class FaceDensityCache:
         f = np.asarray(faces, np.int64)
         keys = face_keys(f, len(positions))
         if keys is None:  # too many vertices for a key: every face anew
-            return face_density(positions, f, normals, camera, caster)
+            out = face_density(positions, f, normals, camera, caster)
+            out.setflags(write=False)
+            return out
         out, have = held_values(self.keys, self.values, keys)
         if not have.all():
             out[~have] = face_density(positions, f[~have], normals, camera, caster)
@@ -558,7 +564,8 @@ class _Probes:
 # ----------------------------------------------------------------------------- the driver
 class _ObjectState:
     """One refined object during an adaptive refinement: its red-green mesh, its transfer as it grows,
-    its edge-term cache (and probes, midpoint criterion) and its rays and seconds."""
+    its edge-term cache (and probes, midpoint criterion), its faces' pixel densities (screen priorities) and its
+    rays and seconds."""
 
     def __init__(self, obj, cfg: RefineConfig, ctx: PrecomputeContext, *, caster, L, rows_hint, camera=None):
         self.obj, self.ctx, self.caster, self.camera = obj, ctx, caster, camera
@@ -732,7 +739,7 @@ def member_weights(states, prio: str) -> np.ndarray:
         w = face_areas(st.rg.positions, f)
         if prio in SCREEN_PRIORITIES:
             before = st.caster.rays_cast if st.caster is not None else 0
-            w = w * face_density(st.rg.positions, f, st.rg.normals, st.camera, st.caster)
+            w = w * st.densities.density(st.rg.positions, f, st.rg.normals, st.camera, st.caster)
             st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
         U = U + w @ d2
     U = np.asarray(U, np.float64)

@@ -433,8 +433,8 @@ def combine(edge_sum, faces, normals, alpha: float) -> np.ndarray:
     return edge_sum / (1.0 + alpha * normal_angle(faces, normals))
 
 
-def screen_density(centroids, normals, camera, caster=None) -> np.ndarray:
-    """Pixels per unit surface area of ``camera``'s image at each point: ``(m,) float64`` for ``centroids (m, 3)``
+def screen_density(points, normals, camera, caster=None) -> np.ndarray:
+    """Pixels per unit surface area of ``camera``'s image at each point: ``(m,) float64`` for ``points (m, 3)``
     with surface ``normals (m, 3)`` (unit; either side faces the camera).
 
     A surface element ``dA`` at distance ``d`` seen at angle ``theta`` to its normal, its ray at angle ``a`` to the
@@ -444,7 +444,7 @@ def screen_density(centroids, normals, camera, caster=None) -> np.ndarray:
     hits something nearer than the point: the camera sees no pixel of a hidden surface."""
     from prt.render.camera import camera_frame
 
-    c = np.asarray(centroids, np.float64)
+    c = np.asarray(points, np.float64)
     nrm = np.asarray(normals, np.float64)
     F = camera_frame(camera)
     o = np.asarray(camera.origin, np.float64)

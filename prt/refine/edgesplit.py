@@ -200,13 +200,15 @@ class EdgeMesh:
 #: half that keeps a hard boundary's jump ranks at most ``sqrt(1/2)`` of it. The new edge from the midpoint to
 #: the opposite corner keeps the whole face beside it and can rank up to the parent, so unlike red-green's the
 #: band is a heuristic, not a bound; measured (quick default scene, 1,681 vertices, own lighting over uniform
-#: 41 x 41): ``lighting`` 0.229 with it, 0.476 without (area and screen priorities; None for ``eps``)
+#: 41 x 41): ``lighting`` 0.229 with it, 0.476 without (area and screen priorities; None for ``eps``), with the
+#: screen priority's pixel density then sampled at a face's centroid (before :data:`prt.refine.adaptive.DENSITY_POINTS`)
 EDGE_PASS_BAND = {"eps": None, "sqrt_area": 0.5 ** 0.5, "area_rms": 0.5 ** 0.5, "screen": 0.5 ** 0.5}
 
 
 def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: float = 0.0):
     """One pass over every object's :class:`EdgeMesh` (``states``: the refinement's object states, each with
-    ``rg`` an EdgeMesh, ``cache`` and ``evaluate`` its edge terms, ``caster``, ``camera``, ``view_rays``):
+    ``rg`` an EdgeMesh, ``cache`` and ``evaluate`` its edge terms, ``caster``, ``camera``, ``view_rays`` and,
+    optionally, ``densities``, a :class:`~prt.refine.adaptive.FaceDensityCache`):
     the edges in one priority order (:func:`edge_priority`), cut at the ``cap``-th and, with ``band``, at
     :data:`EDGE_PASS_BAND` x the best, each object's above the cut matched (:func:`choose_edges`) and split;
     an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`) is left.
