@@ -126,9 +126,9 @@ class _Step:
         p, f = grid_plane(2.0, 9)
         self.rg = EdgeMesh(p, np.tile([0.0, 1.0, 0.0], (len(p), 1)), f)
         self.caster, self.camera, self.view_rays = None, None, 0
-        from prt.refine.adaptive import EdgeTermCache
+        from prt.refine.adaptive import EdgeTermCache, FaceDensityCache
 
-        self.cache = EdgeTermCache()
+        self.cache, self.densities = EdgeTermCache(), FaceDensityCache()
 
     def evaluate(self, a, b):
         x = self.rg.positions[:, 0]

@@ -135,8 +135,7 @@ def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *
     terms = cache.values[np.asarray(inv, np.int64)].reshape(-1, 3)
     dens = None
     if name in SCREEN_PRIORITIES:
-        dens = (densities.density if densities is not None else face_density)(positions, faces, normals, camera,
-                                                                              caster)
+        dens = (densities or FaceDensityCache()).density(positions, faces, normals, camera, caster)
     return _crit.priority(eps, terms, face_areas(positions, faces), name, density=dens)
 
 
@@ -167,8 +166,8 @@ def face_density(positions, faces, normals, camera, caster=None) -> np.ndarray:
     """Pixels per unit area of ``camera``'s image over each face, ``(m,) float64``: the mean of
     :func:`prt.refine.criteria.screen_density` at the face's :data:`DENSITY_POINTS` (points hidden by
     ``caster`` or outside the field of view count 0), with the normalised sum of its vertex ``normals (n, 3)``,
-    for ``faces (m, 3)``; one camera ray per point in the field of view. The vertices are taken in increasing id order, so a face's
-    density does not depend on where its loop starts or which way it winds (the bits
+    for ``faces (m, 3)``; one camera ray per point in the field of view. The vertices are taken in increasing
+    id order, so a face's density does not depend on where its loop starts or which way it winds (the bits
     :class:`FaceDensityCache` keeps)."""
     f = np.sort(np.asarray(faces, np.int64), axis=1)
     p = np.asarray(positions, np.float64)

@@ -140,17 +140,16 @@ def edge_priority(terms, faces_of_edge, face_weights) -> np.ndarray:
 
 def face_weights(positions, faces, normals, prio: str, camera=None, caster=None, densities=None) -> np.ndarray:
     """``(m,) float64`` weights of :func:`edge_priority` under priority ``prio``: ones (``eps``), pixels
-    (``screen``: :func:`prt.refine.adaptive.face_density`, through ``densities``, a
-    :class:`~prt.refine.adaptive.FaceDensityCache`, when given), areas (``sqrt_area``; ``area_rms`` too: an
+    (``screen``: :func:`prt.refine.adaptive.face_density` through ``densities``, a
+    :class:`~prt.refine.adaptive.FaceDensityCache`, or a fresh one), areas (``sqrt_area``; ``area_rms`` too: an
     edge has one term, so the two are the same)."""
     if prio == "eps":
         return np.ones(len(faces))
     a = face_areas(positions, faces)
     if prio in SCREEN_PRIORITIES:
-        from prt.refine.adaptive import face_density
+        from prt.refine.adaptive import FaceDensityCache
 
-        return a * (densities.density if densities is not None else face_density)(positions, faces, normals,
-                                                                                  camera, caster)
+        return a * (densities or FaceDensityCache()).density(positions, faces, normals, camera, caster)
     return a
 
 
@@ -207,8 +206,8 @@ EDGE_PASS_BAND = {"eps": None, "sqrt_area": 0.5 ** 0.5, "area_rms": 0.5 ** 0.5, 
 
 def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: float = 0.0):
     """One pass over every object's :class:`EdgeMesh` (``states``: the refinement's object states, each with
-    ``rg`` an EdgeMesh, ``cache`` and ``evaluate`` its edge terms, ``caster``, ``camera``, ``view_rays`` and,
-    optionally, ``densities``, a :class:`~prt.refine.adaptive.FaceDensityCache`):
+    ``rg`` an EdgeMesh, ``cache`` and ``evaluate`` its edge terms, ``densities`` its faces' pixel densities,
+    ``caster``, ``camera``, ``view_rays``):
     the edges in one priority order (:func:`edge_priority`), cut at the ``cap``-th and, with ``band``, at
     :data:`EDGE_PASS_BAND` x the best, each object's above the cut matched (:func:`choose_edges`) and split;
     an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`) is left.
@@ -222,8 +221,7 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
         fof = edge_faces(fe, len(keys))
         terms = st.cache.terms(keys, st.evaluate)
         before = st.caster.rays_cast if st.caster is not None else 0
-        w = face_weights(st.rg.positions, st.rg.faces, st.rg.normals, prio, st.camera, st.caster,
-                         getattr(st, "densities", None))
+        w = face_weights(st.rg.positions, st.rg.faces, st.rg.normals, prio, st.camera, st.caster, st.densities)
         st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
         ok = (split_min_angles(st.rg.positions, st.rg.faces, fe, len(keys)) >= min_angle_deg
               if min_angle_deg > 0 else np.ones(len(keys), bool))  # a split making a sharper angle is left
