@@ -268,3 +268,23 @@ def test_budget_stop_reports_the_final_mesh_eps_and_ranks_no_final_face(monkeypa
     eps, _, _ = mesh_eps(obj.faces, obj.normals, cfg.alpha, EdgeTermCache(),
                          lambda a, b: criteria.family_edge_terms(None, a, b, radiance=rad))
     assert res.stats["eps_max"] == float(eps.max()) > 0
+
+
+@pytest.mark.parametrize("criterion,budget", [("paper", 300), ("lighting", 437)])
+def test_a_budgets_last_sliver_is_filled_in_the_pass_before_it(monkeypatch, criterion, budget):
+    """Where a pass leaves at most ``TAIL_FILL`` of the budget, it splits that many single edges of its own view
+    too: the sliver pass the refinement would otherwise end with (these budgets end in one of 2 and 1 vertices
+    on this scene without the fill) is folded into the pass before it, and the budget is still met exactly."""
+    from prt.refine import adaptive
+
+    tail = adaptive.TAIL_FILL * budget  # vertices: the largest remainder a pass fills
+    cfg = RefineConfig(criterion=criterion, vertices=budget, base_vertices=7)
+    with_fill = refine_scene(_scene(), cfg, PRT).stats
+    monkeypatch.setattr(adaptive, "TAIL_FILL", 0.0)
+    without = refine_scene(_scene(), cfg, PRT).stats
+    w, o = with_fill["added_per_pass"], without["added_per_pass"]
+    assert 0 < o[-1] <= tail  # the premise: without the fill, the last pass is a sliver
+    assert w == o[:-2] + [o[-2] + o[-1]]
+    assert with_fill["vertices"] == without["vertices"] == budget
+    left = budget - 49 - np.cumsum(w)[:-1]  # the remainder after every pass but the last
+    assert np.all(left > tail)

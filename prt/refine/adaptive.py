@@ -265,6 +265,15 @@ def in_band(prios, band: float | None) -> list:
     return [int(np.count_nonzero(np.asarray(p, np.float64) >= floor)) for p in prios]
 
 
+#: a budget's remainder after a red-green pass, as a fraction of the budget, at or below which the pass fills it
+#: with single edges of its own view (:func:`fill_single_edges_shared`: the safe edges of the mesh as the pass
+#: left it that bordered a candidate face before it, the highest priority first) instead of leaving it to
+#: further passes, each of which would rank the whole mesh again for a few vertices (such a pass may exceed
+#: ``growth`` by these few). A budget of 10,201 for K = 72 rotations (the bench) ended in passes of 3 and 1
+#: vertices; with the fill it takes two passes fewer
+TAIL_FILL = 0.01
+
+
 def pass_cap(n_vertices: int, remaining: int, cfg: RefineConfig) -> int:
     """New vertices a pass may add: the ``remaining`` budget, in budget mode (no threshold) at most
     ``growth`` x the current ``n_vertices`` (at least 1)."""
@@ -615,22 +624,20 @@ class _ObjectState:
         faces, _ = self.rg.conforming()
         return mesh_eps(faces, self.rg.normals, alpha, self.cache, self.evaluate)[0]
 
+    def split(self, plan) -> tuple:
+        """Apply ``plan`` (:meth:`RedGreenMesh.plan`) to the mesh alone: ``(ids (k,), keys (k,)) int64``, the new
+        vertices and the edges they split, in id order; their rows are not appended yet (:meth:`take_split`)."""
+        keys = np.asarray(plan[1], np.int64)
+        return self.rg.apply(*plan), keys
+
     def apply(self, plan) -> int:
         """Apply a pass's ``plan`` (:meth:`RedGreenMesh.plan`) and append the new vertices' rows (traced, or
         the probes of the split edges); returns the vertices added."""
-        new_keys = np.asarray(plan[1], np.int64)
-        ids = self.rg.apply(*plan)
-        if self.probes is None:
-            self.trace(ids)
-        else:  # every split edge was probed: its row is the new vertex's (keys in id order)
-            Tn, rad = self.probes.take(new_keys)
-            self.rows.store.append(Tn.stored)
-            self.rows.appended(Tn, rad=rad)
-        return len(ids)
+        return self.take_split(*self.split(plan))
 
     def take_split(self, ids, keys) -> int:
-        """The rows of the vertices ``ids (k,)`` an edge pass added at the midpoints of the edges ``keys (k,)``:
-        traced, or (midpoint criterion) the probes of those edges; returns ``k``."""
+        """Append the rows of the vertices ``ids (k,)`` a pass added at the midpoints of the edges ``keys (k,)``
+        (in id order): traced, or (midpoint criterion) the probes of those edges; returns ``k``."""
         if self.probes is None:
             return self.trace(ids)
         Tn, rad = self.probes.take(np.asarray(keys, np.int64))
@@ -807,7 +814,20 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
         if plans is None:
             stop = "stalled"
             break
-        n_added = sum(st.apply(pl) for st, pl in zip(states, plans) if pl is not None)
+        left = cap_total - n_now - sum(len(pl[1]) for pl in plans if pl is not None)
+        if cfg.vertices is not None and 0 < left <= TAIL_FILL * cap_total:
+            # a budget's last few vertices (TAIL_FILL): single edges of this pass's view that can still be
+            # split alone once its plans are applied, in this pass, rather than passes of a few vertices that
+            # each rank the whole mesh; the rows of both sets of new vertices traced together
+            new = [st.split(pl) if pl is not None else None for st, pl in zip(states, plans)]
+            fill = fill_single_edges_shared(rgs, [(v[5], c, v[3], v[4]) for v, c in zip(views, cands)], left)
+            for i, (st, f) in enumerate(zip(states, fill or [])):
+                if f is not None:
+                    more = st.split(f)
+                    new[i] = more if new[i] is None else tuple(np.concatenate(x) for x in zip(new[i], more))
+            n_added = sum(st.take_split(*nw) for st, nw in zip(states, new) if nw is not None)
+        else:
+            n_added = sum(st.apply(pl) for st, pl in zip(states, plans) if pl is not None)
         views = None
         added.append(n_added)
         if bar is not None:
