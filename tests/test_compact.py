@@ -499,3 +499,30 @@ def test_column_kind_is_the_smaller_and_both_round_trip(tmp_path):
             CompactRows.from_arrays(z, (n, M))
     with pytest.raises(ValueError, match="repeats a column"):
         CompactRows.from_parts(np.zeros(2, np.uint16), np.array([3, 3]), [2], np.ones(1, np.float32), 64)
+
+
+@pytest.mark.parametrize("M", [8, 13, 64, 6144, 70000])
+def test_masks_and_indices_convert_both_ways_with_every_backend(backend, M):
+    """Column masks made from indices (``mask_rows``) give those indices back (``indices_of``), whole and for
+    a range of rows, with the numba kernels and with the numpy path: rows empty, full and random, M a
+    multiple of 8 or not (the pad bits past M stay 0), uint16 and int32 indices; a mask whose set bits
+    disagree with the row pointers is an error, not indices cut short."""
+    from prt.transfer.compact import index_dtype, mask_rows
+
+    rng = np.random.default_rng(M)
+    rows = [np.zeros(0, np.int64), np.arange(M)] + [np.flatnonzero(rng.random(M) < p) for p in (0.01, 0.3, 0.9)]
+    counts = np.array([len(r) for r in rows])
+    idx = np.concatenate(rows).astype(index_dtype(M))
+    mask = mask_rows(idx, counts, M)
+    if M % 8:
+        assert not np.any(mask[:, -1] & np.uint8((1 << (8 - M % 8)) - 1))
+    c = CompactRows(np.ones(len(idx), np.uint16), np.concatenate([[0], np.cumsum(counts)]),
+                    np.ones(len(rows), np.float32), (len(rows), M), mask=mask)
+    np.testing.assert_array_equal(c.indices_of(), idx)
+    assert c.indices_of().dtype == idx.dtype
+    np.testing.assert_array_equal(c.indices_of(2, 4), idx[counts[:2].sum():counts[:4].sum()])
+    for flip in ((0, 0), (1, 0)):  # a bit more than row 0 holds; a bit fewer than the full row 1 holds
+        bad = mask.copy()
+        bad[flip] ^= np.uint8(128)
+        with pytest.raises(ValueError, match="set bits and the row pointers disagree"):
+            CompactRows(c.codes, c.indptr, c.scale, c.shape, mask=bad).indices_of()

@@ -331,6 +331,31 @@ def trace_rays8(scene, args, o, d, codes, ray, valid):
 
 
 @nb.njit(cache=True, nogil=True)
+def mask_indices(mask, M, out):  # pragma: no cover - jitted
+    """The column indices of the set bits of column masks ``mask (r, W) uint8`` (:func:`mask_bits`' order: bit
+    ``7 - j % 8`` of byte ``j // 8`` is column ``j``; bits at or past ``M`` ignored), row after row in
+    increasing column order, into ``out (nnz,)`` (the bits :meth:`prt.transfer.compact.CompactRows.indices_of`
+    makes with ``np.unpackbits``); returns how many bits are set, writing no more than ``out`` holds (a count
+    that differs from ``len(out)`` says the masks and the row pointers disagree)."""
+    k = 0
+    n = out.shape[0]
+    W = mask.shape[1]
+    for r in range(mask.shape[0]):
+        for w in range(W):
+            byte = np.int64(mask[r, w])
+            if byte == 0:
+                continue
+            for bit in range(8):
+                if byte & (128 >> bit):
+                    j = w * 8 + bit
+                    if j < M:
+                        if k < n:
+                            out[k] = j
+                        k += 1
+    return k
+
+
+@nb.njit(cache=True, nogil=True)
 def mask_bits(indices, counts, out):  # pragma: no cover - jitted
     """Column masks of rows given by their column ``indices (nnz,)`` and ``counts (r,)`` into ``out (r, W)
     uint8`` (zeroed here): bit ``7 - j % 8`` of byte ``j // 8`` set for column ``j`` (``np.packbits``

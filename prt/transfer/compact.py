@@ -135,18 +135,19 @@ def mask_rows(indices, counts, M: int) -> np.ndarray:
     return out
 
 
-def _mask_kernel():
-    """:func:`prt.backends.transfer_kernels.mask_bits` when the ``numba`` backend is enabled and it loads
-    (the same bits as the numpy path, without its dense (rows, M) temporaries), else None."""
+def _mask_kernel(name: str = "mask_bits"):
+    """The mask kernel ``name`` of :mod:`prt.backends.transfer_kernels` (``mask_bits``: indices to masks;
+    ``mask_indices``: masks to indices) when the ``numba`` backend is enabled and it loads (the same bits as
+    the numpy path, without its dense (rows, M) temporaries), else None."""
     from prt import backends
 
     if not backends.enabled("numba"):
         return None
     try:
-        from prt.backends.transfer_kernels import mask_bits
+        from prt.backends import transfer_kernels
     except Exception:  # noqa: BLE001 - numba broken: the numpy path gives the same bits
         return None
-    return mask_bits
+    return getattr(transfer_kernels, name)
 
 
 #: set bits of every byte value (numpy < 2 has no bitwise_count)
@@ -274,13 +275,23 @@ class CompactRows:
         if self.indices is not None:
             return self.indices[self.indptr[r0]:self.indptr[r1]]
         out = np.empty(int(self.indptr[r1] - self.indptr[r0]), index_dtype(M))
+        kernel = _mask_kernel("mask_indices")
+        if kernel is not None:
+            if kernel(self.mask[int(r0):r1], M, out) == len(out):
+                return out
+            raise ValueError("CompactRows: the masks' set bits and the row pointers disagree")
         at = 0
         for a in range(int(r0), r1, MASK_CHUNK_ROWS):
             b = min(r1, a + MASK_CHUNK_ROWS)
             flat = np.flatnonzero(np.unpackbits(self.mask[a:b], axis=1, count=M))
+            if at + len(flat) > len(out):
+                break
             out[at:at + len(flat)] = flat % M
             at += len(flat)
-        return out
+        else:
+            if at == len(out):
+                return out
+        raise ValueError("CompactRows: the masks' set bits and the row pointers disagree")
 
     def row_of_nz(self) -> np.ndarray:
         """Row of every non-zero, ``(nnz,) int64``."""
