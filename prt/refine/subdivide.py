@@ -179,12 +179,18 @@ class RedGreenMesh:
         extra = np.zeros(0, np.int64) if extra_edges is None else np.asarray(extra_edges, np.int64)
         keys, mids = self.leaf_edges()
         hk, hl = self._hanging_halves(mids)
+        grown = refine.copy()  # the leaves refined in the last round (all of them in the first)
+        parts = [extra]
         while True:
-            e = keys[refine][mids[refine] < 0]
-            new = np.unique(np.concatenate([e, extra]))
-            hit = isin_sorted(hk, new) & ~refine[hl]
+            # a half can only be hit for the first time by an edge this round added (the first round: by any,
+            # extra ones too): the fixed point of re-checking every edge every round, in fewer operations
+            parts.append(keys[grown][mids[grown] < 0])
+            add = np.unique(np.concatenate(parts) if len(parts) == 2 else parts[-1])
+            hit = isin_sorted(hk, add) & ~refine[hl]
             if not hit.any():
-                return refine, new
+                return refine, np.unique(np.concatenate(parts))
+            grown[:] = False
+            grown[hl[hit]] = True
             refine[hl[hit]] = True
 
     def apply(self, refine, new_edge_keys) -> np.ndarray:
