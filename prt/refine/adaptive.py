@@ -426,6 +426,33 @@ def _row_store(T0: Transfer, rows_hint=None):
     return RowStore(T0.stored, rows_hint=rows_hint)
 
 
+class _GrowingRows:
+    """Rows appended one block after another to one float64 buffer of ``(cap,) + tail`` that doubles when full
+    (``cap`` the expected rows, e.g. a refinement's budget; 0: grown as needed): :meth:`view` gives the rows so far
+    without the copy that joining the blocks would make each pass. A view stays valid after later appends (its
+    rows are never written again; a grown buffer is a new array)."""
+
+    def __init__(self, tail, cap: int = 0):
+        self.buf = np.empty((max(int(cap), 1),) + tuple(tail))
+        self.n = 0
+
+    def append(self, rows) -> None:
+        rows = np.asarray(rows, np.float64)
+        k = len(rows)
+        if self.n + k > len(self.buf):
+            grown = np.empty((max(self.n + k, 2 * len(self.buf)),) + self.buf.shape[1:])
+            grown[:self.n] = self.buf[:self.n]
+            self.buf = grown
+        self.buf[self.n:self.n + k] = rows
+        self.n += k
+
+    def view(self) -> np.ndarray:
+        """The rows so far, ``(n,) + tail``, read-only."""
+        v = self.buf[:self.n]
+        v.setflags(write=False)
+        return v
+
+
 class _RefinedRows:
     """The refined mesh's transfer as it grows (rows in their stored format in one :func:`_row_store`, the
     vertex order) and what the criterion's edge terms read: the rows, squared row norms (paper) or the relit
@@ -437,10 +464,11 @@ class _RefinedRows:
         self.store = _row_store(T0, rows_hint)
         self.mat = self.store.view()  # the stored rows: the criteria see exactly the stored values
         self.sq = _sqnorms(T0) if criterion == "paper" else None
-        self._rad = [] if L is not None else None  # pieces of T @ L, the rows in order
-        self._relit_to = 0  # rows relit so far
+        self._hint = int(rows_hint or 0)
+        tail = () if self.L is None or self.L.values.ndim == 1 else (self.L.values.shape[1],)
+        self._rad = _GrowingRows(tail, self._hint) if L is not None else None  # T @ L, the rows in order
         self.w = None  # the members' weights (reweigh), None: as given
-        self._wrad = None
+        self._wrad = None  # radiance times w, the rows weighed so far
 
     def reweigh(self, w) -> None:
         """Weigh the family's members by ``w (K,)`` in the edge terms from now on (:func:`member_weights`):
@@ -454,9 +482,11 @@ class _RefinedRows:
         rad = self.radiance()
         if self.w is None:
             return rad
-        if self._wrad is None or len(self._wrad) != len(rad):
-            self._wrad = rad * self.w[None, :]
-        return self._wrad
+        if self._wrad is None:
+            self._wrad = _GrowingRows(rad.shape[1:], self._hint)
+        if self._wrad.n < len(rad):  # only the rows not weighed yet
+            self._wrad.append(rad[self._wrad.n:] * self.w[None, :])
+        return self._wrad.view()
 
     def appended(self, Tn: Transfer, rad=None) -> None:
         """Take in the rows ``Tn``, already appended to :attr:`store` (the last ``Tn.n`` rows; ``rad``: their
@@ -468,22 +498,18 @@ class _RefinedRows:
             self.sq = np.concatenate([self.sq, _sqnorms(Tn)])
         if self._rad is not None and rad is not None:
             self._relight(self.store.n - Tn.n)  # the rows before these first (in row order)
-            self._rad.append(np.asarray(rad))
-            self._relit_to = self.store.n
+            self._rad.append(rad)
 
     def _relight(self, upto: int) -> None:
-        if self._relit_to < upto:
-            self._rad.append(_crit.relit(self.store.rows(self._relit_to, upto), self.L))
-            self._relit_to = upto
+        if self._rad.n < upto:
+            self._rad.append(_crit.relit(self.store.rows(self._rad.n, upto), self.L))
 
     def radiance(self):
-        """``T @ L`` of every row so far: ``(n,)`` or ``(n, K) float64`` (None for ``paper``)."""
+        """``T @ L`` of every row so far: ``(n,)`` or ``(n, K) float64``, read-only (None for ``paper``)."""
         if self._rad is None:
             return None
         self._relight(self.store.n)
-        if len(self._rad) > 1:
-            self._rad = [np.concatenate(self._rad)]
-        return self._rad[0]
+        return self._rad.view()
 
     def final(self):
         """The stored rows of the whole refined mesh, views of the store's buffers: float16
