@@ -20,9 +20,10 @@ Modes:
   vertices added before (a single greedy pass would spend the budget on the base mesh's ranking).
   With an area-weighted priority a pass also stops at the leaves ranked below the bound on the best
   leaf's children (:func:`in_band`, ``RefineConfig.band``): what one split at a time would take first.
-  The pass that would overshoot takes the longest prefix of triangles (by eps) that fits, then
-  fills the remainder with single edges (highest adjacent eps first) that can be split alone; each
-  split edge is exactly one new vertex, so the count is exact.
+  The pass that would overshoot takes the longest prefix of triangles (by eps) that fits; where that
+  leaves at most :data:`TAIL_FILL` of the budget, the same pass fills the remainder with single edges
+  (highest adjacent eps first) that can be split alone, and where no prefix fits a pass does only that.
+  Each split edge is exactly one new vertex, so the count is exact.
 
 The pieces, each tested alone (tests/test_refine_pieces.py): :class:`EdgeTermCache` (edge terms by
 edge key, only new edges evaluated) and :func:`mesh_eps`; :class:`FaceDensityCache` (the screen priority's pixel densities by face key,
