@@ -505,8 +505,8 @@ def test_column_kind_is_the_smaller_and_both_round_trip(tmp_path):
 def test_masks_and_indices_convert_both_ways_with_every_backend(backend, M):
     """Column masks made from indices (``mask_rows``) give those indices back (``indices_of``), whole and for
     a range of rows, with the numba kernels and with the numpy path: rows empty, full and random, M a
-    multiple of 8 or not (the pad bits past M stay 0), uint16 and int32 indices; a mask whose set bits
-    disagree with the row pointers is an error, not indices cut short."""
+    multiple of 8 or not (the pad bits past M stay 0), uint16 and int32 indices; a row whose set bits are
+    more or fewer than its row pointers say is an error naming it, not indices shifted between rows."""
     from prt.transfer.compact import index_dtype, mask_rows
 
     rng = np.random.default_rng(M)
@@ -521,8 +521,15 @@ def test_masks_and_indices_convert_both_ways_with_every_backend(backend, M):
     np.testing.assert_array_equal(c.indices_of(), idx)
     assert c.indices_of().dtype == idx.dtype
     np.testing.assert_array_equal(c.indices_of(2, 4), idx[counts[:2].sum():counts[:4].sum()])
-    for flip in ((0, 0), (1, 0)):  # a bit more than row 0 holds; a bit fewer than the full row 1 holds
+    # a bit more than row 0 holds; a bit fewer than the full row 1 holds; a bit moved from row 1 to row 0 (the
+    # total unchanged): each names the first row whose count is wrong
+    for flips, row in (([(0, 0)], 0), ([(1, 0)], 1), ([(0, 0), (1, 0)], 0)):
         bad = mask.copy()
-        bad[flip] ^= np.uint8(128)
-        with pytest.raises(ValueError, match="set bits and the row pointers disagree"):
+        for f in flips:
+            bad[f] ^= np.uint8(128)
+        with pytest.raises(ValueError, match=f"^CompactRows: row {row}'s mask holds a different number"):
             CompactRows(c.codes, c.indptr, c.scale, c.shape, mask=bad).indices_of()
+    bad = mask.copy()
+    bad[1] = 0  # the full row emptied: named by its own number when a range from row 1 is asked for
+    with pytest.raises(ValueError, match="row 1's mask"):
+        CompactRows(c.codes, c.indptr, c.scale, c.shape, mask=bad).indices_of(1, 4)

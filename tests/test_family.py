@@ -234,6 +234,29 @@ def test_refined_objects_share_one_budget():
     assert r.scene.objects[1].n_vertices > s.objects[1].n_vertices  # the sphere's edges competed and won some
 
 
+def test_a_shared_budgets_last_sliver_is_filled_across_the_objects(monkeypatch):
+    """The tail fill (``TAIL_FILL``) over two refined objects sharing one budget: the 2-vertex sliver pass this
+    budget ends in without it is folded into the pass before, the budget met exactly, each object's rows its own
+    vertices' and no hanging vertex on either."""
+    from prt.refine import adaptive
+    from prt.refine.subdivide import hanging_vertices
+
+    s = _two_refined()
+    budget = 25 + s.objects[1].n_vertices + 300
+    cfg = RefineConfig(criterion="paper", vertices=budget, base_vertices=5)
+    r = refine_scene(s, cfg, PRT)
+    monkeypatch.setattr(adaptive, "TAIL_FILL", 0.0)
+    o = refine_scene(s, cfg, PRT).stats["added_per_pass"]
+    assert 0 < o[-1] <= 0.01 * budget and r.stats["added_per_pass"] == o[:-2] + [o[-2] + o[-1]]
+    assert r.stats["vertices"] == budget == sum(r.stats["object_vertices"])
+    ctx = PrecomputeContext.for_scene(s, PRT)
+    for i, T in zip(r.indices, r.transfers):
+        ob = r.scene.objects[i]
+        assert len(hanging_vertices(ob.positions, ob.faces)) == 0
+        np.testing.assert_array_equal(T.matrix.toarray(),
+                                      compute_transfer(ob.positions, ob.normals, ctx, caster=occluders(s)).matrix.toarray())
+
+
 def test_shared_budget_below_the_bases_is_one_line():
     s = _two_refined()
     with pytest.raises(InputError, match="^vertices: 30 is below the 2 refined objects' base meshes'"):

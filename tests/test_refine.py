@@ -270,21 +270,33 @@ def test_budget_stop_reports_the_final_mesh_eps_and_ranks_no_final_face(monkeypa
     assert res.stats["eps_max"] == float(eps.max()) > 0
 
 
-@pytest.mark.parametrize("criterion,budget", [("paper", 300), ("lighting", 437)])
+@pytest.mark.parametrize("criterion,budget", [("paper", 300), ("lighting", 437), ("midpoint", 300)])
 def test_a_budgets_last_sliver_is_filled_in_the_pass_before_it(monkeypatch, criterion, budget):
     """Where a pass leaves at most ``TAIL_FILL`` of the budget, it splits that many single edges of its own view
-    too: the sliver pass the refinement would otherwise end with (these budgets end in one of 2 and 1 vertices
-    on this scene without the fill) is folded into the pass before it, and the budget is still met exactly."""
+    too: the sliver pass the refinement would otherwise end with (these budgets end in one of 2, 1 and 3
+    vertices on this scene without the fill) is folded into the pass before it, the budget is still met
+    exactly, the mesh has no hanging vertex and its rows are its vertices' (midpoint: the probes of the filled
+    edges, taken in id order)."""
     from prt.refine import adaptive
+    from prt.refine.config import Family
+    from prt.refine.subdivide import hanging_vertices
+    from prt.transfer.context import scene_caster
 
     tail = adaptive.TAIL_FILL * budget  # vertices: the largest remainder a pass fills
-    cfg = RefineConfig(criterion=criterion, vertices=budget, base_vertices=7)
-    with_fill = refine_scene(_scene(), cfg, PRT).stats
+    family = Family(rotations=3, window_deg=30.0)  # midpoint's lighting family (the others ignore it)
+    cfg = RefineConfig(criterion=criterion, vertices=budget, base_vertices=7, family=family)
+    scene = _scene()
+    filled = refine_scene(scene, cfg, PRT)
     monkeypatch.setattr(adaptive, "TAIL_FILL", 0.0)
-    without = refine_scene(_scene(), cfg, PRT).stats
-    w, o = with_fill["added_per_pass"], without["added_per_pass"]
+    without = refine_scene(scene, cfg, PRT).stats
+    w, o = filled.stats["added_per_pass"], without["added_per_pass"]
     assert 0 < o[-1] <= tail  # the premise: without the fill, the last pass is a sliver
     assert w == o[:-2] + [o[-2] + o[-1]]
-    assert with_fill["vertices"] == without["vertices"] == budget
+    assert filled.stats["vertices"] == without["vertices"] == budget
     left = budget - 49 - np.cumsum(w)[:-1]  # the remainder after every pass but the last
     assert np.all(left > tail)
+    obj = filled.scene.objects[filled.index]
+    assert len(hanging_vertices(obj.positions, obj.faces)) == 0
+    fresh = compute_transfer(obj.positions, obj.normals, PrecomputeContext.for_scene(scene, PRT),
+                             caster=scene_caster(scene))
+    np.testing.assert_allclose(filled.transfer.matrix.toarray(), fresh.matrix.toarray(), atol=ROW_ATOL)

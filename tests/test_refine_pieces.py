@@ -178,3 +178,27 @@ def test_in_band_by_hand():
     from prt.refine.config import PASS_BAND
 
     assert PASS_BAND["eps"] is None and PASS_BAND["sqrt_area"] == PASS_BAND["screen"] == np.sqrt(1 / 4)
+
+
+def test_growing_rows_keep_their_views_and_refuse_other_shapes():
+    """The radiance buffer of a refinement (_GrowingRows): appended blocks read back in order through one
+    view, a view taken before the buffer grows still holds its rows, views are read-only, and a block of another
+    row shape is a ValueError (never broadcast into the rows)."""
+    from prt.refine.adaptive import _GrowingRows
+
+    g = _GrowingRows((3,), cap=2)
+    a = np.arange(6.0).reshape(2, 3)
+    g.append(a)
+    first = g.view()
+    g.append(a + 10)  # past the capacity: a new buffer
+    g.append(np.zeros((0, 3)))
+    np.testing.assert_array_equal(g.view(), np.vstack([a, a + 10]))
+    np.testing.assert_array_equal(first, a)
+    assert not g.view().flags.writeable and not first.flags.writeable
+    for bad in (np.zeros(3), np.zeros((1, 4)), np.zeros((2, 3, 1))):
+        with pytest.raises(ValueError, match="_GrowingRows: rows of shape"):
+            g.append(bad)
+    one = _GrowingRows(())  # one lighting: radiance (n,)
+    one.append(np.array([1.0, 2.0]))
+    one.append(np.array([3.0]))
+    np.testing.assert_array_equal(one.view(), [1.0, 2.0, 3.0])

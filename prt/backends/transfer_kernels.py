@@ -331,16 +331,17 @@ def trace_rays8(scene, args, o, d, codes, ray, valid):
 
 
 @nb.njit(cache=True, nogil=True)
-def mask_indices(mask, M, out):  # pragma: no cover - jitted
+def mask_indices(mask, M, indptr, out):  # pragma: no cover - jitted
     """The column indices of the set bits of column masks ``mask (r, W) uint8`` (:func:`mask_bits`' order: bit
     ``7 - j % 8`` of byte ``j // 8`` is column ``j``; bits at or past ``M`` ignored), row after row in
     increasing column order, into ``out (nnz,)`` (the bits :meth:`prt.transfer.compact.CompactRows.indices_of`
-    makes with ``np.unpackbits``); returns how many bits are set, writing no more than ``out`` holds (a count
-    that differs from ``len(out)`` says the masks and the row pointers disagree)."""
-    k = 0
-    n = out.shape[0]
+    makes with ``np.unpackbits``), ``indptr (r + 1,)`` the rows' offsets into ``out`` (from 0). Returns the
+    first row whose set bits are not ``indptr[r + 1] - indptr[r]``, or -1 when every row's are (writing only
+    inside a row's own range of ``out``)."""
     W = mask.shape[1]
     for r in range(mask.shape[0]):
+        k = indptr[r]
+        end = indptr[r + 1]
         for w in range(W):
             byte = np.int64(mask[r, w])
             if byte == 0:
@@ -349,10 +350,13 @@ def mask_indices(mask, M, out):  # pragma: no cover - jitted
                 if byte & (128 >> bit):
                     j = w * 8 + bit
                     if j < M:
-                        if k < n:
-                            out[k] = j
+                        if k >= end:
+                            return r
+                        out[k] = j
                         k += 1
-    return k
+        if k != end:
+            return r
+    return -1
 
 
 @nb.njit(cache=True, nogil=True)

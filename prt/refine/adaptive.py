@@ -20,10 +20,10 @@ Modes:
   vertices added before (a single greedy pass would spend the budget on the base mesh's ranking).
   With an area-weighted priority a pass also stops at the leaves ranked below the bound on the best
   leaf's children (:func:`in_band`, ``RefineConfig.band``): what one split at a time would take first.
-  The pass that would overshoot takes the longest prefix of triangles (by eps) that fits; where that
+  The pass that would overshoot takes the longest prefix of triangles (by eps) that fits, or, where not
+  even the first fits, single edges (highest adjacent eps first) that can be split alone; where that
   leaves at most :data:`TAIL_FILL` of the budget, the same pass fills the remainder with single edges
-  (highest adjacent eps first) that can be split alone, and where no prefix fits a pass does only that.
-  Each split edge is exactly one new vertex, so the count is exact.
+  too. Each split edge is exactly one new vertex, so the count is exact.
 
 The pieces, each tested alone (tests/test_refine_pieces.py): :class:`EdgeTermCache` (edge terms by
 edge key, only new edges evaluated) and :func:`mesh_eps`; :class:`FaceDensityCache` (the screen priority's pixel densities by face key,
@@ -268,7 +268,8 @@ def in_band(prios, band: float | None) -> list:
 
 #: a budget's remainder after a red-green pass, as a fraction of the budget, at or below which the pass fills it
 #: with single edges of its own view (:func:`fill_single_edges_shared`: the safe edges of the mesh as the pass
-#: left it that bordered a candidate face before it, the highest priority first) instead of leaving it to
+#: left it that border a candidate face of the view whose leaf the pass did not refine, the highest priority
+#: first) instead of leaving it to
 #: further passes, each of which would rank the whole mesh again for a few vertices (such a pass may exceed
 #: ``growth`` by these few). A budget of 10,201 for K = 72 rotations (the bench) ended in passes of 3 and 1
 #: vertices; with the fill it takes two passes fewer
@@ -438,7 +439,10 @@ class _GrowingRows:
         self.n = 0
 
     def append(self, rows) -> None:
+        """Append ``rows (k,) + tail`` (any other shape is a ValueError, never broadcast)."""
         rows = np.asarray(rows, np.float64)
+        if rows.shape[1:] != self.buf.shape[1:]:
+            raise ValueError(f"_GrowingRows: rows of shape {rows.shape[1:]}, the buffer's are {self.buf.shape[1:]}")
         k = len(rows)
         if self.n + k > len(self.buf):
             grown = np.empty((max(self.n + k, 2 * len(self.buf)),) + self.buf.shape[1:])
@@ -846,8 +850,11 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             # a budget's last few vertices (TAIL_FILL): single edges of this pass's view that can still be
             # split alone once its plans are applied, in this pass, rather than passes of a few vertices that
             # each rank the whole mesh; the rows of both sets of new vertices traced together
+            # ranked by the faces of the view whose leaf this pass did not refine: a refined leaf's faces are
+            # gone, and the halves of its hanging edges, safe only now, would rank by an error just dealt with
             new = [st.split(pl) if pl is not None else None for st, pl in zip(states, plans)]
-            fill = fill_single_edges_shared(rgs, [(v[5], c, v[3], v[4]) for v, c in zip(views, cands)], left)
+            still = [c if pl is None else c & ~np.asarray(pl[0], bool)[v[1]] for v, c, pl in zip(views, cands, plans)]
+            fill = fill_single_edges_shared(rgs, [(v[5], c, v[3], v[4]) for v, c in zip(views, still)], left)
             for i, (st, f) in enumerate(zip(states, fill or [])):
                 if f is not None:
                     more = st.split(f)
