@@ -326,7 +326,8 @@ def bench_family_refine(scene) -> dict:
         s = runs[int(np.argsort(fr)[len(fr) // 2])]
         out[f"refine_family_bookkeeping_frac_k{K}"] = float(fr[np.argsort(fr)[len(fr) // 2]])
         out[f"family_projection_s_k{K}"] = proj
-        _line(f"adaptive refinement (family, K = {K} lightings, R=32) to {s.get('vertices')} vertices: "
+        _line(f"adaptive refinement (family, K = {K} lightings, R=32) to {s.get('vertices')} vertices in "
+              f"{s.get('passes')} passes (vertices added {s.get('added_per_pass')}): "
               f"{s['total_s']:.2f} s, bookkeeping {s['bookkeeping_s']:.2f} s = {100 * out[f'refine_family_bookkeeping_frac_k{K}']:.1f} % "
               f"(goal <= 20 % at K = 72; median of {len(runs)}, range {100 * fr.min():.1f}-{100 * fr.max():.1f} %); "
               f"the K projections apart: {proj:.2f} s")
