@@ -269,10 +269,9 @@ def in_band(prios, band: float | None) -> list:
 #: a budget's remainder after a red-green pass, as a fraction of the budget, at or below which the pass fills it
 #: with single edges of its own view (:func:`fill_single_edges_shared`: the safe edges of the mesh as the pass
 #: left it that border a candidate face of the view whose leaf the pass did not refine, the highest priority
-#: first) instead of leaving it to
-#: further passes, each of which would rank the whole mesh again for a few vertices (such a pass may exceed
-#: ``growth`` by these few). A budget of 10,201 for K = 72 rotations (the bench) ended in passes of 3 and 1
-#: vertices; with the fill it takes two passes fewer
+#: first) instead of leaving it to further passes, each of which would rank the whole mesh again for a few
+#: vertices (such a pass may exceed ``growth`` by these few). A budget of 10,201 for K = 72 rotations (the
+#: bench) ended in passes of 3 and 1 vertices; with the fill it takes two passes fewer
 TAIL_FILL = 0.01
 
 
@@ -661,11 +660,6 @@ class _ObjectState:
         keys = np.asarray(plan[1], np.int64)
         return self.rg.apply(*plan), keys
 
-    def apply(self, plan) -> int:
-        """Apply a pass's ``plan`` (:meth:`RedGreenMesh.plan`) and append the new vertices' rows (traced, or
-        the probes of the split edges); returns the vertices added."""
-        return self.take_split(*self.split(plan))
-
     def take_split(self, ids, keys) -> int:
         """Append the rows of the vertices ``ids (k,)`` a pass added at the midpoints of the edges ``keys (k,)``
         (in id order): traced, or (midpoint criterion) the probes of those edges; returns ``k``."""
@@ -845,23 +839,20 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
         if plans is None:
             stop = "stalled"
             break
-        left = cap_total - n_now - sum(len(pl[1]) for pl in plans if pl is not None)
+        new = [st.split(pl) if pl is not None else None for st, pl in zip(states, plans)]
+        left = cap_total - sum(rg.n_vertices for rg in rgs)
         if cfg.vertices is not None and 0 < left <= TAIL_FILL * cap_total:
-            # a budget's last few vertices (TAIL_FILL): single edges of this pass's view that can still be
-            # split alone once its plans are applied, in this pass, rather than passes of a few vertices that
-            # each rank the whole mesh; the rows of both sets of new vertices traced together
-            # ranked by the faces of the view whose leaf this pass did not refine: a refined leaf's faces are
-            # gone, and the halves of its hanging edges, safe only now, would rank by an error just dealt with
-            new = [st.split(pl) if pl is not None else None for st, pl in zip(states, plans)]
+            # a budget's last few vertices (TAIL_FILL) in this pass, rather than in passes of a few vertices that
+            # each rank the whole mesh: single edges that can be split alone now, ranked by the faces of the view
+            # whose leaf this pass did not refine (a refined leaf's faces are gone, and the halves of its hanging
+            # edges, safe only now, would rank by an error just dealt with)
             still = [c if pl is None else c & ~np.asarray(pl[0], bool)[v[1]] for v, c, pl in zip(views, cands, plans)]
             fill = fill_single_edges_shared(rgs, [(v[5], c, v[3], v[4]) for v, c in zip(views, still)], left)
             for i, (st, f) in enumerate(zip(states, fill or [])):
                 if f is not None:
                     more = st.split(f)
                     new[i] = more if new[i] is None else tuple(np.concatenate(x) for x in zip(new[i], more))
-            n_added = sum(st.take_split(*nw) for st, nw in zip(states, new) if nw is not None)
-        else:
-            n_added = sum(st.apply(pl) for st, pl in zip(states, plans) if pl is not None)
+        n_added = sum(st.take_split(*nw) for st, nw in zip(states, new) if nw is not None)  # rows traced together
         views = None
         added.append(n_added)
         if bar is not None:

@@ -274,38 +274,27 @@ class CompactRows:
         r1 = n if r1 is None else int(r1)
         if self.indices is not None:
             return self.indices[self.indptr[r0]:self.indptr[r1]]
+        r0 = int(r0)
         out = np.empty(int(self.indptr[r1] - self.indptr[r0]), index_dtype(M))
-        ptr = np.asarray(self.indptr[int(r0):r1 + 1], np.int64) - int(self.indptr[r0])
+        ptr = np.asarray(self.indptr[r0:r1 + 1], np.int64) - int(self.indptr[r0])  # each row's range of out
         kernel = _mask_kernel("mask_indices")
         if kernel is not None:
-            bad = int(kernel(self.mask[int(r0):r1], M, ptr, out))
+            bad = int(kernel(self.mask[r0:r1], M, ptr, out))
         else:
             bad = -1
-            for a in range(int(r0), r1, MASK_CHUNK_ROWS):
+            for a in range(r0, r1, MASK_CHUNK_ROWS):
                 b = min(r1, a + MASK_CHUNK_ROWS)
                 bits = np.unpackbits(self.mask[a:b], axis=1, count=M)
                 wrong = np.flatnonzero(bits.sum(axis=1, dtype=np.int64) != np.diff(ptr[a - r0:b - r0 + 1]))
                 if len(wrong):
-                    bad = a - int(r0) + int(wrong[0])
+                    bad = a - r0 + int(wrong[0])
                     break
                 flat = np.flatnonzero(bits)
                 out[ptr[a - r0]:ptr[b - r0]] = flat % M
         if bad >= 0:
-            raise ValueError(f"CompactRows: row {int(r0) + bad}'s mask holds a different number of columns than "
+            raise ValueError(f"CompactRows: row {r0 + bad}'s mask holds a different number of columns than "
                              f"its row pointers")
         return out
-        at = 0
-        for a in range(int(r0), r1, MASK_CHUNK_ROWS):
-            b = min(r1, a + MASK_CHUNK_ROWS)
-            flat = np.flatnonzero(np.unpackbits(self.mask[a:b], axis=1, count=M))
-            if at + len(flat) > len(out):
-                break
-            out[at:at + len(flat)] = flat % M
-            at += len(flat)
-        else:
-            if at == len(out):
-                return out
-        raise ValueError("CompactRows: the masks' set bits and the row pointers disagree")
 
     def row_of_nz(self) -> np.ndarray:
         """Row of every non-zero, ``(nnz,) int64``."""
