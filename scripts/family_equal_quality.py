@@ -7,6 +7,8 @@ Run from the repository root, e.g.::
 
     python scripts/family_equal_quality.py default --quick --vertices 3060,5000 --families 45:19,45:46
     python scripts/family_equal_quality.py default --quick --vertices 3060,4000 --base-vertices 26
+    python scripts/family_equal_quality.py default --quick --vertices 3060,3750 --base-vertices 26 --split edge \
+        --min-edge 0.02
 """
 from __future__ import annotations
 
@@ -30,6 +32,9 @@ def main(argv=None) -> int:
                     help="base grid side of the adaptive meshes (default RefineConfig's)")
     ap.add_argument("--split", default="red_green", choices=("red_green", "edge"),
                     help="how the adaptive meshes are split (RefineConfig.split)")
+    ap.add_argument("--min-edge", type=float, default=None,
+                    help="the adaptive meshes' edge-length floor (RefineConfig.min_edge; e.g. the uniform mesh's "
+                         "spacing, 2 / (side - 1) on the default scene's 2 x 2 ground; default none)")
     a = ap.parse_args(argv)
 
     from harness.cli.scenes import load_scene
@@ -43,6 +48,8 @@ def main(argv=None) -> int:
             rc = super().refine_config(*args, **kw)
             if a.base_vertices is not None and rc.method == "adaptive":
                 rc = dataclasses.replace(rc, base_vertices=int(a.base_vertices))
+            if a.min_edge is not None and rc.method == "adaptive":
+                rc = dataclasses.replace(rc, min_edge=float(a.min_edge))
             return rc
 
     cfg = ReproduceConfig(quick=a.quick).resolved()
@@ -54,14 +61,17 @@ def main(argv=None) -> int:
     u = run.variant("uniform", "-", a.side * a.side)
     ue = np.array([run.mesh_rmse_under(u, t.environment)["mesh_rmse"] for t in tests])
     base = a.base_vertices or "default"
+    floor = f", edge floor {a.min_edge:g}" if a.min_edge else ""
     print(f"{scene.name}: uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±45°/19: "
-          f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}, {a.split} splits")
+          f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}, {a.split} splits{floor}")
     for fam in rl.parse_families(a.families):
         for n in (int(x) for x in a.vertices.split(",")):
             v = run.variant("adaptive", "family", n, family=fam, split=a.split)
             r = np.array([run.mesh_rmse_under(v, t.environment)["mesh_rmse"] for t in tests]) / ue
-            print(f"  family {fam.label()} at {n:,} vertices ({n / a.side ** 2:.0%} of uniform's): ratio mean {r.mean():.3f}, "
-                  f"max {r.max():.3f}, worse on {int((r > 1).sum())} of {len(r)}", flush=True)
+            got = int(v.stats.get("vertices", n))
+            short = f" (the floor stopped it at {got:,}: {got / a.side ** 2:.0%})" if got != n else ""
+            print(f"  family {fam.label()} at {n:,} vertices ({n / a.side ** 2:.0%} of uniform's){short}: ratio mean "
+                  f"{r.mean():.3f}, max {r.max():.3f}, worse on {int((r > 1).sum())} of {len(r)}", flush=True)
     return 0
 
 

@@ -296,6 +296,8 @@ BAD_TEXT = {
                      "refine.split: expected 'red_green' or 'edge', got 'bisect'"),
     "edge angle": (lambda t, x='\n[refine]\nedge_min_angle_deg = 45.0\n': t + x,
                    "refine.edge_min_angle_deg: must be less than 30"),
+    "edge floor": (lambda t, x='\n[refine]\nmin_edge = -0.1\n': t + x,
+                   "refine.min_edge: must be greater than or equal to 0, got -0.1"),
     "duplicate names": (_sub('name = "sphere"', 'name = "ground"'), "object: names must be unique, 'ground'"),
     "name int": (_sub('name = "paper"', "name = 3"), "name: expected a string, got 3"),
     "weld without file": (_sub("translate = [0.0, 0.32, 0.0]", "weld = false"), "object[1].weld: only applies"),
@@ -583,6 +585,8 @@ def test_refine_table_and_several_refined_objects(tmp_path):
     assert rc.family == Family(rotations=7, window_deg=45.0, sun_elevations_deg=(20.0, 40.0))
     assert len(rc.family.members(s.environment)) == 14
     assert RefineConfig.for_scene(default_scene()) == RefineConfig()
+    floor = load_scene_text(PAPER_TEXT + "\n[refine]\nsplit = \"edge\"\nmin_edge = 0.02\n", where="f.toml")
+    assert RefineConfig.for_scene(floor).min_edge == 0.02
     # a map's sun cannot be moved: said at load time, naming the field
     bunny = (REPO / "scenes" / "bunny_rooitou.toml").read_text() + "\n[refine]\nfamily = { sun_elevations_deg = [20.0] }\n"
     with pytest.raises(InputError, match="refine.family.sun_elevations_deg: the environment is a map"):

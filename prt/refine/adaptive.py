@@ -52,8 +52,8 @@ from prt.geometry.mesh import face_areas, normalize
 from prt.refine import criteria as _crit
 from prt.refine.config import PASS_BAND, SCREEN_PRIORITIES, RefineConfig, RefineResult, _check, resolved_priority
 from prt.refine.edgesplit import EdgeMesh, edge_pass
-from prt.refine.subdivide import (RedGreenMesh, edge_face_counts, edge_keys, face_edge_keys, key_ends, midpoints,
-                                  min_angle)
+from prt.refine.subdivide import (RedGreenMesh, edge_face_counts, edge_keys, face_edge_keys, faces_splittable, key_ends,
+                                  midpoints, min_angle)
 from prt.refine.uniform import _uniform_for, uniform_object
 from prt.scene.model import Scene
 from prt.transfer.context import PrecomputeContext, occluders
@@ -816,9 +816,10 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             break
         cap = pass_cap(n_now, remaining, cfg)
         if cfg.split == "edge":  # the ranked edges split (prt.refine.edgesplit), no views kept
-            split = edge_pass(states, prio, cap, band=cfg.band, min_angle_deg=cfg.edge_min_angle_deg)
+            split = edge_pass(states, prio, cap, band=cfg.band, min_angle_deg=cfg.edge_min_angle_deg,
+                              min_edge=cfg.min_edge)
             if not split:
-                stop = "stalled"
+                stop = "min_edge" if cfg.min_edge > 0 else "stalled"
                 break
             added.append(sum(st.take_split(ids, keys) for st, ids, keys in split))
             if bar is not None:
@@ -826,6 +827,12 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             continue
         views = [st.view(cfg.alpha, prio) for st in states]
         cands = [candidates(v[5], cfg.threshold) for v in views]
+        if cfg.min_edge > 0 and any(c.any() for c in cands):  # the floor: a face is a candidate only where its
+            cands = [c & faces_splittable(st.rg.positions, st.rg.leaves, cfg.min_edge)[v[1]]  # leaf may split
+                     for c, st, v in zip(cands, states, views)]
+            if not any(c.any() for c in cands):
+                stop = "min_edge"
+                break
         if not any(c.any() for c in cands):
             stop = "threshold"
             break

@@ -176,6 +176,13 @@ class RefineConfig:
     edge_min_angle_deg: float = 0.0
     """split "edge" only: an edge whose split would make a triangle angle below this (degrees, in [0, 30)) is
     not split; 0: no bound (the smallest angle is in the stats)"""
+    min_edge: float = 0.0
+    """adaptive: the shortest half an edge split may leave, in scene units: an edge is split only when its halves
+    are at least this long (split edge: the new edges across its faces may be shorter, across a thin face), a
+    red-green leaf refined only when the halves of all its edges are (its 1-to-2 closure may still cut shorter
+    ones); 0: no floor. A budget the floor leaves unspent stops early (stats ``stop``: "min_edge").
+    With a uniform mesh's spacing here and a base grid whose spacing is that times a power of two, edge splits
+    reach that mesh's resolution where the criterion ranks and never go finer (docs/criteria.md)"""
     growth: float = 0.5
     """budget mode: a pass adds at most this fraction of the current vertex count"""
     band: bool = True
@@ -246,6 +253,9 @@ def _check(cfg: RefineConfig):
     if isinstance(a, bool) or not isinstance(a, (int, float, np.integer, np.floating)) or not (0 <= a < 30):
         raise InputError(f"edge_min_angle_deg: must be a number in [0, 30) degrees (a midpoint split of an "
                          f"equilateral triangle makes 30), got {a!r}")
+    e = cfg.min_edge
+    if isinstance(e, bool) or not isinstance(e, (int, float, np.integer, np.floating)) or not (0 <= e < np.inf):
+        raise InputError(f"min_edge: must be a finite length >= 0 in scene units (0: no floor), got {e!r}")
     if cfg.method == "adaptive" and cfg.split == "edge":
         from prt.refine.edgesplit import check_edge_config
 

@@ -21,7 +21,7 @@ import numpy as np
 from prt.errors import InputError
 from prt.geometry.mesh import face_areas
 from prt.refine.config import SCREEN_PRIORITIES
-from prt.refine.subdivide import face_edge_keys, key_ends, midpoints, triangle_angles
+from prt.refine.subdivide import face_edge_keys, key_ends, midpoints, splittable, triangle_angles
 
 
 def mesh_edges(faces):
@@ -204,17 +204,19 @@ class EdgeMesh:
 EDGE_PASS_BAND = {"eps": None, "sqrt_area": 0.5 ** 0.5, "area_rms": 0.5 ** 0.5, "screen": 0.5 ** 0.5}
 
 
-def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: float = 0.0):
+def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: float = 0.0, min_edge: float = 0.0):
     """One pass over every object's :class:`EdgeMesh` (``states``: the refinement's object states, each with
     ``rg`` an EdgeMesh, ``cache`` and ``evaluate`` its edge terms, ``densities`` its faces' pixel densities,
     ``caster``, ``camera``, ``view_rays``):
     the edges in one priority order (:func:`edge_priority`), cut at the ``cap``-th and, with ``band``, at
     :data:`EDGE_PASS_BAND` x the best, each object's above the cut matched (:func:`choose_edges`) and split;
-    an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`) is left.
+    an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`), or halves shorter
+    than ``min_edge`` (:func:`prt.refine.subdivide.splittable`; the new edges across its faces may be shorter), is
+    left.
     Returns ``[(state, new ids, their edges' keys), ...]`` (the caller traces the new vertices, or takes their
     probed rows: the midpoint criterion probed exactly these points). When no edge has a positive priority
     (a flat field, or only faces no pixel sees), the longest edges are split instead, so that a budget is met;
-    empty only when the angle floor leaves no edge at all."""
+    empty only when the angle and length floors leave no edge at all."""
     views = []
     for st in states:
         keys, fe = mesh_edges(st.rg.faces)
@@ -225,6 +227,8 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
         st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
         ok = (split_min_angles(st.rg.positions, st.rg.faces, fe, len(keys)) >= min_angle_deg
               if min_angle_deg > 0 else np.ones(len(keys), bool))  # a split making a sharper angle is left
+        if min_edge > 0:  # and one whose halves would be shorter than the floor
+            ok &= splittable(st.rg.positions, *key_ends(keys), min_edge)
         views.append([keys, fe, fof, np.where(ok, edge_priority(terms, fof, w), 0.0), ok, st])
     allp = np.concatenate([v[3] for v in views]) if views else np.zeros(0)
     ranked = bool((allp > 0).any())

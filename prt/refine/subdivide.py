@@ -52,6 +52,32 @@ def face_edge_keys(faces) -> np.ndarray:
     return edge_keys(f, np.roll(f, -1, axis=1))
 
 
+#: relative slack of the edge-length floor (:func:`splittable`): an edge of exactly twice the floor, its length
+#: computed from coordinates that round (a grid's 0.04 as 0.039999...), is still split
+MIN_EDGE_RTOL = 1e-6
+
+
+def splittable(positions, a, b, min_edge: float) -> np.ndarray:
+    """Whether the edges ``(a, b)`` (``(k,) int64`` vertex ids into ``positions (n, 3)``) may be split under the
+    floor ``min_edge`` (:attr:`prt.refine.config.RefineConfig.min_edge`): their halves are at least ``min_edge``
+    long, ``|p_a - p_b| >= 2 min_edge (1 - MIN_EDGE_RTOL)``. ``(k,) bool``; every edge for a floor of 0."""
+    a, b = np.asarray(a, np.int64), np.asarray(b, np.int64)
+    if not min_edge > 0:
+        return np.ones(len(a), bool)
+    p = np.asarray(positions, np.float64)
+    return np.linalg.norm(p[a] - p[b], axis=1) >= 2.0 * float(min_edge) * (1.0 - MIN_EDGE_RTOL)
+
+
+def faces_splittable(positions, faces, min_edge: float) -> np.ndarray:
+    """Whether each face of ``faces (m, 3) int64`` may be split 1-to-4 under the floor ``min_edge``
+    (:func:`splittable`: all three of its edges): ``(m,) bool``."""
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    ok = np.ones(len(f), bool)
+    for j in range(3):
+        ok &= splittable(positions, f[:, j], f[:, (j + 1) % 3], min_edge)
+    return ok
+
+
 def unique_edges(faces) -> np.ndarray:
     """``(E, 2) int64`` undirected edges of a triangle mesh (each once, ``a < b``)."""
     k = np.unique(face_edge_keys(faces).ravel())

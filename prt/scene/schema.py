@@ -313,6 +313,7 @@ class RefineSpec(_Model):
     alpha: float | None = _finite(default=None, ge=0.0, le=1e6)
     split: Literal["red_green", "edge"] | None = None
     edge_min_angle_deg: float | None = _finite(default=None, ge=0.0, lt=30.0)
+    min_edge: float | None = _finite(default=None, ge=0.0)
     family: FamilySpec | None = None
 
 
