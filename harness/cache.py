@@ -84,8 +84,10 @@ def refined_key(scene, index: int, refine_cfg, prt_cfg, environment=None) -> str
     from prt.refine.config import SCREEN_PRIORITIES, resolved_priority
 
     rc = dataclasses.asdict(refine_cfg)
-    if not rc.get("min_edge"):  # no floor: the keys of the meshes made before the floor existed
-        rc.pop("min_edge", None)
+    if not rc.get("min_edge") or refine_cfg.method == "uniform":  # no floor (uniform meshes take none): the
+        rc.pop("min_edge", None)                                    # key's fields as before the floor existed
+    else:
+        rc["min_edge"] = float(rc["min_edge"])  # 1 and 1.0, or a numpy float, are one floor
     if rc.get("split") == "red_green":  # the default split (and no edge-split setting): the keys of the meshes
         del rc["split"]                  # made before edge splits existed
         rc.pop("edge_min_angle_deg", None)

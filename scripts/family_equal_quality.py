@@ -69,7 +69,7 @@ def main(argv=None) -> int:
             v = run.variant("adaptive", "family", n, family=fam, split=a.split)
             r = np.array([run.mesh_rmse_under(v, t.environment)["mesh_rmse"] for t in tests]) / ue
             got = int(v.stats.get("vertices", n))
-            short = f" (the floor stopped it at {got:,}: {got / a.side ** 2:.0%})" if got != n else ""
+            short = f" (stopped at {got:,}: {got / a.side ** 2:.0%}, stop {v.stats.get('stop')})" if got != n else ""
             print(f"  family {fam.label()} at {n:,} vertices ({n / a.side ** 2:.0%} of uniform's){short}: ratio mean "
                   f"{r.mean():.3f}, max {r.max():.3f}, worse on {int((r > 1).sum())} of {len(r)}", flush=True)
     return 0

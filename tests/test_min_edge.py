@@ -9,7 +9,9 @@ from prt.config import PRTConfig
 from prt.errors import InputError
 from prt.refine.adaptive import refine_scene
 from prt.refine.config import RefineConfig
-from prt.refine.subdivide import MIN_EDGE_RTOL, faces_splittable, splittable, unique_edges
+from harness.cache import refined_key
+from prt.refine.edgesplit import MIN_EDGE_CROSS, mesh_edges, split_cross_lengths
+from prt.refine.subdivide import MIN_EDGE_RTOL, faces_splittable, key_ends, splittable, unique_edges
 from prt.scene.model import default_scene
 
 #: small cube maps keep the ray casting cheap (6 x 8 x 8 = 384 directions)
@@ -40,6 +42,22 @@ def test_splittable_in_closed_form():
     assert faces_splittable(tri(0.3), f, FLOOR).tolist() == [False]
 
 
+def test_split_cross_lengths_in_closed_form():
+    """The unit square's diagonal: its midpoint is sqrt(2)/2 from the corners 1 and 3. A side: its midpoint is
+    sqrt(1 + 1/4) from the far corner of its one face. A thin face's long edge: the new edge is its height."""
+    sq, p = np.array([[0, 1, 2], [0, 2, 3]]), np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    keys, fe = mesh_edges(sq)
+    a, b = key_ends(keys)
+    got = split_cross_lengths(p, sq, fe, len(keys))
+    diag = (a == 0) & (b == 2)
+    np.testing.assert_allclose(got[diag], np.sqrt(2) / 2)
+    np.testing.assert_allclose(got[~diag], np.sqrt(1.25))
+    thin, tf = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 0.1, 0]]), np.array([[0, 1, 2]])
+    keys, fe = mesh_edges(tf)
+    a, b = key_ends(keys)
+    np.testing.assert_allclose(split_cross_lengths(thin, tf, fe, 3)[(a == 0) & (b == 1)], 0.1)
+
+
 def _parent_lengths(positions, n_base: int) -> np.ndarray:
     """For each vertex from ``n_base`` on (each the midpoint of an edge split before it), the longest ``|p_a - p_b|``
     over the earlier vertices ``a, b`` whose midpoint it is: the length of the edge it split, or more where another
@@ -66,8 +84,9 @@ def test_a_floor_stops_the_refinement_on_its_lattice(split):
     """Under a floor of half the base spacing, only edges at least twice the floor long are split, so the
     refinement stops (stop "min_edge") with the budget unspent, every new vertex the midpoint of such an edge.
     Red-green's leaves stay similar to the base's right isosceles triangles, so its vertices are points of the
-    9 x 9 lattice and no edge is shorter than the floor (edge splits cut a side, whose new edge across the face is
-    neither axis-aligned nor bounded). Without the floor, the same budget goes finer."""
+    9 x 9 lattice and no edge is shorter than the floor. Edge splits cut sides, whose new edges across the faces
+    are not axis-aligned; those are at least MIN_EDGE_CROSS of the floor. Without the floor, the same budget goes
+    finer."""
     scene = default_scene(grid_vertices=11, width=24, height=24)
     rc = RefineConfig(criterion="lighting", vertices=BUDGET, base_vertices=BASE, split=split, min_edge=FLOOR)
     res = refine_scene(scene, rc, PRT)
@@ -79,16 +98,19 @@ def test_a_floor_stops_the_refinement_on_its_lattice(split):
         assert obj.n_vertices <= LATTICE_VERTICES and _lengths(obj).min() >= FLOOR * (1 - MIN_EDGE_RTOL)
         xz = (obj.positions[:, [0, 2]] - obj.positions[:, [0, 2]].min(0)) / FLOOR
         np.testing.assert_allclose(xz, np.round(xz), atol=LATTICE_ATOL)
+    else:  # every edge a half of a split edge (>= the floor), a new edge across a face or a base edge
+        assert _lengths(obj).min() >= MIN_EDGE_CROSS * FLOOR * (1 - MIN_EDGE_RTOL)
     free = refine_scene(scene, RefineConfig(criterion="lighting", vertices=BUDGET, base_vertices=BASE, split=split),
                         PRT)
     assert free.stats["stop"] == "budget" and free.stats["vertices"] == BUDGET
     assert _parent_lengths(free.scene.objects[free.index].positions, BASE * BASE).min() < 2 * FLOOR * (1 - MIN_EDGE_RTOL)
 
 
-def test_a_floor_below_the_budget_changes_nothing():
+@pytest.mark.parametrize("split", ["edge", "red_green"])
+def test_a_floor_below_the_budget_changes_nothing(split):
     """A floor finer than anything the budget reaches leaves the mesh as it is without one."""
     scene = default_scene(grid_vertices=11, width=24, height=24)
-    kw = dict(criterion="lighting", vertices=120, base_vertices=BASE, split="edge")
+    kw = dict(criterion="lighting", vertices=120, base_vertices=BASE, split=split)
     a = refine_scene(scene, RefineConfig(**kw), PRT).scene.objects[0]
     b = refine_scene(scene, RefineConfig(min_edge=1e-6, **kw), PRT).scene.objects[0]
     assert np.array_equal(a.faces, b.faces) and np.array_equal(a.positions, b.positions)
@@ -100,3 +122,12 @@ def test_bad_floors_are_one_line_errors(bad):
     with pytest.raises(InputError, match="min_edge: must be a finite length >= 0") as e:
         refine_scene(scene, RefineConfig(vertices=100, base_vertices=BASE, min_edge=bad), PRT)
     assert "\n" not in str(e.value)
+
+
+def test_the_floor_in_the_mesh_cache_key():
+    """No floor keeps the key's fields as they were; equal floors are one key whatever their number type;
+    uniform meshes, which take no floor, ignore it."""
+    scene = default_scene(grid_vertices=11, width=24, height=24)
+    key = lambda **kw: refined_key(scene, 0, RefineConfig(vertices=100, **kw), PRT)  # noqa: E731
+    assert key(min_edge=1) == key(min_edge=1.0) == key(min_edge=np.float64(1.0)) != key(min_edge=0.0)
+    assert key(method="uniform", min_edge=0.5) == key(method="uniform")

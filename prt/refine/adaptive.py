@@ -819,7 +819,7 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             split = edge_pass(states, prio, cap, band=cfg.band, min_angle_deg=cfg.edge_min_angle_deg,
                               min_edge=cfg.min_edge)
             if not split:
-                stop = "min_edge" if cfg.min_edge > 0 else "stalled"
+                stop = "min_edge" if cfg.min_edge > 0 and cfg.edge_min_angle_deg == 0 else "stalled"
                 break
             added.append(sum(st.take_split(ids, keys) for st, ids, keys in split))
             if bar is not None:

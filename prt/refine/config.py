@@ -178,11 +178,13 @@ class RefineConfig:
     not split; 0: no bound (the smallest angle is in the stats)"""
     min_edge: float = 0.0
     """adaptive: the shortest half an edge split may leave, in scene units: an edge is split only when its halves
-    are at least this long (split edge: the new edges across its faces may be shorter, across a thin face), a
-    red-green leaf refined only when the halves of all its edges are (its 1-to-2 closure may still cut shorter
-    ones); 0: no floor. A budget the floor leaves unspent stops early (stats ``stop``: "min_edge").
+    are at least this long (split edge: and the new edges across its faces at least half of it,
+    prt.refine.edgesplit.MIN_EDGE_CROSS), a red-green leaf refined only when the halves of all its edges are (the
+    closure that keeps the mesh 1-irregular may still refine a neighbouring leaf, and green faces cut shorter
+    edges, on meshes whose leaves are not similar); 0: no floor. A budget the floor leaves unspent stops early
+    (stats ``stop``: "min_edge"); a floor takes more passes (raise max_passes if ``stop`` says "max_passes").
     With a uniform mesh's spacing here and a base grid whose spacing is that times a power of two, edge splits
-    reach that mesh's resolution where the criterion ranks and never go finer (docs/criteria.md)"""
+    reach that mesh's spacing along the edges they split, and no finer (docs/criteria.md)"""
     growth: float = 0.5
     """budget mode: a pass adds at most this fraction of the current vertex count"""
     band: bool = True

@@ -21,7 +21,7 @@ import numpy as np
 from prt.errors import InputError
 from prt.geometry.mesh import face_areas
 from prt.refine.config import SCREEN_PRIORITIES
-from prt.refine.subdivide import face_edge_keys, key_ends, midpoints, splittable, triangle_angles
+from prt.refine.subdivide import MIN_EDGE_RTOL, face_edge_keys, key_ends, midpoints, splittable, triangle_angles
 
 
 def mesh_edges(faces):
@@ -127,6 +127,29 @@ def split_min_angles(positions, faces, face_edges, n_edges: int) -> np.ndarray:
     return out
 
 
+#: under an edge-length floor (``min_edge``), the new edges a split draws across the faces beside the edge must be at
+#: least this fraction of the floor. Without a bound, splits on thin faces cascade into edges of 1e-4 to 1e-8 of the
+#: floor (near-duplicate vertices; smallest angle 0.08 degrees on issue 13's equal-quality mesh of 3,750 vertices,
+#: docs/criteria.md); with 0.5 the shortest edge is half the floor and the smallest angle 0.55 degrees. 1 would forbid
+#: the splits edge splits exist for (across a thin face along a shadow boundary): that test lost to uniform on 9 of
+#: 18 rotations at every count from 3,060 to 4,000 vertices. The bound costs the test's worst rotation: 1.017 of
+#: uniform's error from 3,500 to 5,000 vertices, against 0.999 without one (docs/criteria.md's table)
+MIN_EDGE_CROSS = 0.5
+
+
+def split_cross_lengths(positions, faces, face_edges, n_edges: int) -> np.ndarray:
+    """``(E,) float64``: the shortest new edge a split of each edge at its midpoint would draw across the faces
+    beside it (from the midpoint to each face's third vertex; short across a thin face)."""
+    p = np.asarray(positions, np.float64)
+    f = np.asarray(faces, np.int64)
+    fe = np.asarray(face_edges, np.int64)
+    out = np.full(n_edges, np.inf)
+    for j in range(3):
+        v0, v1, v2 = f[:, j], f[:, (j + 1) % 3], f[:, (j + 2) % 3]
+        np.minimum.at(out, fe[:, j], np.linalg.norm(p[v2] - 0.5 * (p[v0] + p[v1]), axis=1))
+    return out
+
+
 def edge_priority(terms, faces_of_edge, face_weights) -> np.ndarray:
     """``(E,) float64``: each edge's term times the square root of the summed weight of its faces (``face_weights
     (m,)``: pixels in the camera's image for the screen priority, areas for the area priorities, ones for
@@ -210,12 +233,13 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
     ``caster``, ``camera``, ``view_rays``):
     the edges in one priority order (:func:`edge_priority`), cut at the ``cap``-th and, with ``band``, at
     :data:`EDGE_PASS_BAND` x the best, each object's above the cut matched (:func:`choose_edges`) and split;
-    an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`), or halves shorter
-    than ``min_edge`` (:func:`prt.refine.subdivide.splittable`; the new edges across its faces may be shorter), is
-    left.
+    an edge whose split would make an angle below ``min_angle_deg`` (:func:`split_min_angles`), halves shorter
+    than ``min_edge`` (:func:`prt.refine.subdivide.splittable`) or new edges across its faces shorter than
+    :data:`MIN_EDGE_CROSS` x ``min_edge`` (:func:`split_cross_lengths`), is left.
     Returns ``[(state, new ids, their edges' keys), ...]`` (the caller traces the new vertices, or takes their
     probed rows: the midpoint criterion probed exactly these points). When no edge has a positive priority
-    (a flat field, or only faces no pixel sees), the longest edges are split instead, so that a budget is met;
+    (a flat field, only faces no pixel sees, or only edges the floors leave), the longest edges the floors allow are
+    split instead, so that a budget is met;
     empty only when the angle and length floors leave no edge at all."""
     views = []
     for st in states:
@@ -229,6 +253,8 @@ def edge_pass(states, prio: str, cap: int, band: bool = True, min_angle_deg: flo
               if min_angle_deg > 0 else np.ones(len(keys), bool))  # a split making a sharper angle is left
         if min_edge > 0:  # and one whose halves would be shorter than the floor
             ok &= splittable(st.rg.positions, *key_ends(keys), min_edge)
+            cross = split_cross_lengths(st.rg.positions, st.rg.faces, fe, len(keys))
+            ok &= cross >= MIN_EDGE_CROSS * min_edge * (1.0 - MIN_EDGE_RTOL)
         views.append([keys, fe, fof, np.where(ok, edge_priority(terms, fof, w), 0.0), ok, st])
     allp = np.concatenate([v[3] for v in views]) if views else np.zeros(0)
     ranked = bool((allp > 0).any())
