@@ -32,6 +32,8 @@ def main(argv=None) -> int:
                     help="base grid side of the adaptive meshes (default RefineConfig's)")
     ap.add_argument("--split", default="red_green", choices=("red_green", "edge"),
                     help="how the adaptive meshes are split (RefineConfig.split)")
+    ap.add_argument("--per-rotation", action="store_true",
+                    help="also print each in-between rotation's ratio (angle: ratio; * where the family mesh is worse)")
     ap.add_argument("--min-edge", type=float, default=None,
                     help="the adaptive meshes' edge-length floor (RefineConfig.min_edge; e.g. the uniform mesh's "
                          "spacing, 2 / (side - 1) on the default scene's 2 x 2 ground; default none)")
@@ -72,6 +74,8 @@ def main(argv=None) -> int:
             short = f" (stopped at {got:,}: {got / a.side ** 2:.0%}, stop {v.stats.get('stop')})" if got != n else ""
             print(f"  family {fam.label()} at {n:,} vertices ({n / a.side ** 2:.0%} of uniform's){short}: ratio mean "
                   f"{r.mean():.3f}, max {r.max():.3f}, worse on {int((r > 1).sum())} of {len(r)}", flush=True)
+            if a.per_rotation:
+                print("    " + ", ".join(f"{t.rotation_deg:+g}°: {x:.3f}{'*' if x > 1 else ''}" for t, x in zip(tests, r)))
     return 0
 
 
