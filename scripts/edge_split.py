@@ -30,6 +30,9 @@ def main(argv=None) -> int:
     ap.add_argument("--growth", type=float, default=None, help="a pass's largest growth (default RefineConfig's)")
     ap.add_argument("--edge-min-angle", type=float, default=None,
                     help="edge splits' angle floor in degrees (RefineConfig.edge_min_angle_deg; default none)")
+    ap.add_argument("--own-weight", type=float, default=None,
+                    help="the family's Family.own_weight (default the family's: WINDOW:COUNT[@OWN] in --family)")
+    ap.add_argument("--splits", default="red_green,edge", help="comma-separated: red_green, edge")
     ap.add_argument("--cache-dir", default=None, help="the transfer cache (default the reproduction's, .cache)")
     a = ap.parse_args(argv)
 
@@ -58,6 +61,8 @@ def main(argv=None) -> int:
 
         run.refine_config = with_settings
     fam = rl.parse_families(a.family)[0]
+    if a.own_weight is not None:
+        fam = dataclasses.replace(fam, own_weight=a.own_weight)
     tests = [t for t in rl.lighting_set(run.scene, [fam]) if rl.held_out_kind(t, fam) == "inside"]
     envs = [scene.environment] + [t.environment for t in tests]
     run.lightings_of(envs)
@@ -69,7 +74,7 @@ def main(argv=None) -> int:
           f"mean / max / worse, smallest angle; own lighting near / far the occluders (harness.experiments.run's "
           f"near_mesh_rmse, far_mesh_rmse) over uniform's")
     for crit in a.criteria.split(","):
-        for split in ("red_green", "edge"):
+        for split in rl.parse_splits(a.splits):
             v = run.variant("adaptive", crit, a.vertices, family=fam, split=split)
             r = np.array([run.mesh_rmse_under(v, e)["mesh_rmse"] for e in envs]) / ue
             own = run.mesh_rmse_under(v, envs[0])

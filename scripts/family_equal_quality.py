@@ -37,6 +37,12 @@ def main(argv=None) -> int:
     ap.add_argument("--min-edge", type=float, default=None,
                     help="the adaptive meshes' edge-length floor (RefineConfig.min_edge; e.g. the uniform mesh's "
                          "spacing, 2 / (side - 1) on the default scene's 2 x 2 ground; default none)")
+    from typing import get_args
+
+    from prt.refine.config import Priority
+
+    ap.add_argument("--priority", default=None, choices=get_args(Priority),
+                    help="the adaptive meshes' priority (RefineConfig.priority; default the criterion's own, auto)")
     a = ap.parse_args(argv)
 
     from harness.cli.scenes import load_scene
@@ -52,6 +58,8 @@ def main(argv=None) -> int:
                 rc = dataclasses.replace(rc, base_vertices=int(a.base_vertices))
             if a.min_edge is not None and rc.method == "adaptive":
                 rc = dataclasses.replace(rc, min_edge=float(a.min_edge))
+            if a.priority is not None and rc.method == "adaptive":
+                rc = dataclasses.replace(rc, priority=a.priority)
             return rc
 
     cfg = ReproduceConfig(quick=a.quick).resolved()
@@ -64,6 +72,7 @@ def main(argv=None) -> int:
     ue = np.array([run.mesh_rmse_under(u, t.environment)["mesh_rmse"] for t in tests])
     base = a.base_vertices or "default"
     floor = f", edge floor {a.min_edge:g}" if a.min_edge else ""
+    floor += f", priority {a.priority}" if a.priority else ""
     print(f"{scene.name}: uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±45°/19: "
           f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}, {a.split} splits{floor}")
     for fam in rl.parse_families(a.families):

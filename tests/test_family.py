@@ -89,7 +89,9 @@ def test_sun_elevation_family_moves_a_procedural_sun_only():
     with pytest.raises(InputError, match="is a map, not a procedural sky"):
         with_sun_elevation(Environment(np.ones((4, 8, 3), np.float32)), 10.0)
     fam = Family(rotations=3, window_deg=20.0, sun_elevations_deg=(20.0, 40.0))
-    assert len(fam.members(env)) == 6 and rotated(env, 0.0) is env
+    m = fam.members(env)  # 2 elevations x 3 rotations, then the environment itself (Family.own_weight)
+    assert len(m) == 7 and m[-1] is env and rotated(env, 0.0) is env
+    assert len(dataclasses.replace(fam, own_weight=0.0).members(env)) == 6
 
 
 def test_priority_forms_by_hand():
@@ -146,6 +148,15 @@ def test_refine_scene_family_from_the_scene_and_given_lightings_agree():
     np.testing.assert_array_equal(a.scene.objects[a.index].faces, b.scene.objects[b.index].faces)
     with pytest.raises(InputError, match="lighting family is empty"):
         refine_scene(s, cfg, PRT, lightings=[])
+    # the prior weighs the columns by their place among the members: another count is a one-line error, unless
+    # the environment takes no weight of its own (then any lighting set of the caller's)
+    with pytest.raises(InputError, match=r"^lightings: got 2, the family ±20°/3 has 3 members .*family.own_weight = 0"):
+        refine_scene(s, cfg, PRT, lightings=given[:2])
+    mine = dataclasses.replace(cfg, family=dataclasses.replace(cfg.family, own_weight=0.0))
+    assert refine_scene(s, mine, PRT, lightings=given[:2]).stats["vertices"] == 40
+    assert Family(rotations=4, window_deg=20.0).n_members() == 5 == Family(rotations=3, alternates=True).n_members(2)
+    assert Family(rotations=3, sun_elevations_deg=(20.0, 40.0)).n_members() == 7
+    assert Family(rotations=4, window_deg=20.0, own_weight=0.0).n_members(3) == 4
 
 
 def test_member_weights_closed_form():
@@ -179,12 +190,13 @@ def test_relative_family_weighs_the_members_by_member_weights():
     """The driver applies exactly :func:`member_weights` of the base mesh: after a budget stop, ``eps_max`` is
     Eq. 4's sum of the final mesh's edge terms with every member's radiance times its weight; and the label
     names non-default weights."""
-    from prt.refine.adaptive import EdgeTermCache, _ObjectState, member_weights, mesh_eps
+    from prt.refine.adaptive import _ObjectState, member_weights
 
     s = _scene()
-    fam = Family(rotations=5, window_deg=40.0)
-    assert fam.weights == "relative" and fam.label() == "±40°/5"
-    assert dataclasses.replace(fam, weights="equal").label() == "±40°/5 equal"
+    assert Family(rotations=5, window_deg=40.0).label() == "±40°/5"
+    fam = Family(rotations=5, window_deg=40.0, own_weight=0.0)  # the members alone (the prior: the next tests)
+    assert fam.weights == "relative" and fam.label() == "±40°/5 own 0"
+    assert dataclasses.replace(fam, weights="equal").label() == "±40°/5 own 0 equal"
     cfg = RefineConfig(criterion="family", vertices=60, base_vertices=5, family=fam)
     ctx = PrecomputeContext.for_scene(s, PRT)
     L = criteria.family_lighting([ctx.lighting(e, k="all") for e in fam.members(s.environment)])
@@ -192,16 +204,77 @@ def test_relative_family_weighs_the_members_by_member_weights():
                       camera=s.camera)
     w = member_weights([st], resolved_priority(cfg))
     assert w.shape == (5,) and np.all(w > 0) and not np.allclose(w, 1.0)  # the rotations' shadows differ in view
-    for weights, scale in (("relative", w), ("equal", np.ones(5))):
-        res = refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights=weights)), PRT)
+    _assert_eps_max_weighs_members_by(s, cfg, L, {"relative": w, "equal": np.ones(5)})
+    with pytest.raises(InputError, match="family.weights"):
+        refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights="loud")), PRT)
+
+
+def test_own_weight_prior_closed_form():
+    """Family.prior: every member 1, the environment itself 1 + own_weight (a member) or own_weight (added last
+    by members()), over their mean; all ones with no own weight; the label names a weight not the default's."""
+    env = Environment(np.ones((4, 8, 3), np.float32), 10.0, "sky")
+    alt = Environment(np.zeros((4, 8, 3), np.float32), 0.0, "alt")
+    f = Family(rotations=19, window_deg=45.0)
+    assert f.own_weight == 1.0 and f.own_index() == 9 and f.members(env)[9] is env and len(f.members(env)) == 19
+    w = f.prior(19)
+    assert w[9] == pytest.approx(2 * 19 / 20) and np.allclose(np.delete(w, 9), 19 / 20)
+    assert w.mean() == pytest.approx(1.0) and f.label() == "±45°/19"
+    none = Family(own_weight=0.0)
+    assert np.array_equal(none.prior(19), np.ones(19)) and none.label() == "±45°/19 own 0"
+    even = Family(rotations=4, window_deg=30.0, own_weight=2.0)  # no unrotated member: the environment added last
+    m = even.members(env, [alt])
+    assert even.own_index() is None and len(m) == 5 and m[-1] is env
+    assert len(dataclasses.replace(even, own_weight=0.0).members(env)) == 4
+    assert np.allclose(even.prior(5), np.array([1, 1, 1, 1, 2]) * 5 / 6)
+    both = Family(rotations=3, window_deg=30.0, alternates=True, own_weight=2.0)  # alternates count as members
+    assert len(both.members(env, [alt])) == 4 and both.own_index() == 1
+    assert np.allclose(both.prior(4), np.array([1, 3, 1, 1]) * 4 / 6)
+    assert Family(rotations=72, window_deg=180.0).own_index() == 36
+    assert Family(rotations=1, window_deg=0.0, alternates=True).own_index() == 0
+    assert Family(rotations=3, sun_elevations_deg=(20.0,)).own_index() is None
+    with pytest.raises(InputError, match="family prior: 3 members"):
+        f.prior(3)
+    for bad in (-1.0, float("nan"), 2e6, True, "twice"):
+        with pytest.raises(InputError, match=r"^family.own_weight: must be a count of members in \[0, 1e\+06\]"):
+            _check(RefineConfig(family=Family(own_weight=bad)))
+
+
+@pytest.mark.parametrize("rotations", [5, 4])
+def test_own_weight_weighs_the_environment_by_the_prior(rotations):
+    """The driver applies exactly sqrt(Family.prior) (times member_weights for relative weights): after a
+    budget stop, eps_max is Eq. 4's sum of the final mesh's edge terms with each member's radiance times it,
+    with the environment itself a member (5 rotations) or added last (4)."""
+    from prt.refine.adaptive import _ObjectState, member_weights
+
+    s = _scene()
+    fam = Family(rotations=rotations, window_deg=40.0, own_weight=2.0)
+    cfg = RefineConfig(criterion="family", vertices=60, base_vertices=5, family=fam)
+    ctx = PrecomputeContext.for_scene(s, PRT)
+    envs = fam.members(s.environment)
+    assert len(envs) == 5
+    L = criteria.family_lighting([ctx.lighting(e, k="all") for e in envs])
+    st = _ObjectState(s.objects[s.receiver_index()], cfg, ctx, caster=occluders(s), L=L, rows_hint=None,
+                      camera=s.camera)
+    p = np.sqrt(fam.prior(5))
+    assert p.max() > p.min()
+    _assert_eps_max_weighs_members_by(s, cfg, L, {"relative": p * member_weights([st], resolved_priority(cfg)),
+                                                  "equal": p})
+
+
+def _assert_eps_max_weighs_members_by(s, cfg, L, scales):
+    """For each ``weights`` name -> ``(K,)`` factors: refining ``s`` with ``cfg`` (its family's weights set so)
+    stops at the budget with eps_max equal to Eq. 4's sum of the final mesh's edge terms under ``L (M, K)``
+    with each member's radiance times its factor."""
+    from prt.refine.adaptive import EdgeTermCache, mesh_eps
+
+    for weights, scale in scales.items():
+        res = refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(cfg.family, weights=weights)), PRT)
         assert res.stats["stop"] == "budget"
         obj = res.scene.objects[res.index]
         rad = criteria.relit(res.transfer, L) * scale[None, :]
         eps, _, _ = mesh_eps(obj.faces, obj.normals, cfg.alpha, EdgeTermCache(),
                              lambda a, b: criteria.family_edge_terms(None, a, b, radiance=rad))
         assert res.stats["eps_max"] == float(eps.max()) > 0, weights
-    with pytest.raises(InputError, match="family.weights"):
-        refine_scene(s, dataclasses.replace(cfg, family=dataclasses.replace(fam, weights="loud")), PRT)
 
 
 def _two_refined():
@@ -360,6 +433,7 @@ def test_screen_priority_refines_what_the_camera_sees():
 def test_face_density_cache_holds_the_bits_of_face_density():
     # the cache computes only faces it has not seen, and a face's density (and key) does not depend on where its
     # vertex loop starts or which way it winds: the values are face_density's, bit for bit
+    from prt.geometry.mesh import face_areas
     from prt.geometry.raytrace import RayCaster
     from prt.refine.adaptive import DENSITY_POINTS, FaceDensityCache, face_density, face_keys
 
@@ -378,6 +452,12 @@ def test_face_density_cache_holds_the_bits_of_face_density():
     want = face_density(rec.positions, rolled, rec.normals, s.camera, caster)
     assert np.array_equal(got, want) and np.array_equal(got[: len(f) // 4], first[: len(f) // 4])
     assert (got > 0).any() and not got.flags.writeable
+    before = caster.rays_cast
+    areas, dens = c.weights(rec.positions, rolled, rec.normals, s.camera, caster)  # all held now: no ray
+    assert caster.rays_cast == before and np.array_equal(dens, want)
+    # the areas are face_areas' of the faces with their vertices in id order, whatever the loop's start or winding
+    assert np.array_equal(areas, face_areas(rec.positions, np.sort(rolled, axis=1)))
+    np.testing.assert_allclose(areas, face_areas(rec.positions, rolled), rtol=1e-14)
     assert np.array_equal(face_keys(rolled[: len(f) // 4], rec.n_vertices), face_keys(f[: len(f) // 4], rec.n_vertices))
     assert face_keys(f, 1 << 21) is not None and face_keys(f, (1 << 21) + 1) is None  # ids beyond 21 bits: no key
     n_big = (1 << 21) + 1  # a mesh too large for keys: the cache computes every face, with the same bits
@@ -398,7 +478,8 @@ def test_face_density_cache_changes_no_bit_of_the_mesh(split, monkeypatch):
     s = _scene()
     rc = RefineConfig(criterion="lighting", vertices=200, priority="screen", base_vertices=9, split=split)
     a = refine_scene(s, rc, PRT)
-    monkeypatch.setattr(adaptive.FaceDensityCache, "density", lambda self, *args: adaptive.face_density(*args))
+    monkeypatch.setattr(adaptive.FaceDensityCache, "weights", lambda self, p, f, *args: (
+        adaptive.face_areas(p, np.sort(f, axis=1)), adaptive.face_density(p, f, *args)))
     b = refine_scene(s, rc, PRT)
     ra, rb = a.scene.objects[a.index], b.scene.objects[b.index]
     assert np.array_equal(ra.faces, rb.faces) and np.array_equal(ra.positions, rb.positions)
@@ -467,3 +548,82 @@ def test_face_density_is_the_mean_at_each_faces_own_points_and_normal():
         want = criteria.screen_density(DENSITY_POINTS @ pos[f], np.tile(n, (len(DENSITY_POINTS), 1)), cam).mean()
         assert got[i] == pytest.approx(want, rel=1e-12)
     assert len(np.unique(got.round(9))) == len(faces)  # faces that differ: no face took another's normal
+
+
+def test_face_density_has_the_same_bits_on_every_backend(backend):
+    # the numba kernel of the face points and their densities against the numpy code (the reference backend),
+    # bit for bit: tilted faces at many depths, some outside the field of view, some behind a wall, a zero
+    # normal sum (its normal +y, as normalize's fallback)
+    from prt import backends
+    from prt.geometry.raytrace import RayCaster
+    from prt.refine.adaptive import face_density
+
+    rng = np.random.default_rng(11)
+    cam = _cam()
+    pos = rng.uniform([-2.0, -2.0, 0.8], [2.0, 2.0, 4.0], (60, 3))
+    pos[4:7] = [[0.0, 0.0, 1e-200], [1e-201, 0.0, 1e-200], [0.0, 1e-201, 1e-200]]  # a face at the camera: a zero
+    # divisor (its distance squared underflows), inf on both backends
+    nrm = normalize_rows(rng.normal(size=(60, 3)) + [0, 0, -1.0])
+    nrm[1], nrm[2], nrm[3] = [1.0, 0, 0], [-1.0, 0, 0], [0.0, 0, 0]  # face (1, 2, 3): a zero normal sum
+    faces = np.vstack([[[1, 2, 3], [4, 5, 6]], [rng.permutation(60)[:3] for _ in range(200)]])
+    wall = (np.array([[-3, -3, 2.0], [3, -3, 2.0], [3, 0, 2.0], [-3, 0, 2.0]], np.float64), np.array([[0, 1, 2], [0, 2, 3]]))
+    caster = RayCaster([wall])
+    with np.errstate(all="ignore"):
+        got = face_density(pos, faces, nrm, cam, caster)
+        with backends.use():
+            want = face_density(pos, faces, nrm, cam, caster)
+    assert np.array_equal(got, want)
+    assert got[1] == np.inf and (got == 0).any() and (got > 0).sum() > 50  # some faces unseen, most seen
+    with pytest.raises(IndexError, match="outside the 60 vertices"):
+        face_density(pos, [[0, 1, 60]], nrm, cam)
+
+
+def test_hidden_points_are_those_behind_the_first_hit_whatever_the_rays_end():
+    # hide_from_camera's rays end just short of each point: the points it hides are those an endless ray finds a
+    # hit nearer than SCREEN_HIDDEN_REL short of (a box between the camera and a field of points)
+    from prt.geometry.raytrace import RayCaster
+    from prt.geometry.shapes import box_mesh
+
+    rng = np.random.default_rng(5)
+    cam = _cam()
+    bp, bf, _ = box_mesh((0.6, 0.6, 0.6), segments=3)
+    bp = bp + [0.0, 0.0, 1.5]
+    pts = rng.uniform([-1.0, -1.0, 1.0], [1.0, 1.0, 3.0], (4000, 3))
+    # and points on the box's front face (their rays hit their own surface) and just behind it (1.5e-4 of their
+    # distance: the first hit lies just inside the deciding distance, which a ray ending short of it would miss)
+    front = np.column_stack([rng.uniform(-0.25, 0.25, (2, 1000)).T, np.full(1000, 1.2)])
+    pts = np.vstack([pts, front, front * (1 + 1.5e-4)])
+    nrm = np.tile([0, 0, -1.0], (len(pts), 1))
+    caster = RayCaster([(bp, bf)])
+    dens, u, dist, inside = criteria.screen_terms(pts, nrm, cam)
+    got = criteria.hide_from_camera(dens, u, dist, inside, cam, caster)
+    hit = caster.intersect(np.broadcast_to(np.asarray(cam.origin, float), (len(pts), 3)), u)
+    hidden = inside & (hit["geom"] >= 0) & (hit["t"].astype(np.float64) < dist * (1 - criteria.SCREEN_HIDDEN_REL))
+    assert hidden.sum() > 100 and (inside & ~hidden).sum() > 100
+    assert hidden[-1000:].all() and not hidden[-2000:-1000].any()  # behind the face: hidden; on it: seen
+    np.testing.assert_array_equal(got, np.where(hidden, 0.0, dens))
+
+
+def test_ray_caster_intersect_stops_each_ray_at_its_tfar():
+    # one triangle on z = 0, rays from z = -1 along +z (hit at t = 1): a ray ending beyond it hits, one ending
+    # before it misses with t its end; the caller's tfar array is not written
+    from prt.geometry.raytrace import RayCaster
+
+    tri = (np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 0.0]]), np.array([[0, 1, 2]]))
+    caster = RayCaster([tri])
+    o = np.array([[0.0, 0.0, -1.0], [5.0, 5.0, -1.0], [0.0, 0.0, -1.0]])
+    d = np.tile([0.0, 0.0, 1.0], (3, 1))
+    tfar = np.array([2.0, 2.0, 0.5], np.float32)
+    hit = caster.intersect(o, d, tfar=tfar)
+    np.testing.assert_array_equal(hit["geom"], [0, -1, -1])
+    np.testing.assert_allclose(hit["t"], [1.0, 2.0, 0.5], rtol=1e-6)
+    np.testing.assert_array_equal(tfar, np.array([2.0, 2.0, 0.5], np.float32))
+    endless = caster.intersect(o, d)
+    np.testing.assert_array_equal(endless["geom"], [0, -1, 0])
+    with pytest.raises(ValueError, match="tfar of shape"):
+        caster.intersect(o, d, tfar=np.ones(2))
+    empty = RayCaster([])  # nothing to hit: every ray misses, t its end (or MISS_T without one)
+    np.testing.assert_array_equal(empty.intersect(o, d, tfar=tfar)["t"], tfar)
+    np.testing.assert_array_equal(empty.intersect(o, d)["geom"], [-1, -1, -1])
+    with pytest.raises(ValueError, match="tfar of shape"):
+        empty.intersect(o, d, tfar=np.ones(2))

@@ -255,10 +255,10 @@ def test_budget_stop_reports_the_final_mesh_eps_and_ranks_no_final_face(monkeypa
 
     scene = _scene()
     calls = []
-    real = criteria.screen_density
-    monkeypatch.setattr(criteria, "screen_density", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = criteria.hide_from_camera  # the camera rays of each face-density pass (numba kernel or numpy)
+    monkeypatch.setattr(criteria, "hide_from_camera", lambda *a, **k: calls.append(1) or real(*a, **k))
     cfg = RefineConfig(criterion="family", vertices=300, base_vertices=7,
-                       family=Family(rotations=3, window_deg=30.0, weights="equal"))  # the family's columns as given
+                       family=Family(rotations=3, window_deg=30.0, weights="equal", own_weight=0.0))  # as given
     prt_cfg = PRTConfig(R=PRT.R, storage=storage)
     res = refine_scene(scene, cfg, prt_cfg)
     assert res.stats["stop"] == "budget" and len(calls) == res.stats["passes"] >= 2

@@ -75,7 +75,8 @@ def test_alternates_are_held_out_unless_the_family_includes_them():
     assert rl.held_out_kind(t[0], plain) == "alternate" and rl.held_out_kind(t[0], with_alt) == "member"
 
 
-@pytest.mark.parametrize("text", ["", "45", "45:x", "45:19:3", "200:19", "45:0", "-5:3", "45:19,45:19", "nan:3"])
+@pytest.mark.parametrize("text", ["", "45", "45:x", "45:19:3", "200:19", "45:0", "-5:3", "45:19,45:19", "nan:3",
+                                  "45:19@", "45:19@x", "45:19@-1", "45:19@inf", "45:19@2e6", "45:19@0,45:19@0.0"])
 def test_bad_families_are_one_line_errors(text):
     with pytest.raises(InputError, match="^--families: "):
         rl.parse_families(text)
@@ -86,6 +87,10 @@ def test_families_parse():
     assert (a.rotations, a.window_deg, a.alternates) == (19, 45.0, False)
     assert (b.rotations, b.window_deg, b.alternates) == (72, 180.0, True)
     assert c.alternates and list(c.angles()) == [0.0]
+    assert a.own_weight == 1.0 == c.own_weight
+    d, e, f = rl.parse_families("45:19@0, 180:72+alt@2.5, alt@0")
+    assert (d.rotations, d.own_weight, d.label()) == (19, 0.0, "±45°/19 own 0")
+    assert (e.alternates, e.own_weight) == (True, 2.5) and f.alternates and f.own_weight == 0.0
 
 
 @pytest.fixture(scope="module")

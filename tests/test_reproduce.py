@@ -41,6 +41,8 @@ def test_outputs_exist(quick_run):
     assert {"fig2", "fig3", "sweep", "mitsuba_time", "relighting"} <= {r["experiment"] for r in rows}
     assert {c["holds"] for c in claims} <= {"yes", "no", "at floor", "reference not converged"} and len(claims) >= 6
     assert "wrote" in stdout
+    html = (out / "index.html").read_text()  # the report names the family prior's own weight (Family.own_weight)
+    assert "counts 1 + its own weight members (±45°/19: 1;" in html and "Family.own_weight" in html
 
 
 def test_prt_agrees_with_mitsuba(quick_run):

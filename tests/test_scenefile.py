@@ -292,6 +292,8 @@ BAD_TEXT = {
                          "refine.family.sun_elevations_deg[1]: must be less than or equal to 90"),
     "family weights": (lambda t, x='\n[refine]\nfamily = { weights = "loud" }\n': t + x,
                        "refine.family.weights: expected 'equal' or 'relative', got 'loud'"),
+    "family own weight": (lambda t, x='\n[refine]\nfamily = { own_weight = -1.0 }\n': t + x,
+                          "refine.family.own_weight: must be greater than or equal to 0"),
     "refine split": (lambda t, x='\n[refine]\nsplit = "bisect"\n': t + x,
                      "refine.split: expected 'red_green' or 'edge', got 'bisect'"),
     "edge angle": (lambda t, x='\n[refine]\nedge_min_angle_deg = 45.0\n': t + x,
@@ -583,8 +585,10 @@ def test_refine_table_and_several_refined_objects(tmp_path):
     rc = RefineConfig.for_scene(s)
     assert rc.criterion == "family" and rc.priority == "auto"
     assert rc.family == Family(rotations=7, window_deg=45.0, sun_elevations_deg=(20.0, 40.0))
-    assert len(rc.family.members(s.environment)) == 14
+    assert len(rc.family.members(s.environment)) == 15  # 7 x 2 elevations and the environment itself
     assert RefineConfig.for_scene(default_scene()) == RefineConfig()
+    own = load_scene_text(PAPER_TEXT + "\n[refine]\nfamily = { own_weight = 0.0 }\n", where="o.toml")
+    assert RefineConfig.for_scene(own).family == Family(own_weight=0.0)
     floor = load_scene_text(PAPER_TEXT + "\n[refine]\nsplit = \"edge\"\nmin_edge = 0.02\n", where="f.toml")
     assert RefineConfig.for_scene(floor).min_edge == 0.02
     # a map's sun cannot be moved: said at load time, naming the field

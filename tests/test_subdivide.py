@@ -143,3 +143,20 @@ def test_nonmanifold_bunny_does_not_crash():
     assert len(sd.hanging_vertices(rg.positions, g)) == 0
     assert abs(face_areas(rg.positions, g).sum() - face_areas(p, f).sum()) <= 1e-9 * face_areas(p, f).sum()
     assert np.isfinite(rg.normals).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_held_leaf_edges_are_those_a_fresh_lookup_gives(seed):
+    # apply() and the promotion of full leaves keep the leaves' edge keys and midpoints up to date without looking
+    # every leaf up again: after every step they equal face_edge_keys of the leaves and the midpoint map's lookup
+    rg = _grid_rg(7)
+    rng = np.random.default_rng(seed)
+    for _ in range(5):
+        pick = np.flatnonzero(rng.random(len(rg.leaves)) < 0.3)
+        rg.apply(*rg.plan(pick))
+        safe = rg.safe_edges()
+        rg.apply(*rg.plan(np.zeros(0, np.int64), np.sort(rng.choice(safe, size=min(7, len(safe)), replace=False))))
+        keys, mids = rg.leaf_edges()
+        np.testing.assert_array_equal(keys, sd.face_edge_keys(rg.leaves))
+        np.testing.assert_array_equal(mids, rg.mids.get(sd.face_edge_keys(rg.leaves)))
+        assert not (mids >= 0).all(axis=1).any()  # full leaves were promoted

@@ -57,7 +57,8 @@ class ReproduceConfig:
     """lighting families of the relighting experiment's family meshes, comma-separated: WINDOW:COUNT is the
     scene's environment rotated about +y by COUNT angles evenly spaced over +-WINDOW degrees (endpoints
     included), WINDOW:COUNT+alt adds the scene's alternate environments, alt alone is the environment and
-    its alternates; e.g. 45:19,180:72. Every mesh is judged by mesh error alone (no Mitsuba) half-way
+    its alternates, @OWN after any of them sets the environment's own weight (Family.own_weight, default 1;
+    @0: the members alone); e.g. 45:19,180:72 or 45:19,45:19@0. Every mesh is judged by mesh error alone (no Mitsuba) half-way
     between each family's members, at rotations outside the window and under the alternates"""
     seed: int = 0
     """seed of the reference and of the PRT renderer's jitter"""

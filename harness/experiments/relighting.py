@@ -69,15 +69,28 @@ def _family_cls():
 def parse_families(text: str, option: str = "--families") -> list:
     """``Family`` objects of ``text``: comma-separated ``WINDOW:COUNT`` (rotations about +y evenly spaced over
     +-WINDOW degrees, COUNT of them, endpoints included), ``WINDOW:COUNT+alt`` (the same plus the scene's
-    alternate environments) or ``alt`` (the scene's environment and its alternates only). Bad text raises
-    :class:`prt.errors.InputError` naming ``option``."""
+    alternate environments) or ``alt`` (the scene's environment and its alternates only), each optionally
+    with ``@OWN``, the environment's own weight (``Family.own_weight``; e.g. ``45:19@0``: the members alone).
+    Bad text raises :class:`prt.errors.InputError` naming ``option``."""
     Family = _family_cls()
     out = []
     for tok in [t.strip() for t in str(text).split(",") if t.strip()]:
         alt = False
-        spec = tok
+        spec, own = tok, {}
+        if "@" in spec:
+            spec, _, w = spec.partition("@")
+            try:
+                own = {"own_weight": float(w)}
+            except ValueError:
+                raise InputError(f"{option}: expected a number after @ (the environment's own weight), got {tok!r}") \
+                    from None
+            from prt.refine.config import MAX_OWN_WEIGHT
+
+            if not (math.isfinite(own["own_weight"]) and 0 <= own["own_weight"] <= MAX_OWN_WEIGHT):
+                raise InputError(f"{option}: the own weight after @ must be in [0, {MAX_OWN_WEIGHT:g}], got {w!r} "
+                                 f"in {tok!r}")
         if spec == "alt":
-            out.append(Family(rotations=1, window_deg=0.0, alternates=True))
+            out.append(Family(rotations=1, window_deg=0.0, alternates=True, **own))
             continue
         if spec.endswith("+alt"):
             alt, spec = True, spec[: -len("+alt")]
@@ -92,7 +105,7 @@ def parse_families(text: str, option: str = "--families") -> list:
             raise InputError(f"{option}: window must be between 0 and 180 degrees, got {parts[0]!r} in {tok!r}")
         if count < 1:
             raise InputError(f"{option}: count must be >= 1, got {count} in {tok!r}")
-        out.append(Family(rotations=count, window_deg=window, alternates=alt))
+        out.append(Family(rotations=count, window_deg=window, alternates=alt, **own))
     if not out:
         raise InputError(f"{option}: expected at least one family (e.g. 45:19), got {text!r}")
     labels = [f.label() for f in out]
@@ -304,7 +317,8 @@ def run_relighting(run, criteria, families, *, splits=("red_green",), step=None)
     info = {"meshes": len(ms), "lightings": len(tests), "refine_s": t1 - t0, "projection_s": projection_s,
             "evaluate_s": time.perf_counter() - t2,
             "families": [f.label() for f in families],
-            "windows": [float(f.window_deg) for f in families]}
+            "windows": [float(f.window_deg) for f in families],
+            "own_weights": [float(f.own_weight) for f in families]}
     return rows, info
 
 

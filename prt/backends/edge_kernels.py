@@ -195,3 +195,44 @@ def rms_differences(rad, a, b, out):
             d = rad[ra, k] - rad[rb, k]
             buf[k] = d * d
         out[e] = np.sqrt(pairwise(buf, 0, K, ws_s, ws_n, ws_state, ws_val) / K)
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")  # a zero divisor gives inf, as in numpy, not an exception
+def face_screen_density(p, f, nv, W, o, F, tx, ty, px, dens, u, dist, inside):
+    """:func:`prt.refine.criteria.screen_terms` at the points ``W (S, 3)`` (barycentric) of the faces ``f (m, 3)``
+    of ``p (n, 3)`` with the normalised sum of their vertex normals ``nv (n, 3)`` (``(0, 1, 0)`` where it is
+    zero, as :func:`prt.geometry.mesh.normalize`), point-major (point ``s`` of face ``i`` at ``s m + i``):
+    ``dens, dist (S m,) float64``, ``u (S m, 3) float64``, ``inside (S m,) bool`` written. ``o (3,)``, ``F (3, 3)``
+    and ``tx, ty, px`` as :class:`prt.refine.criteria.ScreenCamera` holds them. Every sum in the order of the
+    numpy code (``(x0 y0 + x1 y1) + x2 y2``; the point ``(W0 a + W1 b) + W2 c``), so the same bits."""
+    m = f.shape[0]
+    S = W.shape[0]
+    for i in range(m):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        n0 = (nv[a, 0] + nv[b, 0]) + nv[c, 0]
+        n1 = (nv[a, 1] + nv[b, 1]) + nv[c, 1]
+        n2 = (nv[a, 2] + nv[b, 2]) + nv[c, 2]
+        ln = np.sqrt((n0 * n0 + n1 * n1) + n2 * n2)
+        if ln > 1e-300:
+            n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
+        else:
+            n0, n1, n2 = 0.0, 1.0, 0.0
+        for s in range(S):
+            k = s * m + i
+            d0 = ((W[s, 0] * p[a, 0] + W[s, 1] * p[b, 0]) + W[s, 2] * p[c, 0]) - o[0]
+            d1 = ((W[s, 0] * p[a, 1] + W[s, 1] * p[b, 1]) + W[s, 2] * p[c, 1]) - o[1]
+            d2 = ((W[s, 0] * p[a, 2] + W[s, 1] * p[b, 2]) + W[s, 2] * p[c, 2]) - o[2]
+            r = np.sqrt((d0 * d0 + d1 * d1) + d2 * d2)
+            dist[k] = r
+            dm = max(r, 1e-300)
+            u0, u1, u2 = d0 / dm, d1 / dm, d2 / dm
+            u[k, 0], u[k, 1], u[k, 2] = u0, u1, u2
+            z = (u0 * F[2, 0] + u1 * F[2, 1]) + u2 * F[2, 2]
+            zs = max(z, 1e-12)
+            ins = (z > 0) and abs((u0 * F[0, 0] + u1 * F[0, 1]) + u2 * F[0, 2]) <= tx * zs \
+                and abs((u0 * F[1, 0] + u1 * F[1, 1]) + u2 * F[1, 2]) <= ty * zs
+            inside[k] = ins
+            if ins:
+                dens[k] = px * abs((n0 * u0 + n1 * u1) + n2 * u2) / ((dm * dm) * ((zs * zs) * zs))
+            else:
+                dens[k] = 0.0

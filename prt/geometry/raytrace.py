@@ -16,6 +16,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+#: ``t`` of a miss of an endless ray (:meth:`RayCaster.intersect`): embreex's initial tfar
+MISS_T = np.float32(1e37)
+
 #: rays per embreex call; large enough to amortise the Python overhead, small enough to balance
 CHUNK = 1 << 18
 
@@ -83,7 +86,9 @@ class RayCaster:
         with self._count_lock:
             self.rays_cast += n
 
-    def _map(self, fn, origins, directions, threads=None):
+    def _map(self, fn, origins, directions, threads=None, extra=None):
+        """``fn`` over pieces of the rays on the worker threads: ``fn(origins, directions)``, or
+        ``fn(origins, directions, extra)`` with the piece of ``extra (n,)`` when given; the results in order."""
         n = len(origins)
         self._count(n)
         if n == 0:
@@ -93,10 +98,15 @@ class RayCaster:
         step = max(1, min(CHUNK, -(-n // threads)))
         bounds = list(range(0, n, step)) + [n]
         parts = [(bounds[i], bounds[i + 1]) for i in range(len(bounds) - 1)]
+
+        def piece(ab):
+            a, b = ab
+            return fn(origins[a:b], directions[a:b]) if extra is None else fn(origins[a:b], directions[a:b], extra[a:b])
+
         if threads == 1 or len(parts) == 1:
-            return [fn(origins[a:b], directions[a:b]) for a, b in parts]
+            return [piece(ab) for ab in parts]
         with ThreadPoolExecutor(threads) as pool:
-            return list(pool.map(lambda ab: fn(origins[ab[0]:ab[1]], directions[ab[0]:ab[1]]), parts))
+            return list(pool.map(piece, parts))
 
     def occluded(self, origins, directions, threads: int | None = None) -> np.ndarray:
         """``(n,) bool``: True where the ray from ``origins (n, 3)`` along ``directions (n, 3)`` hits anything.
@@ -113,16 +123,30 @@ class RayCaster:
             return np.zeros(0, dtype=bool)
         return np.concatenate(res) != -1
 
-    def intersect(self, origins, directions):
+    def intersect(self, origins, directions, tfar=None):
         """First hits: dict of ``geom (n,) int32`` (-1 on a miss), ``prim (n,) int32``,
-        ``u, v (n,) float32`` (barycentrics of vertices 1 and 2), ``t (n,) float32``."""
+        ``u, v (n,) float32`` (barycentrics of vertices 1 and 2), ``t (n,) float32`` (on a miss :data:`MISS_T`,
+        or the ray's end).
+
+        ``tfar (n,)``: where the rays end (taken to float32; a hit beyond is a miss). A query that asks only
+        whether the first hit lies nearer than some distance gets the same answer from rays that end at or just
+        beyond it, and traverses less."""
         o = np.ascontiguousarray(origins, dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
         n = len(o)
+        t = None
+        if tfar is not None:
+            t = np.array(tfar, dtype=np.float32)  # a copy: Embree writes the hits into it
+            if t.shape != (n,):
+                raise ValueError(f"intersect: tfar of shape {t.shape} for {n} rays")
         if self.n_meshes == 0 or n == 0:
             self._count(n)
             return {"geom": np.full(n, -1, np.int32), "prim": np.full(n, -1, np.int32),
-                    "u": np.zeros(n, np.float32), "v": np.zeros(n, np.float32), "t": np.full(n, np.inf, np.float32)}
-        res = self._map(lambda a, b: self.scene.run(a, b, output=1), o, d)
+                    "u": np.zeros(n, np.float32), "v": np.zeros(n, np.float32),
+                    "t": np.full(n, MISS_T, np.float32) if t is None else t}
+        if t is None:
+            res = self._map(lambda a, b: self.scene.run(a, b, output=1), o, d)
+        else:
+            res = self._map(lambda a, b, tf: self.scene.run(a, b, dists=tf, output=1), o, d, extra=t)
         cat = lambda k: np.concatenate([r[k] for r in res])  # noqa: E731
         return {"geom": cat("geomID"), "prim": cat("primID"), "u": cat("u"), "v": cat("v"), "t": cat("tfar")}

@@ -65,15 +65,16 @@ from prt.transfer.store import RowStore
 
 
 # ----------------------------------------------------------------------------- eps of the current mesh
-def held_values(held_keys, held, keys):
+def held_values(held_keys, held, keys, index: bool = False):
     """What a cache holds of ``keys (k,) int64``: ``(values (k,) float64, have (k,) bool)``, with ``values[have]``
     the entries of ``held (h,)`` at the same keys in ``held_keys (h,) int64`` (sorted; equal keys hold equal
-    values) and the rest unset (to be computed)."""
+    values) and the rest unset (to be computed); with ``index``, also ``(k,) int64`` where each held key is
+    (valid where ``have``), for other arrays held beside ``held``."""
     i = np.searchsorted(held_keys, keys).clip(0, max(len(held_keys) - 1, 0))
     have = (held_keys[i] == keys) if len(held_keys) else np.zeros(len(keys), bool)
     values = np.empty(len(keys))
     values[have] = held[i[have]]
-    return values, have
+    return (values, have, i) if index else (values, have)
 
 
 class EdgeTermCache:
@@ -136,8 +137,10 @@ def mesh_priority(eps, cache: EdgeTermCache, inv, positions, faces, name: str, *
     terms = cache.values[np.asarray(inv, np.int64)].reshape(-1, 3)
     dens = None
     if name in SCREEN_PRIORITIES:
-        dens = (densities or FaceDensityCache()).density(positions, faces, normals, camera, caster)
-    return _crit.priority(eps, terms, face_areas(positions, faces), name, density=dens)
+        areas, dens = (densities or FaceDensityCache()).weights(positions, faces, normals, camera, caster)
+    else:
+        areas = face_areas(positions, faces)
+    return _crit.priority(eps, terms, areas, name, density=dens)
 
 
 def subtriangle_centroids(level: int) -> np.ndarray:
@@ -169,14 +172,27 @@ def face_density(positions, faces, normals, camera, caster=None) -> np.ndarray:
     ``caster`` or outside the field of view count 0), with the normalised sum of its vertex ``normals (n, 3)``,
     for ``faces (m, 3)``; one camera ray per point in the field of view. The vertices are taken in increasing
     id order, so a face's density does not depend on where its loop starts or which way it winds (the bits
-    :class:`FaceDensityCache` keeps)."""
+    :class:`FaceDensityCache` keeps). The numba backend computes the points and their densities in one kernel
+    (:func:`prt.backends.edge_kernels.face_screen_density`), with the numpy code's bits."""
     f = np.sort(np.asarray(faces, np.int64), axis=1)
-    p = np.asarray(positions, np.float64)
-    n = normalize(np.asarray(normals, np.float64)[f].sum(axis=1))
-    corners = p[f]  # (m, 3, 3)
-    pts = np.einsum("sj,mjk->smk", DENSITY_POINTS, corners).reshape(-1, 3)  # (S m, 3), point-major
-    d = _crit.screen_density(pts, np.tile(n, (len(DENSITY_POINTS), 1)), camera, caster)
-    return d.reshape(len(DENSITY_POINTS), len(f)).mean(axis=0)
+    p = np.ascontiguousarray(positions, np.float64)
+    nv = np.ascontiguousarray(normals, np.float64)
+    W = DENSITY_POINTS
+    sc = _crit.screen_camera(camera)
+    if len(f) and (f.min() < 0 or f.max() >= min(len(p), len(nv))):
+        raise IndexError(f"face_density: a face's vertex id is outside the {min(len(p), len(nv))} vertices and normals")
+    k = _crit._kernels()
+    if k is not None and len(f):
+        N = len(W) * len(f)
+        dens, u, dist, inside = np.empty(N), np.empty((N, 3)), np.empty(N), np.empty(N, bool)
+        k.face_screen_density(p, f, nv, W, sc.origin, sc.frame, sc.tx, sc.ty, sc.px, dens, u, dist, inside)
+    else:
+        n = normalize((nv[f[:, 0]] + nv[f[:, 1]]) + nv[f[:, 2]])
+        c0, c1, c2 = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
+        pts = np.concatenate([(w[0] * c0 + w[1] * c1) + w[2] * c2 for w in W])  # (S m, 3), point-major
+        dens, u, dist, inside = _crit.screen_terms(pts, np.tile(n, (len(W), 1)), sc)
+    d = _crit.hide_from_camera(dens, u, dist, inside, sc, caster)
+    return d.reshape(len(W), len(f)).mean(axis=0)
 
 
 #: bits of each vertex id in a face key (:func:`face_keys`): meshes of at most 2^21 vertices have keys
@@ -193,32 +209,49 @@ def face_keys(faces, n_vertices: int) -> np.ndarray | None:
 
 
 class FaceDensityCache:
-    """:func:`face_density` of a mesh's faces by face key (:func:`face_keys`).
+    """:func:`face_density` and :func:`~prt.geometry.mesh.face_areas` of a mesh's faces by face key
+    (:func:`face_keys`).
 
-    A vertex never moves during a refinement, so a face's density, once computed, holds: :meth:`density`
-    computes (and casts camera rays for) only the faces it does not hold, the faces a pass made. It keeps the
-    faces of its last call only. The bits are :func:`face_density`'s of the same faces. One cache serves one
-    mesh: the same positions (appended to, never moved), normals, camera and caster on every call."""
+    A vertex never moves during a refinement, so a face's density and area, once computed, hold:
+    :meth:`weights` computes (and casts camera rays for) only the faces it does not hold, the faces a pass made.
+    It keeps the faces of its last call only. The bits are :func:`face_density`'s and ``face_areas``' of the same
+    faces with their vertices in id order (each face's values computed on its own, whatever its loop's start or
+    winding). One cache serves one mesh: the same positions (appended
+    to, never moved), normals, camera and caster on every call."""
 
     def __init__(self):
         self.keys = np.zeros(0, np.int64)
         self.values = np.zeros(0)
+        self.areas = np.zeros(0)
 
-    def density(self, positions, faces, normals, camera, caster=None) -> np.ndarray:
-        """:func:`face_density` of ``faces (m, 3)``: ``(m,) float64``, read-only."""
+    def weights(self, positions, faces, normals, camera, caster=None) -> tuple:
+        """``(areas, densities)`` of ``faces (m, 3)``: ``(m,) float64`` each, read-only."""
         f = np.asarray(faces, np.int64)
         keys = face_keys(f, len(positions))
         if keys is None:  # too many vertices for a key: every face anew
-            out = face_density(positions, f, normals, camera, caster)
-            out.setflags(write=False)
+            out = (face_areas(positions, np.sort(f, axis=1)), face_density(positions, f, normals, camera, caster))
+            for x in out:
+                x.setflags(write=False)
             return out
-        out, have = held_values(self.keys, self.values, keys)
+        order = np.argsort(keys)  # equal keys (a face twice) hold equal values: any order of them will do
+        sk = keys[order]
+        held, have, at = held_values(self.keys, self.values, sk, index=True)  # sorted queries: a faster search
+        area = np.empty(len(sk))
+        area[have] = self.areas[at[have]]
         if not have.all():
-            out[~have] = face_density(positions, f[~have], normals, camera, caster)
-        order = np.argsort(keys, kind="stable")
-        self.keys, self.values = keys[order], out[order]
-        out.setflags(write=False)
+            new = np.sort(f[order[~have]], axis=1)  # a face's vertices in id order, as face_density takes them
+            held[~have] = face_density(positions, new, normals, camera, caster)
+            area[~have] = face_areas(positions, new)
+        self.keys, self.values, self.areas = sk, held, area
+        out = (np.empty_like(area), np.empty_like(held))
+        out[0][order], out[1][order] = area, held
+        for x in out:
+            x.setflags(write=False)
         return out
+
+    def density(self, positions, faces, normals, camera, caster=None) -> np.ndarray:
+        """:func:`face_density` of ``faces (m, 3)``: ``(m,) float64``, read-only (:meth:`weights`)."""
+        return self.weights(positions, faces, normals, camera, caster)[1]
 
 
 # ----------------------------------------------------------------------------- what a pass refines
@@ -705,14 +738,23 @@ def refine_scene(scene: Scene, cfg: RefineConfig, prt_cfg: PRTConfig = PRTConfig
         (computed from the scene's environment when None);
     lightings : the lighting family of ``criterion="family"`` / ``"midpoint"``: a list of ``Lighting`` or
         ``(M, 3)`` coefficients, or ``(M, K)`` luminance (computed from ``cfg.family`` over the scene's
-        environment and its alternates when None).
+        environment and its alternates when None); with ``family.own_weight`` above 0 those of
+        ``cfg.family.members`` in its order (:meth:`~prt.refine.config.Family.prior` weighs them by place).
     """
     _check(cfg)
     ctx = PrecomputeContext.for_scene(scene, prt_cfg)
     if cfg.method == "adaptive" and cfg.criterion == "lighting" and lighting is None:
         lighting = ctx.lighting(scene.environment, k="all")
-    if cfg.method == "adaptive" and cfg.criterion in ("family", "midpoint") and lightings is None:
-        lightings = family_lightings(scene, cfg, ctx)
+    if cfg.method == "adaptive" and cfg.criterion in ("family", "midpoint"):
+        if lightings is None:
+            lightings = family_lightings(scene, cfg, ctx)
+        elif cfg.family.own_weight > 0:  # the prior weighs the columns by their place among the members
+            K = _crit.family_lighting(lightings).shape[1]
+            want = cfg.family.n_members(len(scene.extra_environments))
+            if K != want:
+                raise InputError(f"lightings: got {K}, the family {cfg.family.label()} has {want} members "
+                                 f"(Family.members; its own_weight weighs them by their place): pass those, or "
+                                 f"set family.own_weight = 0 for a lighting set of your own")
     t_start = time.perf_counter()
     if index is not None and not 0 <= int(index) < len(scene.objects):
         raise InputError(f"index: no object {index} in a scene of {len(scene.objects)}")
@@ -767,11 +809,13 @@ def member_weights(states, prio: str) -> np.ndarray:
         f = np.asarray(f, np.int64)
         d2 = ((rad[f[:, 0]] - rad[f[:, 1]]) ** 2 + (rad[f[:, 1]] - rad[f[:, 2]]) ** 2
               + (rad[f[:, 2]] - rad[f[:, 0]]) ** 2) / 3.0  # (F, K)
-        w = face_areas(st.rg.positions, f)
         if prio in SCREEN_PRIORITIES:
             before = st.caster.rays_cast if st.caster is not None else 0
-            w = w * st.densities.density(st.rg.positions, f, st.rg.normals, st.camera, st.caster)
+            a, dens = st.densities.weights(st.rg.positions, f, st.rg.normals, st.camera, st.caster)
+            w = a * dens
             st.view_rays += (st.caster.rays_cast - before) if st.caster is not None else 0
+        else:
+            w = face_areas(st.rg.positions, f)
         U = U + w @ d2
     U = np.asarray(U, np.float64)
     mean = float(U.mean()) if U.size else 0.0
@@ -795,10 +839,13 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
     hint = int(cfg.vertices) if cfg.vertices is not None and len(objs) == 1 else None
     states = [_ObjectState(o, cfg, ctx, caster=caster, L=L, rows_hint=hint, camera=scene.camera) for o in objs]
     states[0].transfer_s += bvh_s
-    if L is not None and np.ndim(L) == 2 and cfg.family.weights == "relative":
-        w = member_weights(states, prio)
-        for st in states:
-            st.reweigh(w)
+    if L is not None and np.ndim(L) == 2:  # a family: its prior (Family.prior), times the relative weights
+        w = np.sqrt(cfg.family.prior(np.shape(L)[1]))
+        if cfg.family.weights == "relative":
+            w = w * member_weights(states, prio)
+        if np.any(w != 1.0):  # weights of 1 leave the radiance as it is
+            for st in states:
+                st.reweigh(w)
     rgs = [st.rg for st in states]
     added, stop = [], "max_passes"
     bar = None

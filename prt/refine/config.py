@@ -26,6 +26,14 @@ Priority = Literal["auto", "eps", "sqrt_area", "area_rms", "screen"]
 #: camera: :func:`harness.cache.refined_key` hashes it)
 SCREEN_PRIORITIES = ("screen",)
 
+#: degrees within which a family's rotation counts as the environment itself (:meth:`Family.own_index`: the
+#: window's middle angle of an odd count comes out of ``linspace`` within rounding of 0)
+OWN_ANGLE_DEG = 1e-9
+
+#: the largest :attr:`Family.own_weight` (members' worth): beyond it the family is the environment alone in all
+#: but rounding; the ``lighting`` criterion is that
+MAX_OWN_WEIGHT = 1e6
+
 #: how a lighting family's members count in the family criterion (:attr:`Family.weights`)
 FamilyWeights = Literal["equal", "relative"]
 
@@ -76,13 +84,22 @@ class Family:
     sun_elevations_deg: tuple = ()
     """procedural sky only: sun elevations in degrees to combine with every rotation (empty: the sky's own)"""
     weights: FamilyWeights = "relative"
-    """how the members count in the RMS edge term: "equal" (each member's radiance differences as they
-    are), "relative" (each member's radiance times sqrt(mean U / U_k), U_k its error scale on the base mesh:
+    """how the members count in the RMS edge term, beside :meth:`prior`: "equal" (each member's radiance
+    differences as they are), "relative" (each member's radiance times sqrt(mean U / U_k), U_k its error scale on the base mesh:
     the sum over the base faces of their pixels in the camera's image, under the screen priority, or their
     area, times the mean squared edge difference; so that, under the screen priority, a member whose shadows
     the camera barely sees counts as much as one whose shadows fill the view, as the relighting experiment's
     mean of per-lighting ratios weighs every lighting alike; prt.refine.adaptive.member_weights). A
     threshold (``RefineConfig.threshold``) then applies to the weighted edge terms"""
+    own_weight: float = 1.0
+    """the environment itself, the lighting the scene was authored with, counts this many members more in the
+    family criterion's mean of squared radiance differences (:meth:`prior`, on top of ``weights``): 1
+    (default) once more than the others, so twice where it is also the window's rotation 0; 0: the members
+    alone, evenly. Where no member is the environment itself (an even count of rotations in a window, or sun
+    elevations), :meth:`members` adds it last with this weight. Chosen from the quick relighting experiment
+    (docs/criteria.md): with edge splits it lowered the own lighting's mesh error by 7-16 % on the four sun
+    scenes while the in-between rotations' mean moved by less than 0.01 (their largest ratio fell on three,
+    rose from 0.64 to 0.71 on the torus)"""
 
     def angles(self) -> np.ndarray:
         """``(rotations,) float64`` rotation angles in degrees (evenly over the window; over a full turn
@@ -100,18 +117,22 @@ class Family:
         return float(self.window_deg) >= 180.0
 
     def label(self) -> str:
-        """Short name, e.g. ``"±45°/19"`` (``+alt`` with alternates, ``x20,40°up`` with elevations, the
-        :attr:`weights` after a space where they are not the default's)."""
+        """Short name, e.g. ``"±45°/19"`` (``+alt`` with alternates, ``x20,40°up`` with elevations, ``own W``
+        and the :attr:`weights` after a space where they are not the defaults)."""
         s = f"±{float(self.window_deg):g}°/{int(self.rotations)}"
         if self.sun_elevations_deg:
             s += "x" + ",".join(f"{float(e):g}" for e in self.sun_elevations_deg) + "°up"
         s += "+alt" if self.alternates else ""
+        s += "" if self.own_weight == Family.own_weight else f" own {float(self.own_weight):g}"
         return s + ("" if self.weights == Family.weights else f" {self.weights}")
 
     def members(self, environment, alternates=()) -> list:
         """The family's environments: ``environment`` (a :class:`prt.scene.model.Environment`) rotated by
         each of :meth:`angles` (``rotate_y`` added; with ``sun_elevations_deg``, the procedural sky
-        re-made at each elevation first), then ``alternates`` when :attr:`alternates` is set."""
+        re-made at each elevation first), then ``alternates`` when :attr:`alternates` is set, then
+        ``environment`` itself when :attr:`own_weight` is above 0 and no rotation is 0 (:meth:`own_index`;
+        with sun elevations always, even where one of them is the sky's own: its two columns then carry
+        the environment's weight together). :meth:`n_members` counts them."""
         from prt.scene.model import rotated, with_sun_elevation
 
         check_family(self)
@@ -121,11 +142,55 @@ class Family:
         out = [rotated(b, float(a)) for b in bases for a in self.angles()]
         if self.alternates:
             out += list(alternates)
+        if self.own_weight > 0 and self.own_index() is None:
+            out.append(environment)  # the prior's own lighting (prior)
         return out
+
+    def n_members(self, n_alternates: int = 0) -> int:
+        """How many environments :meth:`members` gives with ``n_alternates`` alternates."""
+        n = int(self.rotations) * max(1, len(self.sun_elevations_deg))
+        n += int(n_alternates) if self.alternates else 0
+        return n + (1 if self.own_weight > 0 and self.own_index() is None else 0)
+
+    def own_index(self) -> int | None:
+        """Index in :meth:`members` of the environment itself, the unrotated member (no sun elevations), or
+        None when there is none among the rotations (then :meth:`members` adds it last when
+        :attr:`own_weight` > 0)."""
+        if self.sun_elevations_deg:
+            return None
+        a = np.abs(self.angles())
+        i = int(np.argmin(a))
+        return i if a[i] <= OWN_ANGLE_DEG else None
+
+    def prior(self, n_members: int) -> np.ndarray:
+        """``(n_members,) float64``: each member's weight in the family criterion's mean of squared radiance
+        differences, of mean 1, for the ``n_members`` of :meth:`members`: with ``K`` the family's own members
+        (rotations and alternates) and ``e = own_weight``, each of them ``1``, and the environment itself
+        ``1 + e`` (:meth:`own_index`) or ``e`` (the member :meth:`members` appended last), all over their
+        mean. All ones when ``own_weight`` is 0."""
+        n = int(n_members)
+        e = float(self.own_weight)
+        if e == 0.0:
+            return np.ones(n)
+        own, w = self.own_index(), np.ones(n)
+        if own is None:  # appended last
+            if n < 2:
+                raise InputError(f"family prior: {n} members, expected the family's and the environment itself")
+            w[-1] = e
+        else:
+            if own >= n:
+                raise InputError(f"family prior: {n} members, fewer than the family's rotations "
+                                 f"({int(self.rotations)})")
+            w[own] += e
+        return w * (n / w.sum())
 
 
 def check_family(f: Family) -> Family:
     """``f`` if valid, else an InputError naming the field."""
+    if isinstance(f.own_weight, bool) or not isinstance(f.own_weight, (int, float, np.floating, np.integer)) \
+            or not (np.isfinite(f.own_weight) and 0 <= f.own_weight <= MAX_OWN_WEIGHT):
+        raise InputError(f"family.own_weight: must be a count of members in [0, {MAX_OWN_WEIGHT:g}] (0: the members "
+                         f"alone, 1: the environment once more), got {f.own_weight!r}")
     if isinstance(f.rotations, bool) or int(f.rotations) != f.rotations or int(f.rotations) < 1:
         raise InputError(f"family.rotations: must be a whole count >= 1, got {f.rotations!r}")
     if not (np.isfinite(f.window_deg) and 0 <= f.window_deg <= 180):
@@ -159,7 +224,8 @@ class RefineConfig:
     """budget: exact vertex count of the refined object (uniform: a square N^2 for a grid)"""
     threshold: float | None = None
     """threshold mode (the seed): refine until every eps <= threshold (or the vertex budget is reached); for the
-    family and midpoint criteria with ``family.weights = "relative"``, eps of the weighted edge terms"""
+    family and midpoint criteria, eps of the weighted edge terms (``family.weights = "relative"``, or an
+    :attr:`Family.own_weight` above 0: :meth:`Family.prior`)"""
     alpha: float = 0.0
     """Eq. 4 constant: eps is divided by 1 + alpha * angle(n_A, normalize(n_A + n_B + n_C)) (radians)"""
     base_vertices: int = 21

@@ -143,6 +143,7 @@ class _EdgeKernels(NamedTuple):
     edge_dots: object
     times_dense: object
     rms_differences: object
+    face_screen_density: object
 
 
 @functools.cache
@@ -152,7 +153,7 @@ def _load_kernels():
     fallback)."""
     try:
         k = importlib.import_module("prt.backends.edge_kernels")  # imports numba
-        return _EdgeKernels(k.sqnorms, k.edge_dots, k.csr_times_dense, k.rms_differences)
+        return _EdgeKernels(k.sqnorms, k.edge_dots, k.csr_times_dense, k.rms_differences, k.face_screen_density)
     except Exception:  # noqa: BLE001 - numba broken: the scipy code is the fallback
         return None
 
@@ -179,6 +180,8 @@ def warmup() -> float:
     k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2), np.float32), np.empty((1, 2)), 2)  # families
     k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, none, np.zeros((1, 2), np.float32), np.empty((1, 2)), 2)
     k.rms_differences(np.zeros((1, 2)), np.zeros(1, np.uint64), np.zeros(1, np.uint64), np.empty(1))
+    k.face_screen_density(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((3, 3)), np.ones((1, 3)) / 3, np.ones(3),
+                          np.eye(3), 1.0, 1.0, 1.0, np.empty(1), np.empty((1, 3)), np.empty(1), np.empty(1, bool))
     return time.perf_counter() - t
 
 
@@ -441,29 +444,82 @@ def screen_density(points, normals, camera, caster=None) -> np.ndarray:
     optical axis, covers ``dA cos(theta) / (d^2 cos^3 a)`` of the film plane at unit distance, and the film has
     ``(W / (2 tan(fov_x / 2)))^2`` pixels per unit area (square pixels, :mod:`prt.render.camera`). Zero outside
     the field of view, and where ``caster`` (a :class:`~prt.geometry.raytrace.RayCaster` over the scene, optional)
-    hits something nearer than the point: the camera sees no pixel of a hidden surface."""
+    hits something nearer than the point: the camera sees no pixel of a hidden surface.
+
+    The arithmetic is written out term by term (:func:`screen_terms`), so that the numba kernel of
+    :func:`prt.refine.adaptive.face_density` gives the same bits."""
+    dens, u, dist, inside = screen_terms(points, normals, camera)
+    return hide_from_camera(dens, u, dist, inside, camera, caster)
+
+
+class ScreenCamera(NamedTuple):
+    """What :func:`screen_terms` reads of a camera, computed once: its ``origin (3,)`` and ``frame (3, 3)``
+    float64 (:func:`prt.render.camera.camera_frame`), the film's half-widths ``tx, ty`` (tangents of the
+    half fields of view) and ``px`` pixels per unit film area at unit distance."""
+
+    origin: np.ndarray
+    frame: np.ndarray
+    tx: float
+    ty: float
+    px: float
+
+
+def screen_camera(camera) -> ScreenCamera:
+    """:class:`ScreenCamera` of ``camera``."""
     from prt.render.camera import camera_frame
 
+    tx = float(np.tan(np.deg2rad(camera.fov) / 2))
+    return ScreenCamera(np.asarray(camera.origin, np.float64), camera_frame(camera), tx,
+                        tx * camera.height / camera.width, float((camera.width / (2 * tx)) ** 2))
+
+
+def _dot3(a, b) -> np.ndarray:
+    """``((a_0 b_0 + a_1 b_1) + a_2 b_2)`` row by row: ``a (m, 3)``, ``b (3,)`` or ``(m, 3)`` -> ``(m,)``."""
+    b = np.asarray(b, np.float64)
+    if b.ndim == 1:
+        return (a[:, 0] * b[0] + a[:, 1] * b[1]) + a[:, 2] * b[2]
+    return (a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]) + a[:, 2] * b[:, 2]
+
+
+def screen_terms(points, normals, camera) -> tuple:
+    """:func:`screen_density` before occlusion: ``(density (m,), u (m, 3) unit directions from the camera,
+    dist (m,) distances, inside (m,) bool in the field of view)``, float64; ``camera`` a scene camera or
+    its :class:`ScreenCamera`. Every dot product is summed as ``(x0 y0 + x1 y1) + x2 y2``, the cube as
+    ``(z z) z``: the order :func:`prt.backends.edge_kernels.face_screen_density` follows."""
+    sc = camera if isinstance(camera, ScreenCamera) else screen_camera(camera)
     c = np.asarray(points, np.float64)
     nrm = np.asarray(normals, np.float64)
-    F = camera_frame(camera)
-    o = np.asarray(camera.origin, np.float64)
-    d = c - o
-    dist = np.linalg.norm(d, axis=1)
-    u = d / np.maximum(dist, 1e-300)[:, None]
-    z = u @ F[2]
-    tx = np.tan(np.deg2rad(camera.fov) / 2)
-    ty = tx * camera.height / camera.width
+    F = sc.frame
+    d = c - sc.origin
+    dist = np.sqrt(_dot3(d, d))
+    dm = np.maximum(dist, 1e-300)
+    u = d / dm[:, None]
+    z = _dot3(u, F[2])
     zs = np.maximum(z, 1e-12)
-    inside = (z > 0) & (np.abs(u @ F[0]) <= tx * zs) & (np.abs(u @ F[1]) <= ty * zs)
-    cos_s = np.abs(np.einsum("ij,ij->i", nrm, u))
-    px_per_film = (camera.width / (2 * tx)) ** 2
-    dens = np.where(inside, px_per_film * cos_s / (np.maximum(dist, 1e-300) ** 2 * zs ** 3), 0.0)
+    inside = (z > 0) & (np.abs(_dot3(u, F[0])) <= sc.tx * zs) & (np.abs(_dot3(u, F[1])) <= sc.ty * zs)
+    cos_s = np.abs(_dot3(nrm, u))
+    dens = np.where(inside, sc.px * cos_s / ((dm * dm) * ((zs * zs) * zs)), 0.0)
+    return dens, u, dist, inside
+
+
+def hide_from_camera(dens, u, dist, inside, camera, caster=None) -> np.ndarray:
+    """``dens`` (a new array) with 0 at the points ``inside`` the field of view that ``caster`` hides: a camera
+    ray along ``u`` hits something nearer than ``dist x (1 - SCREEN_HIDDEN_REL)`` (:func:`screen_terms`'
+    outputs; one ray per point inside, none without a caster)."""
+    dens = np.array(dens, np.float64)
     if caster is not None and inside.any():
         idx = np.flatnonzero(inside)
-        hit = caster.intersect(np.broadcast_to(o, (len(idx), 3)), u[idx])
-        t = hit["t"].astype(np.float64)
-        hidden = (hit["geom"] >= 0) & (t < dist[idx] * (1 - SCREEN_HIDDEN_REL))
+        o = np.asarray(camera.origin, np.float64)
+        near = dist[idx] * (1 - SCREEN_HIDDEN_REL)
+        # the rays end SCREEN_RAY_SLACK beyond ``near`` (rounded up to a float32): a first hit nearer than ``near``
+        # is found as on an endless ray (whatever Embree's rounding of its tfar test, about 1e-7), and a ray to a
+        # visible point stops short of its own surface
+        want = near * (1 + SCREEN_RAY_SLACK)
+        tfar = want.astype(np.float32)
+        short = tfar.astype(np.float64) < want
+        tfar[short] = np.nextafter(tfar[short], np.float32(np.inf))
+        hit = caster.intersect(np.broadcast_to(o, (len(idx), 3)), u[idx], tfar=tfar)
+        hidden = (hit["geom"] >= 0) & (hit["t"].astype(np.float64) < near)
         dens[idx[hidden]] = 0.0
     return dens
 
@@ -471,6 +527,10 @@ def screen_density(points, normals, camera, caster=None) -> np.ndarray:
 #: a point is hidden from the camera when a hit is nearer than this fraction of its distance short of it
 #: (float32 hit distances on the point's own surface: relative 1e-7; a real occluder is far nearer)
 SCREEN_HIDDEN_REL = 1e-4
+
+#: a camera ray of :func:`hide_from_camera` ends this fraction beyond the distance that decides (ten times
+#: Embree's float32 rounding, a hundredth of :data:`SCREEN_HIDDEN_REL`: still short of the point's own surface)
+SCREEN_RAY_SLACK = 1e-6
 
 
 def priority(eps, edge_terms, areas, name: str, density=None) -> np.ndarray:

@@ -168,12 +168,12 @@ def face_weights(positions, faces, normals, prio: str, camera=None, caster=None,
     edge has one term, so the two are the same)."""
     if prio == "eps":
         return np.ones(len(faces))
-    a = face_areas(positions, faces)
     if prio in SCREEN_PRIORITIES:
         from prt.refine.adaptive import FaceDensityCache
 
-        return a * (densities or FaceDensityCache()).density(positions, faces, normals, camera, caster)
-    return a
+        a, d = (densities or FaceDensityCache()).weights(positions, faces, normals, camera, caster)
+        return a * d
+    return face_areas(positions, faces)
 
 
 def check_edge_config(cfg) -> None:

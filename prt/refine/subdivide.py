@@ -167,11 +167,9 @@ class RedGreenMesh:
             e = self._edges = (self.leaves, self.mids.keys, keys, mids)
         return e[2], e[3]
 
-    def _leaf_mids(self, leaves=None) -> np.ndarray:
+    def _leaf_mids(self) -> np.ndarray:
         """``(L, 3) int64`` midpoint vertex of each leaf edge, -1 where the edge is not split."""
-        if leaves is None:
-            return self.leaf_edges()[1]
-        return self.mids.get(face_edge_keys(leaves))
+        return self.leaf_edges()[1]
 
     def _hanging_halves(self, mids):
         """Keys of the two halves of every hanging leaf edge and the leaf owning it: ``(keys, leaf)``."""
@@ -180,6 +178,22 @@ class RedGreenMesh:
         a, b, m = f[li, k], f[li, (k + 1) % 3], mids[li, k]
         return np.concatenate([edge_keys(a, m), edge_keys(m, b)]), np.concatenate([li, li])
 
+    def _hold_edges(self, keys, mids) -> None:
+        """Hold ``keys, mids (L, 3) int64`` as :meth:`leaf_edges` of the leaves and midpoint map as they are now
+        (what it would compute)."""
+        keys.setflags(write=False)
+        mids.setflags(write=False)
+        self._edges = (self.leaves, self.mids.keys, keys, mids)
+
+    def _replace_leaves(self, drop, children) -> None:
+        """The leaves become ``leaves[~drop]`` followed by ``children (c, 3)``: the kept leaves' edges taken from the
+        held :meth:`leaf_edges`, only the children's looked up in the midpoint map."""
+        keys, mids = self.leaf_edges()
+        ck = face_edge_keys(children)
+        cm = self.mids.get(ck)
+        self.leaves = np.concatenate([self.leaves[~drop], children])
+        self._hold_edges(np.concatenate([keys[~drop], ck]), np.concatenate([mids[~drop], cm]))
+
     def _promote_full(self) -> None:
         """Leaves with all three edges split become their four red children (no new vertex)."""
         while True:
@@ -187,7 +201,7 @@ class RedGreenMesh:
             full = (mids >= 0).all(axis=1)
             if not full.any():
                 return
-            self.leaves = np.concatenate([self.leaves[~full], _red_children(self.leaves[full], mids[full])])
+            self._replace_leaves(full, _red_children(self.leaves[full], mids[full]))
 
     # -- planning and applying a pass
     def plan(self, refine_leaves, extra_edges=None):
@@ -232,14 +246,20 @@ class RedGreenMesh:
             p, nn = midpoints(self.positions, self.normals, a, b)
             self.positions = np.concatenate([self.positions, p])
             self.normals = np.concatenate([self.normals, nn])
+            keys, mids = self.leaf_edges()  # of the map before the new midpoints
             self.mids.insert(new_edge_keys, ids)
+            # the leaves' edges under the new map: an unsplit edge among the new keys gets its new midpoint (a key
+            # already in the map keeps its midpoint, as a lookup returns the first of equal keys)
+            added = _SortedMap()
+            added.insert(new_edge_keys, ids)
+            self._hold_edges(keys, np.where(mids < 0, added.get(keys), mids))
         refine = np.asarray(refine, bool)
         if refine.any():
             lv = self.leaves[refine]
-            mids = self._leaf_mids(lv)
+            mids = self._leaf_mids()[refine]
             if (mids < 0).any():
                 raise RuntimeError("apply: a refined leaf lacks a midpoint (plan() was not used)")
-            self.leaves = np.concatenate([self.leaves[~refine], _red_children(lv, mids)])
+            self._replace_leaves(refine, _red_children(lv, mids))
         self._promote_full()
         return ids
 

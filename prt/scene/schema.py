@@ -302,6 +302,7 @@ class FamilySpec(_Model):
     sun_elevations_deg: list[Annotated[float, Field(allow_inf_nan=False, ge=-90.0, le=90.0)]] = \
         Field(default_factory=list, max_length=32)
     weights: Literal["equal", "relative"] = "relative"
+    own_weight: float = _finite(default=1.0, ge=0.0, le=1e6)
 
 
 class RefineSpec(_Model):
