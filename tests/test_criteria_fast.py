@@ -147,11 +147,33 @@ def test_float16_rows_give_the_bits_of_their_decoded_rows(backend, K):
         return
     L = rng.normal(size=(384, K)) * np.exp(rng.normal(size=(384, 1)))
     L = L[:, 0] if K == 1 else L  # K = 1: one lighting's luminance, (M,)
-    # scipy's csr_matvec(s); a family's columns rounded to float32 first (criteria.family_columns)
-    want = np.asarray(d.astype(np.float64) @ (criteria.family_columns(L) if L.ndim == 2 else L), np.float64)
+    # scipy's csr_matvec (one lighting: in float64) or csr_matvecs on the float32 rows and a family's columns
+    # rounded to float32 (criteria.family_columns; summed in float32: criteria.RELIT_FAMILY_DTYPE)
+    want = np.asarray(d.astype(np.float64) @ L if L.ndim == 1 else d @ np.float32(L), np.float64)
     np.testing.assert_array_equal(criteria.relit(c, L), want)
     np.testing.assert_array_equal(criteria.relit(d, L), want)
     assert np.abs(want).max() > 0 and len(set(np.diff(m.indptr) % 4)) == 4  # all remainders occur
+
+
+def test_family_products_in_float32_are_within_the_sum_bound(backend, monkeypatch):
+    """A family's ``T @ L`` on float32 rows is summed in float32 (:data:`criteria.RELIT_FAMILY_DTYPE`): each
+    entry within the classical bound of a recursive sum, ``|s - s_exact| <= gamma_n * sum_j |t_j l_j|`` with
+    ``gamma_n = n u / (1 - n u)``, ``u = 2^-24``, ``n`` the row's non-zeros (Higham, Accuracy and Stability of
+    Numerical Algorithms, 2nd ed., eq. 4.4; the products exact in float64), against the float64 sum; and with
+    the type set to float64 the float64 sum, scipy's on ``float64(L)``, bit for bit."""
+    rng = np.random.default_rng(12)
+    m = _random_csr(rng, 120, 384)
+    L = rng.normal(size=(384, 9)) * np.exp(rng.normal(size=(384, 1)))
+    Lr = criteria.family_columns(L)
+    exact = np.asarray(m.astype(np.float64) @ Lr)  # each product exact, the sum rounded in float64 only
+    n = np.diff(m.indptr)[:, None]
+    u = 2.0 ** -24
+    bound = n * u / (1 - n * u) * np.asarray(abs(m).astype(np.float64) @ np.abs(Lr))
+    got = criteria.relit(m, L)
+    assert np.all(np.abs(got - exact) <= bound + 4 * np.abs(exact) * 2.0 ** -53)  # + the float64 sum's rounding
+    assert np.any(got != exact)  # summed in float32 indeed
+    monkeypatch.setattr(criteria, "RELIT_FAMILY_DTYPE", np.float64)
+    np.testing.assert_array_equal(criteria.relit(m, L), exact)
 
 
 @pytest.mark.parametrize("K", [1, 7, 72, 200])
@@ -172,7 +194,8 @@ def test_family_edge_terms_have_numpys_bits(backend, K):
 def test_relit_column_blocks_keep_the_bits(backend, monkeypatch, block_bytes, work):
     """``T @ L`` swept in column blocks (one column, five, all of M = 384 at once: each row's cursor carries
     on from block to block), in one block of rows or in blocks of a few rows on the thread pool, has the
-    bits of scipy's one sum per row in index order, on float16 and float32 rows."""
+    bits of scipy's one sum per row in index order (in float32: :data:`criteria.RELIT_FAMILY_DTYPE`), on
+    float16 and float32 rows."""
     from prt.transfer.compact import CompactRows
 
     monkeypatch.setattr(criteria, "RELIT_L_BLOCK_BYTES", block_bytes)
@@ -182,7 +205,7 @@ def test_relit_column_blocks_keep_the_bits(backend, monkeypatch, block_bytes, wo
     c = CompactRows.from_csr(m)
     d = c.decoded()
     L = rng.normal(size=(384, 72)) * np.exp(rng.normal(size=(384, 1)))
-    want = np.asarray(d.astype(np.float64) @ criteria.family_columns(L), np.float64)
+    want = np.asarray(d @ np.float32(L), np.float64)
     np.testing.assert_array_equal(criteria.relit(c, L), want)
     np.testing.assert_array_equal(criteria.relit(d, L), want)
     assert np.abs(want).max() > 0

@@ -370,7 +370,7 @@ def test_family_radiance_kernel_has_scipys_bits():
     L = rng.normal(size=(96, 7))
     with backends.use():
         want = _radiance(T, L)
-    np.testing.assert_array_equal(want, np.asarray(T @ criteria.family_columns(L), np.float64))  # L in float32
+    np.testing.assert_array_equal(want, np.asarray(T @ np.float32(L), np.float64))  # L in float32, summed in float32
     if backends.available("numba"):
         with backends.use("numba"):
             np.testing.assert_array_equal(_radiance(T, L), want)

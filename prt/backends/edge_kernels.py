@@ -12,7 +12,7 @@ float32 the decoded rows hold (:func:`prt.backends.values.value`), so every resu
 import numba as nb
 import numpy as np
 
-from prt.backends.values import row_scale, value, work_buffers
+from prt.backends.values import row_scale, value, widen, work_buffers
 
 
 @nb.njit(cache=True, nogil=True)
@@ -133,11 +133,13 @@ def sqnorms(indptr, data, scale, out):
 
 @nb.njit(cache=True, nogil=True)
 def csr_times_dense(indptr, indices, data, scale, L, out, col_block):
-    """``out (n, K) float64 = CSR (n, M) @ L (M, K)`` (``L`` float64, or float32 taken to float64 exactly),
-    each row summed in index order from 0.0 with every value taken to float64 first: scipy's
-    ``csr_matvecs`` on ``float64(L)`` (the same bits). Serial and GIL-free: :func:`prt.refine.criteria.relit`
-    runs blocks of rows on a thread pool (``indptr`` the block's ``n + 1`` row pointers into the whole
-    ``indices, data``; ``scale`` the block's ``n`` row scales, or empty).
+    """``out (n, K) = CSR (n, M) @ L (M, K)``, each row summed in index order from 0.0 in ``out``'s type:
+    ``out`` float64 (``L`` float64, or float32 taken to float64 exactly; every value taken to float64 first:
+    scipy's ``csr_matvecs`` on ``float64(L)``), or ``out`` float32 for float32 values (or float16 codes) and
+    float32 ``L`` (scipy's ``csr_matvecs`` on the float32 rows and ``L``); the same bits as scipy either way.
+    Serial and GIL-free: :func:`prt.refine.criteria.relit` runs blocks of rows on a thread pool (``indptr``
+    the block's ``n + 1`` row pointers into the whole ``indices, data``; ``scale`` the block's ``n`` row
+    scales, or empty).
 
     The columns are swept in blocks of ``col_block`` (the rows of ``L`` one block reads stay in the cache
     while every row of the row block takes its entries there; a row's cursor carries on from block to
@@ -158,18 +160,18 @@ def csr_times_dense(indptr, indices, data, scale, L, out, col_block):
             sc = row_scale(scale, i)
             jj, end = cur[i], indptr[i + 1]
             while jj + 4 <= end and indices[jj + 3] < c1:
-                a0, j0 = np.float64(value(data, jj, sc)), indices[jj]
-                a1, j1 = np.float64(value(data, jj + 1, sc)), indices[jj + 1]
-                a2, j2 = np.float64(value(data, jj + 2, sc)), indices[jj + 2]
-                a3, j3 = np.float64(value(data, jj + 3, sc)), indices[jj + 3]
+                a0, j0 = widen(value(data, jj, sc), out), indices[jj]
+                a1, j1 = widen(value(data, jj + 1, sc), out), indices[jj + 1]
+                a2, j2 = widen(value(data, jj + 2, sc), out), indices[jj + 2]
+                a3, j3 = widen(value(data, jj + 3, sc), out), indices[jj + 3]
                 for k in range(K):
-                    out[i, k] = ((((out[i, k] + a0 * np.float64(L[j0, k])) + a1 * np.float64(L[j1, k]))
-                                 + a2 * np.float64(L[j2, k])) + a3 * np.float64(L[j3, k]))
+                    out[i, k] = ((((out[i, k] + a0 * widen(L[j0, k], out)) + a1 * widen(L[j1, k], out))
+                                 + a2 * widen(L[j2, k], out)) + a3 * widen(L[j3, k], out))
                 jj += 4
             while jj < end and indices[jj] < c1:
-                a, j = np.float64(value(data, jj, sc)), indices[jj]
+                a, j = widen(value(data, jj, sc), out), indices[jj]
                 for k in range(K):
-                    out[i, k] += a * np.float64(L[j, k])
+                    out[i, k] += a * widen(L[j, k], out)
                 jj += 1
             cur[i] = jj
         c0 = c1

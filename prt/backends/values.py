@@ -184,3 +184,17 @@ def fetch_add(typingctx, counter, step):
         return builder.atomic_rmw("add", ary.data, s, "seq_cst")
 
     return types.int64(counter, step), codegen
+
+
+def widen(x, like):  # pragma: no cover - replaced inside jitted code by the overload below
+    """``x`` in the element type of the array ``like`` (a kernel's output): float64 exactly (a float32 taken
+    to float64), or float32 as it is (``x`` float32 there)."""
+    raise NotImplementedError("widen() is for numba kernels")
+
+
+@overload(widen, inline="always")
+def _widen(x, like):
+    if like.dtype == types.float32:
+        return lambda x, like: np.float32(x)
+    return lambda x, like: np.float64(x)
+

@@ -76,6 +76,9 @@ RELIT_WORK = 1 << 25
 #: bytes of the rows of ``L`` one column block of ``T @ L`` reads (:func:`relit`): a quarter to a half of a
 #: core's L2 cache on today's x86 and arm64 machines (512 KiB - 2 MiB), room left for the output rows
 RELIT_L_BLOCK_BYTES = 1 << 18
+#: the type a family's products ``T @ L`` are summed in on float32 values (:func:`relit`): float32 (set
+#: float64 to sum them in float64, as before: about 1.5 x the time, for digits the float16 rows do not hold)
+RELIT_FAMILY_DTYPE = np.float32
 
 
 def _threads() -> int:
@@ -179,6 +182,9 @@ def warmup() -> float:
     k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2)), np.empty((1, 2)), 2)
     k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2), np.float32), np.empty((1, 2)), 2)  # families
     k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, none, np.zeros((1, 2), np.float32), np.empty((1, 2)), 2)
+    k.times_dense(np.zeros(2, np.int64), h, h, one, np.zeros((1, 2), np.float32), np.empty((1, 2), np.float32), 2)
+    k.times_dense(np.zeros(2, np.int32), np.zeros(2, np.int32), z, none, np.zeros((1, 2), np.float32),
+                  np.empty((1, 2), np.float32), 2)  # families summed in float32 (RELIT_FAMILY_DTYPE)
     k.rms_differences(np.zeros((1, 2)), np.zeros(1, np.uint64), np.zeros(1, np.uint64), np.empty(1))
     k.face_screen_density(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((3, 3)), np.ones((1, 3)) / 3, np.ones(3),
                           np.eye(3), 1.0, 1.0, 1.0, np.empty(1), np.empty((1, 3)), np.empty(1), np.empty(1, bool))
@@ -337,18 +343,21 @@ def relit_operand(L) -> RelitOperand:
 
 
 def relit(T, L) -> np.ndarray:
-    """``T @ L`` in float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)`` (or either as a
+    """``T @ L`` as float64: ``(n,)`` for ``L (M,)``, ``(n, K)`` for a family's ``L (M, K)`` (or either as a
     :class:`RelitOperand`). ``T`` as :func:`paper_edge_terms` takes it. Float16 rows (:class:`CompactRows`)
     give the numbers of their decoded float32 rows.
 
     A family's ``L (M, K)`` is taken rounded to float32 (:func:`family_columns`: half the bytes the product
     reads for every non-zero, a relative change of at most 2^-24 of each coefficient in float32's normal
-    range); each row is then summed in float64 from 0.0 in index order. The ``numba`` backend runs
+    range). On float32 values (float32 rows, or float16 rows decoded) each row is then summed in float32 from
+    0.0 in index order (:data:`RELIT_FAMILY_DTYPE`; float64 rows and columns beyond float32's range are
+    summed in float64): the float16 rows carry 11 significant bits, and a float32 sum of a row's ~2,000
+    products stays about 1e-5 of the radiance, well inside the rows' own rounding (docs/criteria.md:
+    measured, and timed against the float64 sum). The ``numba`` backend runs
     :func:`prt.backends.edge_kernels.csr_times_dense` on blocks of rows in parallel, sweeping the columns
     in blocks whose rows of ``L`` stay in the cache (:data:`RELIT_L_BLOCK_BYTES`): the same bits as scipy's
-    ``csr_matvecs`` on the rounded ``L``, which the reference runs. For ``L (M,)`` the kernel runs with one
-    column on float16 rows (``csr_matvec``'s arithmetic: the same sum from 0.0 in index order, in
-    float64)."""
+    ``csr_matvecs`` in the same type, which the reference runs. For ``L (M,)`` the sum is in float64 (the
+    kernel runs with one column on float16 rows: ``csr_matvec``'s arithmetic, from 0.0 in index order)."""
     m = _rows(T)
     op = relit_operand(L)
     L = op.values
@@ -357,10 +366,11 @@ def relit(T, L) -> np.ndarray:
     if L.ndim == 2 and L.shape[1] == 0:
         return np.zeros((m.shape[0], 0))
     half = isinstance(m, CompactRows)
+    narrow = op.narrow is not None and (half or m.data.dtype == np.float32) and RELIT_FAMILY_DTYPE == np.float32
     k = _kernels() if L.ndim == 2 or half else None
     if k is not None:
         L2 = op.narrow if op.narrow is not None else np.ascontiguousarray(L.reshape(len(L), -1))
-        out = np.empty((m.shape[0], L2.shape[1]))
+        out = np.empty((m.shape[0], L2.shape[1]), np.float32 if narrow else np.float64)
         p = m.indptr
         cols = max(1, RELIT_L_BLOCK_BYTES // (L2.shape[1] * L2.itemsize))
 
@@ -370,8 +380,9 @@ def relit(T, L) -> np.ndarray:
         # blocks of about RELIT_WORK products (non-zeros x K)
         rows = max(1, int(RELIT_WORK / max(1.0, m.nnz / max(m.shape[0], 1) * L2.shape[1])))
         _in_blocks(m.shape[0], rows, max(1, rows // 16), run)
+        out = out.astype(np.float64, copy=False)
         return out.ravel() if L.ndim == 1 else out
-    r = np.asarray((m.decoded() if half else m.tocsr()) @ L, np.float64)
+    r = np.asarray((m.decoded() if half else m.tocsr()) @ (op.narrow if narrow else L), np.float64)
     return r.ravel() if L.ndim == 1 else r
 
 
