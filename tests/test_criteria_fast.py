@@ -176,6 +176,31 @@ def test_family_products_in_float32_are_within_the_sum_bound(backend, monkeypatc
     np.testing.assert_array_equal(criteria.relit(m, L), exact)
 
 
+@pytest.mark.parametrize("half", [False, True])
+def test_family_products_that_could_overflow_float32_are_summed_in_float64(backend, half):
+    """Rows and columns each within float32's range whose products are not (1e20 x 1e20): the sums run in
+    float64, finite, with the bits of scipy's float64 sum on ``float64(L)``; scaled down by 2^-64 each, the
+    same rows are summed in float32 again."""
+    from prt.transfer.compact import CompactRows
+
+    rng = np.random.default_rng(13)
+    m = _random_csr(rng, 30, 96)
+    m.data = (m.data / np.abs(m.data).max() * 1e20).astype(np.float32)
+    L = rng.normal(size=(96, 5)) * 1e20
+    rows = CompactRows.from_csr(m) if half else m
+    d = rows.decoded() if half else m
+    want = np.asarray(d.astype(np.float64) @ criteria.family_columns(L))
+    got = criteria.relit(rows, L)
+    assert np.all(np.isfinite(got)) and np.abs(got).max() > np.finfo(np.float32).max
+    np.testing.assert_array_equal(got, want)
+    small = 2.0 ** -64
+    m2 = m.copy()
+    m2.data = (m2.data * np.float32(small)).astype(np.float32)
+    rows2 = CompactRows.from_csr(m2) if half else m2
+    d2 = rows2.decoded() if half else m2
+    np.testing.assert_array_equal(criteria.relit(rows2, L * small), np.asarray(d2 @ np.float32(L * small), np.float64))
+
+
 @pytest.mark.parametrize("K", [1, 7, 72, 200])
 def test_family_edge_terms_have_numpys_bits(backend, K):
     """The family edge term ``sqrt(mean_k d_k^2)`` from its kernel has the bits of numpy's

@@ -77,7 +77,7 @@ RELIT_WORK = 1 << 25
 #: core's L2 cache on today's x86 and arm64 machines (512 KiB - 2 MiB), room left for the output rows
 RELIT_L_BLOCK_BYTES = 1 << 18
 #: the type a family's products ``T @ L`` are summed in on float32 values (:func:`relit`): float32 (set
-#: float64 to sum them in float64, as before: about 1.5 x the time, for digits the float16 rows do not hold)
+#: float64 to sum them in float64, as before: slower, for digits the float16 rows do not hold; docs/criteria.md)
 RELIT_FAMILY_DTYPE = np.float32
 
 
@@ -328,6 +328,9 @@ class RelitOperand(NamedTuple):
     narrow: np.ndarray | None
     """the rounded columns' float32 copy, ``(M, K)`` (the same values; what the kernel reads), or None (one
     lighting, or columns beyond float32's range)"""
+    largest: float = 0.0
+    """the largest magnitude in ``narrow`` (0 without it): :func:`relit` sums in float32 only where no partial
+    sum can overflow"""
 
 
 def relit_operand(L) -> RelitOperand:
@@ -339,7 +342,7 @@ def relit_operand(L) -> RelitOperand:
     if L.ndim != 2 or not _fits_float32(L):
         return RelitOperand(L, None)
     narrow = np.ascontiguousarray(L, np.float32)
-    return RelitOperand(narrow.astype(np.float64), narrow)
+    return RelitOperand(narrow.astype(np.float64), narrow, float(np.abs(narrow).max(initial=0.0)))
 
 
 def relit(T, L) -> np.ndarray:
@@ -350,8 +353,8 @@ def relit(T, L) -> np.ndarray:
     A family's ``L (M, K)`` is taken rounded to float32 (:func:`family_columns`: half the bytes the product
     reads for every non-zero, a relative change of at most 2^-24 of each coefficient in float32's normal
     range). On float32 values (float32 rows, or float16 rows decoded) each row is then summed in float32 from
-    0.0 in index order (:data:`RELIT_FAMILY_DTYPE`; float64 rows and columns beyond float32's range are
-    summed in float64): the float16 rows carry 11 significant bits, and a float32 sum of a row's ~2,000
+    0.0 in index order (:data:`RELIT_FAMILY_DTYPE`; float64 rows, columns beyond float32's range and rows
+    whose sums could overflow float32, :func:`_sums_fit_float32`, are summed in float64): the float16 rows carry 11 significant bits, and a float32 sum of a row's ~2,000
     products stays about 1e-5 of the radiance, well inside the rows' own rounding (docs/criteria.md:
     measured, and timed against the float64 sum). The ``numba`` backend runs
     :func:`prt.backends.edge_kernels.csr_times_dense` on blocks of rows in parallel, sweeping the columns
@@ -366,11 +369,11 @@ def relit(T, L) -> np.ndarray:
     if L.ndim == 2 and L.shape[1] == 0:
         return np.zeros((m.shape[0], 0))
     half = isinstance(m, CompactRows)
-    narrow = op.narrow is not None and (half or m.data.dtype == np.float32) and RELIT_FAMILY_DTYPE == np.float32
+    in32 = RELIT_FAMILY_DTYPE == np.float32 and op.narrow is not None and _sums_fit_float32(m, half, op.largest)
     k = _kernels() if L.ndim == 2 or half else None
     if k is not None:
         L2 = op.narrow if op.narrow is not None else np.ascontiguousarray(L.reshape(len(L), -1))
-        out = np.empty((m.shape[0], L2.shape[1]), np.float32 if narrow else np.float64)
+        out = np.empty((m.shape[0], L2.shape[1]), np.float32 if in32 else np.float64)
         p = m.indptr
         cols = max(1, RELIT_L_BLOCK_BYTES // (L2.shape[1] * L2.itemsize))
 
@@ -382,8 +385,26 @@ def relit(T, L) -> np.ndarray:
         _in_blocks(m.shape[0], rows, max(1, rows // 16), run)
         out = out.astype(np.float64, copy=False)
         return out.ravel() if L.ndim == 1 else out
-    r = np.asarray((m.decoded() if half else m.tocsr()) @ (op.narrow if narrow else L), np.float64)
+    r = np.asarray((m.decoded() if half else m.tocsr()) @ (op.narrow if in32 else L), np.float64)
     return r.ravel() if L.ndim == 1 else r
+
+
+def _sums_fit_float32(m, half: bool, largest: float) -> bool:
+    """Whether rows ``m`` (float16 :class:`CompactRows`, or a CSR matrix) hold float32 values whose products with
+    columns of magnitude at most ``largest`` can be summed in float32 without overflow: every partial sum is at
+    most (a row's non-zeros) x (the largest value) x ``largest``, kept below half of float32's largest value.
+    The largest value of float16 rows is bounded by their scales (a half is at most 65,504), read without a
+    pass over the values."""
+    if not half and m.data.dtype != np.float32:
+        return False
+    n = np.diff(np.asarray(m.indptr, np.int64))
+    if not len(n) or int(n.max()) == 0:
+        return True
+    if half:
+        top = float(np.finfo(np.float16).max) * float(np.max(m.scale, initial=0.0))
+    else:
+        top = float(np.max(np.abs(m.data), initial=0.0))
+    return float(n.max()) * top * float(largest) <= 0.5 * float(np.finfo(np.float32).max)
 
 
 def family_columns(L) -> np.ndarray:
