@@ -8,7 +8,7 @@ radiance's magnitude:
 
 - the storage's rounding: float16 rows against float32 rows, both summed in float64;
 - the sum's rounding: the float16 rows summed in float32 (``prt.refine.criteria.RELIT_FAMILY_DTYPE``, what the
-  family criterion runs) against the same rows summed in float64;
+  family criterion runs) against the same rows summed in float64, and the same for the float32 rows;
 
 and times both sums on the float16 rows (their ratio; the seconds are this machine's).
 
@@ -68,6 +68,7 @@ def main(argv=None) -> int:
     r16_64, t64 = relit(rows["float16"], np.float64)
     r16_32, t32 = relit(rows["float16"], np.float32)
     r32_64, _ = relit(rows["float32"], np.float64)
+    r32_32, _ = relit(rows["float32"], np.float32)
 
     def rel(x, ref):
         d = np.abs(x - ref) / np.maximum(np.abs(ref), np.finfo(np.float64).tiny)
@@ -82,6 +83,8 @@ def main(argv=None) -> int:
     print(f"| storage: float16 rows against float32 rows, both summed in float64 | {m:.2g} | {x:.2g} |")
     m, x = rel(r16_32, r16_64)
     print(f"| sum: float16 rows summed in float32 against float64 | {m:.2g} | {x:.2g} |")
+    m, x = rel(r32_32, r32_64)
+    print(f"| sum: float32 rows summed in float32 against float64 | {m:.2g} | {x:.2g} |")
     print(f"float32 sum {t32:.3f} s, float64 sum {t64:.3f} s: {t32 / t64:.2f} x the time")
     return 0
 

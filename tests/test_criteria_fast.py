@@ -157,48 +157,71 @@ def test_float16_rows_give_the_bits_of_their_decoded_rows(backend, K):
 
 def test_family_products_in_float32_are_within_the_sum_bound(backend, monkeypatch):
     """A family's ``T @ L`` on float32 rows is summed in float32 (:data:`criteria.RELIT_FAMILY_DTYPE`): each
-    entry within the classical bound of a recursive sum, ``|s - s_exact| <= gamma_n * sum_j |t_j l_j|`` with
+    entry within the classical inner-product bound ``|s - s_exact| <= gamma_n * sum_j |t_j l_j|`` with
     ``gamma_n = n u / (1 - n u)``, ``u = 2^-24``, ``n`` the row's non-zeros (Higham, Accuracy and Stability of
-    Numerical Algorithms, 2nd ed., eq. 4.4; the products exact in float64), against the float64 sum; and with
-    the type set to float64 the float64 sum, scipy's on ``float64(L)``, bit for bit."""
+    Numerical Algorithms, 2nd ed., section 3.1), against the float64 sum (itself within the same bound with
+    ``u = 2^-53``); and with the type set to float64 the float64 sum, scipy's on ``float64(L)``, bit for bit."""
     rng = np.random.default_rng(12)
     m = _random_csr(rng, 120, 384)
     L = rng.normal(size=(384, 9)) * np.exp(rng.normal(size=(384, 1)))
     Lr = criteria.family_columns(L)
     exact = np.asarray(m.astype(np.float64) @ Lr)  # each product exact, the sum rounded in float64 only
     n = np.diff(m.indptr)[:, None]
-    u = 2.0 ** -24
-    bound = n * u / (1 - n * u) * np.asarray(abs(m).astype(np.float64) @ np.abs(Lr))
+
+    def gamma(u):
+        return n * u / (1 - n * u)
+
+    size = np.asarray(abs(m).astype(np.float64) @ np.abs(Lr))
     got = criteria.relit(m, L)
-    assert np.all(np.abs(got - exact) <= bound + 4 * np.abs(exact) * 2.0 ** -53)  # + the float64 sum's rounding
+    assert np.all(np.abs(got - exact) <= (gamma(2.0 ** -24) + gamma(2.0 ** -53)) * size)
     assert np.any(got != exact)  # summed in float32 indeed
     monkeypatch.setattr(criteria, "RELIT_FAMILY_DTYPE", np.float64)
     np.testing.assert_array_equal(criteria.relit(m, L), exact)
 
 
 @pytest.mark.parametrize("half", [False, True])
-def test_family_products_that_could_overflow_float32_are_summed_in_float64(backend, half):
-    """Rows and columns each within float32's range whose products are not (1e20 x 1e20): the sums run in
-    float64, finite, with the bits of scipy's float64 sum on ``float64(L)``; scaled down by 2^-64 each, the
-    same rows are summed in float32 again."""
+def test_family_products_in_float32_keep_their_bits_under_power_of_two_scales(backend, half):
+    """The float32 sums run on the columns scaled to a largest magnitude in [0.5, 1): a lighting times 2^90 or
+    2^-90 gives the radiance times the same power, bit for bit (and the float32 sums of the unscaled columns
+    where they do not overflow or underflow)."""
+    from prt.transfer.compact import CompactRows
+
+    rng = np.random.default_rng(14)
+    m = _random_csr(rng, 60, 96)
+    rows = CompactRows.from_csr(m) if half else m
+    L = rng.normal(size=(96, 6)) * np.exp(rng.normal(size=(96, 1)))
+    base = criteria.relit(rows, L)
+    d = rows.decoded() if half else m
+    np.testing.assert_array_equal(base, np.asarray(d @ np.float32(L), np.float64))
+    for k in (90, -90):
+        np.testing.assert_array_equal(criteria.relit(rows, np.ldexp(L, k)), np.ldexp(base, k))
+
+
+@pytest.mark.parametrize("half", [False, True])
+def test_family_rows_whose_float32_sums_overflow_are_summed_in_float64(backend, half):
+    """Rows whose values are near float32's largest (products finite, sums not): those rows are summed in
+    float64 (finite, scipy's bits on ``float64(L)``), the others in float32 as before; float16 rows and their
+    decoded rows alike."""
     from prt.transfer.compact import CompactRows
 
     rng = np.random.default_rng(13)
-    m = _random_csr(rng, 30, 96)
-    m.data = (m.data / np.abs(m.data).max() * 1e20).astype(np.float32)
-    L = rng.normal(size=(96, 5)) * 1e20
+    m = _random_csr(rng, 30, 96, max_fill=0.9)
+    big = np.diff(m.indptr) >= 40
+    big[:5] = False
+    assert big.sum() >= 3
+    for r in np.flatnonzero(big):  # >= 40 values of 0.5e38..1e38, columns of 1..2 scaled to at least 0.25:
+        a, b = m.indptr[r], m.indptr[r + 1]  # every partial sum beyond the 10th past float32's largest
+        m.data[a:b] = (rng.uniform(0.5, 1.0, b - a) * 1e38).astype(np.float32)
+    L = rng.uniform(1.0, 2.0, size=(96, 5))
     rows = CompactRows.from_csr(m) if half else m
     d = rows.decoded() if half else m
-    want = np.asarray(d.astype(np.float64) @ criteria.family_columns(L))
+    op = criteria.relit_operand(L)
     got = criteria.relit(rows, L)
-    assert np.all(np.isfinite(got)) and np.abs(got).max() > np.finfo(np.float32).max
-    np.testing.assert_array_equal(got, want)
-    small = 2.0 ** -64
-    m2 = m.copy()
-    m2.data = (m2.data * np.float32(small)).astype(np.float32)
-    rows2 = CompactRows.from_csr(m2) if half else m2
-    d2 = rows2.decoded() if half else m2
-    np.testing.assert_array_equal(criteria.relit(rows2, L * small), np.asarray(d2 @ np.float32(L * small), np.float64))
+    assert np.all(np.isfinite(got)) and np.abs(got[big]).max() > np.finfo(np.float32).max
+    np.testing.assert_array_equal(got[big], np.asarray(d[np.flatnonzero(big)].astype(np.float64) @ op.values))
+    small = np.flatnonzero(~big)
+    np.testing.assert_array_equal(got[small], np.ldexp(np.asarray(d[small] @ op.scaled, np.float64), op.shift))
+    np.testing.assert_array_equal(criteria.relit(d, L), got)
 
 
 @pytest.mark.parametrize("K", [1, 7, 72, 200])

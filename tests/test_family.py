@@ -17,7 +17,8 @@ from prt.transfer.precompute import compute_transfer
 
 #: small cube maps keep the ray casting cheap (6 x 8 x 8 = 384 directions)
 PRT = PRTConfig(R=8)
-#: float32 rows, float64 sums: the two forms of one quantity agree to this relative tolerance
+#: float32 rows, family products summed in float32 (criteria.RELIT_FAMILY_DTYPE) and the rest in float64: the
+#: two forms of one quantity agree to this relative tolerance (a few products per sum here)
 TERM_RTOL = 1e-6
 
 

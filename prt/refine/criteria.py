@@ -328,9 +328,11 @@ class RelitOperand(NamedTuple):
     narrow: np.ndarray | None
     """the rounded columns' float32 copy, ``(M, K)`` (the same values; what the kernel reads), or None (one
     lighting, or columns beyond float32's range)"""
-    largest: float = 0.0
-    """the largest magnitude in ``narrow`` (0 without it): :func:`relit` sums in float32 only where no partial
-    sum can overflow"""
+    scaled: np.ndarray | None = None
+    """``narrow`` times ``2^-shift``, ``(M, K) float32``, its largest magnitude in [0.5, 1): what the float32 sums
+    read (None without ``narrow``)"""
+    shift: int = 0
+    """the power of two :attr:`scaled` is divided by (0 for all-zero columns)"""
 
 
 def relit_operand(L) -> RelitOperand:
@@ -342,7 +344,10 @@ def relit_operand(L) -> RelitOperand:
     if L.ndim != 2 or not _fits_float32(L):
         return RelitOperand(L, None)
     narrow = np.ascontiguousarray(L, np.float32)
-    return RelitOperand(narrow.astype(np.float64), narrow, float(np.abs(narrow).max(initial=0.0)))
+    top = float(np.abs(narrow).max(initial=0.0))
+    shift = int(np.frexp(top)[1]) if top > 0 else 0
+    scaled = np.ascontiguousarray(np.ldexp(narrow, -shift), np.float32)
+    return RelitOperand(narrow.astype(np.float64), narrow, scaled, shift)
 
 
 def relit(T, L) -> np.ndarray:
@@ -352,15 +357,20 @@ def relit(T, L) -> np.ndarray:
 
     A family's ``L (M, K)`` is taken rounded to float32 (:func:`family_columns`: half the bytes the product
     reads for every non-zero, a relative change of at most 2^-24 of each coefficient in float32's normal
-    range). On float32 values (float32 rows, or float16 rows decoded) each row is then summed in float32 from
-    0.0 in index order (:data:`RELIT_FAMILY_DTYPE`; float64 rows, columns beyond float32's range and rows
-    whose sums could overflow float32, :func:`_sums_fit_float32`, are summed in float64): the float16 rows carry 11 significant bits, and a float32 sum of a row's ~2,000
-    products stays about 1e-5 of the radiance, well inside the rows' own rounding (docs/criteria.md:
-    measured, and timed against the float64 sum). The ``numba`` backend runs
-    :func:`prt.backends.edge_kernels.csr_times_dense` on blocks of rows in parallel, sweeping the columns
-    in blocks whose rows of ``L`` stay in the cache (:data:`RELIT_L_BLOCK_BYTES`): the same bits as scipy's
-    ``csr_matvecs`` in the same type, which the reference runs. For ``L (M,)`` the sum is in float64 (the
-    kernel runs with one column on float16 rows: ``csr_matvec``'s arithmetic, from 0.0 in index order)."""
+    range). On float32 values (float16 rows decoded, or float32 rows) each row is then summed in float32 from
+    0.0 in index order (:data:`RELIT_FAMILY_DTYPE`), on the columns scaled by a power of two to a largest
+    magnitude in [0.5, 1) and scaled back in float64 (:class:`RelitOperand`: the same bits for any power-of-two
+    scale of the lighting, and no overflow from the lighting's own range); a row whose float32 sums are not all
+    finite is summed in float64 instead, as are float64 rows and columns beyond float32's range. Why float32
+    is enough for a criterion that ranks edges: the float16 rows carry 11 significant bits, and a float32 sum
+    of a row's ~2,000 products stays about 1e-5 of the radiance, an order below the rows' own rounding
+    (docs/criteria.md: measured, with the meshes it gives and the time against the float64 sum).
+
+    The ``numba`` backend runs :func:`prt.backends.edge_kernels.csr_times_dense` on blocks of rows in parallel,
+    sweeping the columns in blocks whose rows of ``L`` stay in the cache (:data:`RELIT_L_BLOCK_BYTES`): the
+    same bits as scipy's ``csr_matvecs`` in the same type, which the reference runs. For ``L (M,)`` the sum is
+    in float64 (the kernel runs with one column on float16 rows: ``csr_matvec``'s arithmetic, from 0.0 in
+    index order)."""
     m = _rows(T)
     op = relit_operand(L)
     L = op.values
@@ -369,10 +379,27 @@ def relit(T, L) -> np.ndarray:
     if L.ndim == 2 and L.shape[1] == 0:
         return np.zeros((m.shape[0], 0))
     half = isinstance(m, CompactRows)
-    in32 = RELIT_FAMILY_DTYPE == np.float32 and op.narrow is not None and _sums_fit_float32(m, half, op.largest)
+    in32 = (RELIT_FAMILY_DTYPE == np.float32 and op.scaled is not None
+            and (half or np.asarray(m.data).dtype == np.float32))
+    r = _product(m, op, half, in32)
+    if in32:
+        bad = ~np.isfinite(r).all(axis=1)
+        r = np.ldexp(r.astype(np.float64), op.shift)
+        if bad.any():  # a float32 sum overflowed (or the row is not finite): those rows in float64
+            rows = np.flatnonzero(bad)
+            part = m.subset(rows).in_kind("indices") if half else m.tocsr()[rows] if isinstance(m, CSRView) else m[rows]
+            r[rows] = _product(part, op, half, False)
+        return r
+    return r.ravel() if L.ndim == 1 else r
+
+
+def _product(m, op: RelitOperand, half: bool, in32: bool) -> np.ndarray:
+    """:func:`relit`'s product of rows ``m`` with ``op``: ``(n, K) float32`` sums of ``op.scaled`` when ``in32``,
+    else ``(n, K)`` or ``(n, 1)`` float64 sums of ``op.values``."""
+    L = op.values
     k = _kernels() if L.ndim == 2 or half else None
     if k is not None:
-        L2 = op.narrow if op.narrow is not None else np.ascontiguousarray(L.reshape(len(L), -1))
+        L2 = op.scaled if in32 else op.narrow if op.narrow is not None else np.ascontiguousarray(L.reshape(len(L), -1))
         out = np.empty((m.shape[0], L2.shape[1]), np.float32 if in32 else np.float64)
         p = m.indptr
         cols = max(1, RELIT_L_BLOCK_BYTES // (L2.shape[1] * L2.itemsize))
@@ -383,28 +410,11 @@ def relit(T, L) -> np.ndarray:
         # blocks of about RELIT_WORK products (non-zeros x K)
         rows = max(1, int(RELIT_WORK / max(1.0, m.nnz / max(m.shape[0], 1) * L2.shape[1])))
         _in_blocks(m.shape[0], rows, max(1, rows // 16), run)
-        out = out.astype(np.float64, copy=False)
-        return out.ravel() if L.ndim == 1 else out
-    r = np.asarray((m.decoded() if half else m.tocsr()) @ (op.narrow if in32 else L), np.float64)
-    return r.ravel() if L.ndim == 1 else r
-
-
-def _sums_fit_float32(m, half: bool, largest: float) -> bool:
-    """Whether rows ``m`` (float16 :class:`CompactRows`, or a CSR matrix) hold float32 values whose products with
-    columns of magnitude at most ``largest`` can be summed in float32 without overflow: every partial sum is at
-    most (a row's non-zeros) x (the largest value) x ``largest``, kept below half of float32's largest value.
-    The largest value of float16 rows is bounded by their scales (a half is at most 65,504), read without a
-    pass over the values."""
-    if not half and m.data.dtype != np.float32:
-        return False
-    n = np.diff(np.asarray(m.indptr, np.int64))
-    if not len(n) or int(n.max()) == 0:
-        return True
-    if half:
-        top = float(np.finfo(np.float16).max) * float(np.max(m.scale, initial=0.0))
-    else:
-        top = float(np.max(np.abs(m.data), initial=0.0))
-    return float(n.max()) * top * float(largest) <= 0.5 * float(np.finfo(np.float32).max)
+        return out
+    rows = m.decoded() if half else m.tocsr()
+    if in32:
+        return np.asarray(rows @ op.scaled, np.float32)
+    return np.asarray(rows @ L, np.float64).reshape(m.shape[0], -1)
 
 
 def family_columns(L) -> np.ndarray:
