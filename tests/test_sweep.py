@@ -4,6 +4,7 @@ leave one intact entry, and bad input in a task fails the sweep with its one lin
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import signal
 import threading
@@ -72,6 +73,36 @@ def test_planned_jobs_leave_run_scene_nothing_to_compute(tmp_path, mitsuba_varia
     assert out.work["references"] == 0 and "transfers" not in out.work
     assert reference.render_count() == n0
     assert {r["experiment"] for r in out.rows} == {"fig2", "fig3", "fig3_search", "sweep", "relighting"}
+
+
+def test_reference_killed_mid_chain_renders_the_rest(tmp_path, mitsuba_variant):
+    """A worker killed after a reference's first renders (first seed, second seed, AOVs) but before the renders
+    its noise asks for at raised spp leaves no completion mark: the reference job is not cached, its rerun
+    renders the rest, and run_scene then renders nothing (the tiny scene's noise does raise its spp)."""
+    from harness.experiments.plan import is_cached, planned_jobs, reference_done_path, run_job
+    from harness.experiments.run import SECOND_SEED_OFFSET, SceneRun, run_scene
+    from harness.mitsuba.frame import reference_frame
+    from harness.mitsuba.reference import cache_key
+
+    cfg = _cfg(tmp_path / "cache")
+    run = SceneRun(default_scene(), cfg)
+    job = next(j for j in planned_jobs(run, mitsuba_variant[1]) if j.kind == "reference")
+    assert run_job(SceneRun(default_scene(), cfg), job)["computed"]
+    assert is_cached(run, job)
+    env, variant = job.args
+    sc = dataclasses.replace(run.scene, environment=env)
+    second = cache_key(sc, run._spp(env), cfg.seed + SECOND_SEED_OFFSET, variant, frame=reference_frame(env))
+    aov = cache_key(sc, 1, 0, variant, "aov")
+    keep = {f"{job.key}.exr", f"{job.key}.json", f"{second}.exr", f"{second}.json", f"{aov}.aov.npz"}
+    root = os.path.dirname(reference_done_path(run, job))
+    gone = [f for f in os.listdir(root) if f not in keep]
+    for f in gone:  # what a kill after the first renders would not have written
+        os.remove(os.path.join(root, f))
+    assert f"{job.key}.done" in gone and any(f.endswith(".exr") for f in gone)  # the chain did go on
+    assert not is_cached(run, job)
+    again = run_job(SceneRun(default_scene(), cfg), job)
+    assert again["computed"] and again["renders"] > 0 and is_cached(run, job)
+    assert run_scene(default_scene(), cfg).work["references"] == 0
 
 
 @pytest.mark.parametrize("scheduler", ["local:1", "local:2", "tcp"])

@@ -118,8 +118,10 @@ def is_cached(run, job: Job, *, thorough: bool = True) -> bool:
     """True when ``job``'s result is in ``run.cfg.cache_dir`` (then it is not run). ``thorough``: a transfer
     or mesh entry is read back (a corrupt one counts as absent: what the task checks); otherwise only its
     file is looked for (what the client checks before submitting: no entry is read). A reference counts
-    as cached when its first render, its second-seed render and its AOVs are there (a reference whose
-    noise then asks for more spp renders the rest in the client)."""
+    as cached when its first render, its second-seed render, its AOVs and its completion mark
+    (:func:`reference_done_path`, written once the whole convergence chain is cached: a worker killed
+    between the first renders and the renders at raised spp leaves no mark, so the rerun task renders the
+    rest) are there."""
     from harness.experiments.run import SECOND_SEED_OFFSET
     from harness.mitsuba.frame import reference_frame
     from harness.mitsuba.reference import cache_key
@@ -135,7 +137,15 @@ def is_cached(run, job: Job, *, thorough: bool = True) -> bool:
     second = cache_key(sc, run._spp(env), run.cfg.seed + SECOND_SEED_OFFSET, variant, frame=reference_frame(env))
     aov = cache_key(sc, 1, 0, variant, "aov")
     return all(os.path.exists(os.path.join(root, f)) for f in
-               (f"{job.key}.exr", f"{job.key}.json", f"{second}.exr", f"{second}.json", f"{aov}.aov.npz"))
+               (f"{job.key}.exr", f"{job.key}.json", f"{second}.exr", f"{second}.json", f"{aov}.aov.npz")) \
+        and os.path.exists(reference_done_path(run, job))
+
+
+def reference_done_path(run, job: Job) -> str:
+    """The completion mark of reference ``job`` in ``run``'s cache: an empty file :func:`run_job` writes
+    (atomically) after :meth:`SceneRun.reference_check` returned, every render of the convergence chain
+    then cached."""
+    return os.path.join(run.cfg.cache_dir, "reference", f"{job.key}.done")
 
 
 def run_job(run, job: Job) -> dict:
@@ -156,6 +166,10 @@ def run_job(run, job: Job) -> dict:
                 raise RuntimeError(f"reference job: this process renders with Mitsuba variant {have}, the sweep "
                                    f"fixed {variant} (part of the reference's cache key)")
             run.reference_check(env)
+            from prt.io import atomic_path
+
+            with atomic_path(reference_done_path(run, job)) as tmp:  # the chain is cached: mark it done
+                open(tmp, "wb").close()
         elif job.kind == "transfer":
             _object_transfer(run, job)
         else:
