@@ -181,9 +181,9 @@ def test_family_products_in_float32_are_within_the_sum_bound(backend, monkeypatc
 
 @pytest.mark.parametrize("half", [False, True])
 def test_family_products_in_float32_keep_their_bits_under_power_of_two_scales(backend, half):
-    """The float32 sums run on the columns scaled to a largest magnitude in [0.5, 1): a lighting times 2^90 or
-    2^-90 gives the radiance times the same power, bit for bit (and the float32 sums of the unscaled columns
-    where they do not overflow or underflow)."""
+    """The float32 sums run on the columns scaled to a largest magnitude in [0.5, 1): a lighting times 2^120
+    (whose unscaled products would overflow float32) or 2^-60 gives the radiance times the same power, bit for
+    bit (and the float32 sums of the unscaled columns where they neither overflow nor underflow)."""
     from prt.transfer.compact import CompactRows
 
     rng = np.random.default_rng(14)
@@ -193,7 +193,8 @@ def test_family_products_in_float32_keep_their_bits_under_power_of_two_scales(ba
     base = criteria.relit(rows, L)
     d = rows.decoded() if half else m
     np.testing.assert_array_equal(base, np.asarray(d @ np.float32(L), np.float64))
-    for k in (90, -90):
+    assert np.abs(d).max() * np.abs(L).max() * 2.0 ** 120 > np.finfo(np.float32).max  # unscaled: overflow
+    for k in (120, -60):
         np.testing.assert_array_equal(criteria.relit(rows, np.ldexp(L, k)), np.ldexp(base, k))
 
 
