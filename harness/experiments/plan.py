@@ -153,6 +153,7 @@ def run_job(run, job: Job) -> dict:
     again here: another worker may have written it since the client looked); returns
     ``{"kind", "key", "computed": bool, "rays": int, "renders": int}``. Writes only into the cache."""
     from harness.mitsuba.reference import render_count
+    from prt.io import atomic_path
 
     r0, n0 = run.work["rays"], render_count()
     computed = not is_cached(run, job)
@@ -166,8 +167,6 @@ def run_job(run, job: Job) -> dict:
                 raise RuntimeError(f"reference job: this process renders with Mitsuba variant {have}, the sweep "
                                    f"fixed {variant} (part of the reference's cache key)")
             run.reference_check(env)
-            from prt.io import atomic_path
-
             with atomic_path(reference_done_path(run, job)) as tmp:  # the chain is cached: mark it done
                 open(tmp, "wb").close()
         elif job.kind == "transfer":

@@ -411,10 +411,10 @@ def _product(m, op: RelitOperand, half: bool, in32: bool) -> np.ndarray:
         rows = max(1, int(RELIT_WORK / max(1.0, m.nnz / max(m.shape[0], 1) * L2.shape[1])))
         _in_blocks(m.shape[0], rows, max(1, rows // 16), run)
         return out
-    rows = m.decoded() if half else m.tocsr()
+    mat = m.decoded() if half else m.tocsr()
     if in32:
-        return np.asarray(rows @ op.scaled, np.float32)
-    return np.asarray(rows @ L, np.float64).reshape(m.shape[0], -1)
+        return np.asarray(mat @ op.scaled, np.float32)
+    return np.asarray(mat @ L, np.float64).reshape(m.shape[0], -1)
 
 
 def family_columns(L) -> np.ndarray:
