@@ -5,7 +5,7 @@ family mesh is worse. A diagnostic beside the reproduction, not part of it.
 
 Run from the repository root, e.g.::
 
-    python scripts/family_equal_quality.py default --quick --vertices 3060,5000 --families 45:19,45:46
+    python scripts/family_equal_quality.py default --quick --vertices 3060,5000 --families 45:19,45:55
     python scripts/family_equal_quality.py default --quick --vertices 3060,4000 --base-vertices 26
     python scripts/family_equal_quality.py default --quick --vertices 3060,3750 --base-vertices 26 --split edge \
         --min-edge 0.02
