@@ -53,8 +53,10 @@ class ReproduceConfig:
     """how the relighting experiment's family meshes are split, comma-separated: red_green (the paper's 1-to-4
     splits), edge (edge splits, prt.refine.edgesplit: the mesh's column reads e.g. "family ±45°/19 edge"; made
     with alpha 0, which edge splits do not take); one mesh per family and split"""
-    families: str = "45:19"
-    """lighting families of the relighting experiment's family meshes, comma-separated: WINDOW:COUNT is the
+    families: str = "45:19,45:91@9"
+    """lighting families of the relighting experiment's family meshes, comma-separated (default: the ±45° window
+    sampled every 5° and every 1°, the environment 10 % of the prior in both, so the report shows what a finer
+    sampling of the same window buys: docs/criteria.md): WINDOW:COUNT is the
     scene's environment rotated about +y by COUNT angles evenly spaced over +-WINDOW degrees (endpoints
     included), WINDOW:COUNT+alt adds the scene's alternate environments, alt alone is the environment and
     its alternates, @OWN after any of them sets the environment's own weight (Family.own_weight, default 1;

@@ -55,8 +55,8 @@ SAME_ANGLE_DEG = 1e-6
 #: the values of metrics.csv ``held_out`` for this experiment
 HELD_OUT = ("own", "inside", "outside", "alternate", "member", "other")
 
-#: the default --families
-DEFAULT_FAMILIES = "45:19"
+#: the default --families (:attr:`harness.experiments.config.ReproduceConfig.families`)
+DEFAULT_FAMILIES = "45:19,45:91@9"
 
 
 def _family_cls():
