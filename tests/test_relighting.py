@@ -15,6 +15,10 @@ from prt.errors import InputError
 from prt.scene.model import default_scene
 
 
+#: the environment's share of the default families' priors is 0.1 up to float64 rounding of their sums
+PRIOR_SHARE_RTOL = 1e-12
+
+
 def _cfg(tmp_path, **kw):
     return ReproduceConfig(quick=True, R=4, width=24, spp=4, cache_dir=os.fspath(tmp_path), **kw).resolved()
 
@@ -51,6 +55,25 @@ def test_held_out_set_is_disjoint_from_the_family():
     mids = sorted(t.rotation_deg for t in narrow["inside"])
     assert np.allclose(mids, np.arange(-42.5, 45.0, 5.0))
     assert set(rl.OUTSIDE_ANGLES_DEG) <= {t.rotation_deg for t in narrow["outside"]}  # + the wide family's
+
+
+def test_default_families_hold_out_each_others_tests():
+    """The default families (ReproduceConfig.families: one window sampled every 5 and every 1 degree) each
+    keep every in-between rotation of the other away from their members, half a step of their own off or more
+    (the finer family subdivides each of the coarser one's intervals into an odd count, 5, so the coarser
+    one's midpoints are the finer one's too), and keep the environment's share of the prior alike."""
+    fams = rl.parse_families(ReproduceConfig().families)
+    assert ReproduceConfig().families == rl.DEFAULT_FAMILIES and len(fams) == 2
+    coarse, fine = sorted(fams, key=lambda f: f.rotations)
+    assert (coarse.window_deg, fine.window_deg) == (45.0, 45.0)
+    fine_step = float(np.diff(fine.angles()).min())
+    for a in np.arange(-42.5, 45.0, 5.0):  # the coarse family's 18 midpoints
+        assert not rl.is_member(fine, a) and np.abs(fine.angles() - a).min() >= fine_step / 2 - 1e-9
+    for a in rl._between(fine):
+        assert not rl.is_member(coarse, a)
+    for f in fams:  # the environment: 2 of 20 members' worth in both (Family.prior, mean 1)
+        p = f.prior(f.n_members())
+        assert p[f.own_index()] / p.sum() == pytest.approx(0.1, rel=PRIOR_SHARE_RTOL)
 
 
 def test_full_turn_in_between_rotations_go_round_the_circle():
