@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from harness.experiments.config import ReproduceConfig
 from prt.errors import InputError
 
 #: the experiment's name in metrics.csv and --experiments
@@ -55,8 +56,8 @@ SAME_ANGLE_DEG = 1e-6
 #: the values of metrics.csv ``held_out`` for this experiment
 HELD_OUT = ("own", "inside", "outside", "alternate", "member", "other")
 
-#: the default --families (:attr:`harness.experiments.config.ReproduceConfig.families`)
-DEFAULT_FAMILIES = "45:19,45:91@9"
+#: the default --families
+DEFAULT_FAMILIES = ReproduceConfig.families
 
 
 def _family_cls():
