@@ -37,8 +37,51 @@ import numpy as np  # noqa: E402
 
 #: a triangle is swept when its vertex luminance spans more than this fraction of the lit level
 SPAN = 0.25
+#: the radius, in uniform spacings, over which the boundaries' directions are pooled (a stretched triangle's length)
+SCALE = 3.0
+#: the caps on the aspect of an aligned mesh's triangles in the printed vertex shares
+ASPECT_CAPS = (2.0, 4.0)
 #: the share of uniform's squared mesh error whose pixels are counted
 ERROR_SHARE = 0.9
+
+
+def face_gradients(positions, faces, values) -> np.ndarray:
+    """``(m, 3) float64``: the gradient, in each triangle's plane, of the linear interpolant of ``values (n,)``
+    over ``faces (m, 3)`` of ``positions (n, 3)`` (0 on a degenerate triangle)."""
+    p = np.asarray(positions, np.float64)
+    f = np.asarray(faces)
+    v = np.asarray(values, np.float64)
+    e1, e2 = p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]
+    d1, d2 = v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    a11, a12, a22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    det = a11 * a22 - a12 * a12
+    ok = det > 1e-30 * np.maximum(a11 * a22, 1e-300)
+    det = np.where(ok, det, 1.0)
+    x = np.where(ok, (a22 * d1 - a12 * d2) / det, 0.0)  # g = x e1 + y e2 with g.e1 = d1, g.e2 = d2
+    y = np.where(ok, (a11 * d2 - a12 * d1) / det, 0.0)
+    return x[:, None] * e1 + y[:, None] * e2
+
+
+def pooled_aspect(positions, faces, tensors, radius: float) -> np.ndarray:
+    """``(m,) float64``: ``sqrt(l1 / l2)`` of the two largest eigenvalues of ``tensors (m, 3, 3)`` (symmetric,
+    positive semi-definite, in each triangle's plane) summed over the triangles whose centroids lie within
+    ``radius`` of each triangle's centroid (itself included); inf where only one direction is seen, 1 where
+    none (no gradient)."""
+    import scipy.sparse as sps
+    from scipy.spatial import cKDTree
+
+    c = np.asarray(positions, np.float64)[np.asarray(faces)].mean(axis=1)
+    tree = cKDTree(c)
+    pairs = tree.sparse_distance_matrix(tree, float(radius), output_type="coo_matrix")
+    near = sps.csr_matrix((np.ones(pairs.nnz), (pairs.row, pairs.col)), shape=(len(c), len(c)))
+    near = near + sps.identity(len(c), format="csr")  # sparse_distance_matrix drops the zero distances
+    near.data[:] = 1.0
+    pooled = (near @ np.asarray(tensors, np.float64).reshape(len(c), 9)).reshape(-1, 3, 3)
+    w = np.linalg.eigvalsh(pooled)
+    top, second = w[:, 2], np.maximum(w[:, 1], 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.sqrt(top / second)
+    return np.where(top > 0, r, 1.0)
 
 
 def main(argv=None) -> int:
@@ -50,6 +93,8 @@ def main(argv=None) -> int:
     ap.add_argument("--step", type=float, default=1.0, help="rotation step of the sweep, degrees")
     ap.add_argument("--side", type=int, default=101, help="the uniform mesh's side (N x N vertices)")
     ap.add_argument("--span", type=float, default=SPAN, help="luminance span of a swept triangle, x the lit level")
+    ap.add_argument("--scale", type=float, default=SCALE,
+                    help="radius in uniform spacings over which the boundaries' directions are pooled")
     ap.add_argument("--out", default="out/swept", help="folder for swept_boundary.png")
     a = ap.parse_args(argv)
 
@@ -72,11 +117,14 @@ def main(argv=None) -> int:
     F, P = rec.faces, rec.positions
     angles = np.arange(-a.window, a.window + 1e-9, a.step)
     swept = np.zeros(len(F), bool)
+    J = np.zeros((len(F), 3, 3))
     for light in run.lightings_of([rotated(scene.environment, float(t)) for t in angles]):
         lum = relight(T, light.kept, rec.albedo) @ np.asarray(LUMINANCE)
-        lit = float(np.percentile(lum, 95))
+        lit = max(float(np.percentile(lum, 95)), 1e-30)
         span = lum[F].max(axis=1) - lum[F].min(axis=1)
-        swept |= span > a.span * max(lit, 1e-30)
+        swept |= span > a.span * lit
+        g = face_gradients(P, F, lum / lit)
+        J += g[:, :, None] * g[:, None, :]
     area = face_areas(P, F)
     share = float(area[swept].sum() / area.sum())
     print(f"{scene.name}: {len(angles)} rotations over ±{a.window:g}° every {a.step:g}°; {swept.mean():.1%} of uniform "
@@ -94,6 +142,16 @@ def main(argv=None) -> int:
                   f"against uniform's {1 / (a.side - 1):.4g}): about {est:,.0f} vertices = {est / a.side ** 2:.0%} of "
                   f"uniform's {a.side ** 2:,} to be as fine wherever a boundary can lie"
                   + (" (the default base)" if base == b else ""))
+    spacing = float(np.median(np.linalg.norm(P[F[:, 1]] - P[F[:, 0]], axis=1)))
+    if rec.grid is not None:
+        spacing = float(rec.grid[0]) / (a.side - 1)
+    aspect = pooled_aspect(P, F, J, a.scale * spacing)[swept]
+    if len(aspect):
+        q = np.percentile(aspect, [25, 50, 75])
+        shares = ", ".join(f"{np.mean(1 / np.minimum(aspect, c)):.2f} at aspect <= {c:g}" for c in ASPECT_CAPS)
+        print(f"  the boundaries' directions pooled over {a.scale:g} spacings ({a.scale * spacing:.3g}): sqrt(l1/l2) "
+              f"on the swept triangles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} (quartiles); a mesh aligned with them "
+              f"would need about {shares} of the swept region's vertices")
     fam = Family(rotations=a.rotations, window_deg=a.window)
     tests = [t for t in rl.lighting_set(scene, [fam]) if rl.held_out_kind(t, fam) == "inside"]
     run.lightings_of([t.environment for t in tests])
