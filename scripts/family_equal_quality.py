@@ -8,17 +8,61 @@ Run from the repository root, e.g.::
     python scripts/family_equal_quality.py default --quick --vertices 3060,5000 --families 45:19,45:55
     python scripts/family_equal_quality.py default --quick --vertices 3060,4000 --base-vertices 26
     python scripts/family_equal_quality.py default --quick --vertices 3060,3750 --base-vertices 26 --split edge \
-        --min-edge 0.02
+        --min-edge 0.02 --coverage
+
+``--coverage`` also says where each family mesh's vertices lie: in the swept region (the uniform triangles a
+shadow boundary crosses under some rotation of the ±45° window every 1°, ``scripts/swept_boundary.py``), in a
+halo within ``HALO`` uniform spacings of it, or elsewhere, each with its density against uniform's vertices
+there (a vertex is counted in the region of the uniform triangle whose centroid is nearest).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 
 sys.path.insert(0, ".")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # swept_boundary, beside this script
 
 import numpy as np  # noqa: E402
+
+#: ``--coverage``: the halo around the swept region, in uniform spacings
+HALO = 2.5
+
+
+def coverage_regions(run, u) -> tuple:
+    """``(centroids (m, 3), region (m,) int8, uniform counts (3,))`` of the uniform variant ``u``'s receiver
+    triangles: region 0 swept (:func:`swept_boundary.swept_faces` over ±45° every 1°), 1 within :data:`HALO`
+    spacings of a swept centroid, 2 elsewhere; the counts are uniform's vertices nearest each region's
+    triangles (its vertices located as the family meshes' are)."""
+    from scipy.spatial import cKDTree
+
+    from swept_boundary import swept_faces
+
+    rec = u.receiver
+    P, F = rec.positions, rec.faces
+    swept, _ = swept_faces(run, u, np.arange(-45.0, 45.0 + 1e-9, 1.0))
+    c = P[F].mean(axis=1)
+    spacing = float(np.median(np.linalg.norm(P[F[:, 1]] - P[F[:, 0]], axis=1)))
+    region = np.full(len(F), 2, np.int8)
+    if swept.any():
+        d, _ = cKDTree(c[swept]).query(c)
+        region[d <= HALO * spacing] = 1
+    region[swept] = 0
+    counts = np.bincount(region[cKDTree(c).query(P)[1]], minlength=3)
+    return c, region, counts
+
+
+def coverage_line(regions, positions) -> str:
+    """Where ``positions (n, 3)`` (a family mesh's receiver vertices) lie among :func:`coverage_regions`."""
+    from scipy.spatial import cKDTree
+
+    c, region, ucount = regions
+    got = np.bincount(region[cKDTree(c).query(np.asarray(positions, np.float64))[1]], minlength=3)
+    names = ("swept region", f"halo (<= {HALO:g} spacings)", "elsewhere")
+    return "; ".join(f"{n} {int(g):,} vertices ({g / max(int(k), 1):.2f} of uniform's {int(k):,})"
+                     for n, g, k in zip(names, got, ucount))
 
 
 def main(argv=None) -> int:
@@ -43,6 +87,8 @@ def main(argv=None) -> int:
 
     ap.add_argument("--priority", default=None, choices=get_args(Priority),
                     help="the adaptive meshes' priority (RefineConfig.priority; default the criterion's own, auto)")
+    ap.add_argument("--coverage", action="store_true",
+                    help="also print how many of each mesh's vertices lie in the swept region, its halo and elsewhere")
     a = ap.parse_args(argv)
 
     from harness.cli.scenes import load_scene
@@ -73,6 +119,7 @@ def main(argv=None) -> int:
     base = a.base_vertices or "default"
     floor = f", edge floor {a.min_edge:g}" if a.min_edge else ""
     floor += f", priority {a.priority}" if a.priority else ""
+    regions = coverage_regions(run, u) if a.coverage else None
     print(f"{scene.name}: uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±45°/19: "
           f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}, {a.split} splits{floor}")
     for fam in rl.parse_families(a.families):
@@ -83,6 +130,8 @@ def main(argv=None) -> int:
             short = f" (stopped at {got:,}: {got / a.side ** 2:.0%}, stop {v.stats.get('stop')})" if got != n else ""
             print(f"  family {fam.label()} at {n:,} vertices ({n / a.side ** 2:.0%} of uniform's){short}: ratio mean "
                   f"{r.mean():.3f}, max {r.max():.3f}, worse on {int((r > 1).sum())} of {len(r)}", flush=True)
+            if regions is not None:
+                print("    " + coverage_line(regions, v.receiver.positions))
             if a.per_rotation:
                 print("    " + ", ".join(f"{t.rotation_deg:+g}°: {x:.3f}{'*' if x > 1 else ''}" for t, x in zip(tests, r)))
     return 0

@@ -84,6 +84,30 @@ def pooled_aspect(positions, faces, tensors, radius: float) -> np.ndarray:
     return np.where(top > 0, r, 1.0)
 
 
+def swept_faces(run, u, angles, span: float = SPAN) -> tuple:
+    """``(swept (m,) bool, J (m, 3, 3) float64)`` of the receiver of the variant ``u`` of ``run`` (a
+    :class:`harness.experiments.run.SceneRun`), relit under the scene's environment rotated by each of ``angles``
+    (degrees about +y): a triangle is swept when its vertices' luminance spans more than ``span`` of the lit level
+    (the 95th percentile of the vertex luminance) under some rotation; ``J`` sums, over the rotations, ``g g^T`` of
+    the gradient ``g`` of its linear luminance over the lit level (:func:`face_gradients`)."""
+    from prt.refine.criteria import LUMINANCE
+    from prt.relight.product import relight
+    from prt.scene.model import rotated
+
+    rec = u.receiver
+    T = u.transfers[run.index]
+    F, P = rec.faces, rec.positions
+    swept = np.zeros(len(F), bool)
+    J = np.zeros((len(F), 3, 3))
+    for light in run.lightings_of([rotated(run.scene.environment, float(t)) for t in angles]):
+        lum = relight(T, light.kept, rec.albedo) @ np.asarray(LUMINANCE)
+        lit = max(float(np.percentile(lum, 95)), 1e-30)
+        swept |= lum[F].max(axis=1) - lum[F].min(axis=1) > span * lit
+        g = face_gradients(P, F, lum / lit)
+        J += g[:, :, None] * g[:, None, :]
+    return swept, J
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", help="scene spec: default, or a scene file")
@@ -104,9 +128,7 @@ def main(argv=None) -> int:
     from harness.experiments.run import SceneRun
     from prt.geometry.mesh import face_areas
     from prt.refine.config import Family, RefineConfig
-    from prt.refine.criteria import LUMINANCE
     from prt.relight.product import relight
-    from prt.scene.model import rotated
 
     cfg = ReproduceConfig(quick=a.quick).resolved()
     scene = load_scene(a.scene, cfg.width, cfg.width)
@@ -116,15 +138,7 @@ def main(argv=None) -> int:
     T = u.transfers[run.index]
     F, P = rec.faces, rec.positions
     angles = np.arange(-a.window, a.window + 1e-9, a.step)
-    swept = np.zeros(len(F), bool)
-    J = np.zeros((len(F), 3, 3))
-    for light in run.lightings_of([rotated(scene.environment, float(t)) for t in angles]):
-        lum = relight(T, light.kept, rec.albedo) @ np.asarray(LUMINANCE)
-        lit = max(float(np.percentile(lum, 95)), 1e-30)
-        span = lum[F].max(axis=1) - lum[F].min(axis=1)
-        swept |= span > a.span * lit
-        g = face_gradients(P, F, lum / lit)
-        J += g[:, :, None] * g[:, None, :]
+    swept, J = swept_faces(run, u, angles, a.span)
     area = face_areas(P, F)
     share = float(area[swept].sum() / area.sum())
     print(f"{scene.name}: {len(angles)} rotations over ±{a.window:g}° every {a.step:g}°; {swept.mean():.1%} of uniform "
