@@ -88,6 +88,10 @@ def refined_key(scene, index: int, refine_cfg, prt_cfg, environment=None) -> str
         rc.pop("min_edge", None)                                    # key's fields as before the floor existed
     else:
         rc["min_edge"] = float(rc["min_edge"])  # 1 and 1.0, or a numpy float, are one floor
+    if not rc.get("flip") or refine_cfg.method == "uniform":  # no flips: the key's fields as before flips existed
+        rc.pop("flip", None)
+    else:
+        rc["flip"] = True
     if rc.get("split") == "red_green":  # the default split (and no edge-split setting): the keys of the meshes
         del rc["split"]                  # made before edge splits existed
         rc.pop("edge_min_angle_deg", None)

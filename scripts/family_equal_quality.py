@@ -78,18 +78,33 @@ def main(argv=None) -> int:
                     help="how the adaptive meshes are split (RefineConfig.split)")
     ap.add_argument("--per-rotation", action="store_true",
                     help="also print each in-between rotation's ratio (angle: ratio; * where the family mesh is worse)")
-    ap.add_argument("--min-edge", type=float, default=None,
+    ap.add_argument("--min-edge", default=None,
                     help="the adaptive meshes' edge-length floor (RefineConfig.min_edge; e.g. the uniform mesh's "
-                         "spacing, 2 / (side - 1) on the default scene's 2 x 2 ground; default none)")
+                         "spacing, 2 / (side - 1) on the default scene's 2 x 2 ground, which 'uniform' names on a "
+                         "grid receiver; default none)")
     from typing import get_args
 
     from prt.refine.config import Priority
 
     ap.add_argument("--priority", default=None, choices=get_args(Priority),
                     help="the adaptive meshes' priority (RefineConfig.priority; default the criterion's own, auto)")
+    ap.add_argument("--flip", action="store_true",
+                    help="flip the edge-split meshes' edges to the diagonals with the smaller term (RefineConfig.flip)")
     ap.add_argument("--coverage", action="store_true",
                     help="also print how many of each mesh's vertices lie in the swept region, its halo and elsewhere")
+    ap.add_argument("--tie", default=None, metavar="LO:HI[:STEP]",
+                    help="also search, by bisection on multiples of STEP (default 50) in LO .. HI, for the fewest "
+                         "vertices at which each family mesh is no worse than uniform under every rotation (it "
+                         "assumes that holding is monotone in the count; the counts it tried are printed)")
     a = ap.parse_args(argv)
+    tie = None
+    if a.tie is not None:
+        try:
+            tie = [int(x) for x in a.tie.split(":")]
+            lo, hi, step = (tie + [50])[:3]
+            assert len(tie) in (2, 3) and 0 < lo < hi and step > 0
+        except (ValueError, AssertionError):
+            ap.error(f"--tie: expected LO:HI or LO:HI:STEP with 0 < LO < HI and STEP > 0, got {a.tie!r}")
 
     from harness.cli.scenes import load_scene
     from harness.experiments import relighting as rl
@@ -106,10 +121,22 @@ def main(argv=None) -> int:
                 rc = dataclasses.replace(rc, min_edge=float(a.min_edge))
             if a.priority is not None and rc.method == "adaptive":
                 rc = dataclasses.replace(rc, priority=a.priority)
+            if a.flip and rc.method == "adaptive":
+                rc = dataclasses.replace(rc, flip=True)
             return rc
 
     cfg = ReproduceConfig(quick=a.quick).resolved()
     scene = load_scene(a.scene, cfg.width, cfg.width)
+    if a.min_edge == "uniform":
+        grid = scene.objects[scene.receiver_index()].grid
+        if grid is None:
+            ap.error("--min-edge uniform: the receiver is not a grid; give the floor in scene units")
+        a.min_edge = float(grid[0]) / (a.side - 1)
+    elif a.min_edge is not None:
+        try:
+            a.min_edge = float(a.min_edge)
+        except ValueError:
+            ap.error(f"--min-edge: expected a length or 'uniform', got {a.min_edge!r}")
     run = Run(scene, cfg)
     fam19 = Family(rotations=19, window_deg=45.0)
     tests = [t for t in rl.lighting_set(run.scene, [fam19]) if rl.held_out_kind(t, fam19) == "inside"]
@@ -119,6 +146,7 @@ def main(argv=None) -> int:
     base = a.base_vertices or "default"
     floor = f", edge floor {a.min_edge:g}" if a.min_edge else ""
     floor += f", priority {a.priority}" if a.priority else ""
+    floor += ", flips" if a.flip else ""
     regions = coverage_regions(run, u) if a.coverage else None
     print(f"{scene.name}: uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±45°/19: "
           f"mesh RMSE mean {ue.mean():.4g}; adaptive base {base}, {a.split} splits{floor}")
@@ -134,7 +162,41 @@ def main(argv=None) -> int:
                 print("    " + coverage_line(regions, v.receiver.positions))
             if a.per_rotation:
                 print("    " + ", ".join(f"{t.rotation_deg:+g}°: {x:.3f}{'*' if x > 1 else ''}" for t, x in zip(tests, r)))
+        if tie is not None:
+            print("    " + tie_search(lambda n: worst_ratio(run, fam, n, a.split, tests, ue), lo, hi, step))
     return 0
+
+
+def worst_ratio(run, fam, n: int, split: str, tests, ue) -> float:
+    """The largest ratio of the ``fam`` mesh of ``n`` vertices' mesh RMSE to uniform's (``ue``) under ``tests``."""
+    v = run.variant("adaptive", "family", n, family=fam, split=split)
+    return float(max(run.mesh_rmse_under(v, t.environment)["mesh_rmse"] / e for t, e in zip(tests, ue)))
+
+
+def tie_search(worst, lo: int, hi: int, step: int) -> str:
+    """Bisection for the fewest vertices, a multiple of ``step`` in ``lo .. hi``, at which ``worst(n) <= 1``,
+    assuming it is monotone: one line with the answer and every count tried."""
+    a, b = -(-lo // step), hi // step
+    tried = {}
+
+    def holds(k):
+        tried[k * step] = worst(k * step)
+        return tried[k * step] <= 1.0
+
+    if not holds(b):
+        found = f"none up to {b * step:,}"
+    elif holds(a):
+        found = f"{a * step:,} or fewer"
+    else:
+        while b - a > 1:  # worst(a) > 1 >= worst(b)
+            mid = (a + b) // 2
+            if holds(mid):
+                b = mid
+            else:
+                a = mid
+        found = f"{b * step:,}"
+    steps = ", ".join(f"{n:,}: {w:.3f}" for n, w in sorted(tried.items()))
+    return f"holds on every rotation from {found} vertices (largest ratio at the counts tried: {steps})"
 
 
 if __name__ == "__main__":

@@ -913,6 +913,12 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
             bar.update(n_added)
     if bar is not None:
         bar.close()
+    flips = 0
+    if cfg.split == "edge" and cfg.flip:  # a data-dependent triangulation of the refined vertices (no ray)
+        from prt.refine.edgesplit import FLIP_MIN_ANGLE_DEG, flip_pass
+
+        floor = max(FLIP_MIN_ANGLE_DEG, float(cfg.edge_min_angle_deg))
+        flips = sum(flip_pass(st.rg, st.rows.edge_terms, floor) for st in states)  # the difference terms (no probe)
     probes = [st.probes for st in states if st.probes is not None]
     # the final meshes' eps (eps_max): a pass that stopped (threshold, stalled) saw them; after a budget,
     # max_vertices or max_passes stop they are evaluated after the clock (their edge terms relight the last
@@ -941,6 +947,8 @@ def _refine_adaptive(scene, indices, cfg, ctx, *, caster, L, progress, t_start, 
                            transfer_s=transfer_s, total_s=total,
                            edges_evaluated=sum(st.cache.evaluated for st in states), stop=stop)
     stats.update(priority=prio, split=cfg.split, view_rays=sum(st.view_rays for st in states), **extra)
+    if cfg.split == "edge" and cfg.flip:
+        stats.update(flips=int(flips))
     if len(indices) > 1:
         stats.update(objects=[scene.objects[i].name for i in indices],
                      object_vertices=[o.n_vertices for o, _ in done])

@@ -251,6 +251,13 @@ class RefineConfig:
     (stats ``stop``: "min_edge"); a floor takes more passes (raise max_passes if ``stop`` says "max_passes").
     With a uniform mesh's spacing here and a base grid whose spacing is that times a power of two, edge splits
     reach that mesh's spacing along the edges they split, and no finer (docs/criteria.md)"""
+    flip: bool = False
+    """split "edge" only: after the last pass, flip every interior edge whose quad's other diagonal has the smaller
+    criterion term, in rounds until none is left (:func:`prt.refine.edgesplit.flip_pass`: a data-dependent
+    triangulation of the refined vertices; no vertex is added or moved, no ray traced; only nearly flat quads,
+    :data:`prt.refine.edgesplit.FLIP_MAX_DIHEDRAL_DEG`, and no angle below
+    :data:`prt.refine.edgesplit.FLIP_MIN_ANGLE_DEG` or ``edge_min_angle_deg``). Under a lighting family the
+    diagonals then run along the shadow boundaries rather than across them (docs/criteria.md)"""
     growth: float = 0.5
     """budget mode: a pass adds at most this fraction of the current vertex count"""
     band: bool = True
@@ -331,3 +338,7 @@ def _check(cfg: RefineConfig):
     elif cfg.method == "adaptive" and cfg.edge_min_angle_deg != 0:
         raise InputError(f"edge_min_angle_deg: applies to split edge only (got {cfg.edge_min_angle_deg!r} with split "
                          f"{cfg.split}); set split edge or leave it out")
+    if not isinstance(cfg.flip, (bool, np.bool_)):
+        raise InputError(f"flip: must be true or false, got {cfg.flip!r}")
+    if cfg.method == "adaptive" and cfg.flip and cfg.split != "edge":
+        raise InputError(f"flip: applies to split edge only (got split {cfg.split}); set split edge or leave it out")

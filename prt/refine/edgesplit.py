@@ -21,7 +21,8 @@ import numpy as np
 from prt.errors import InputError
 from prt.geometry.mesh import face_areas
 from prt.refine.config import SCREEN_PRIORITIES
-from prt.refine.subdivide import MIN_EDGE_RTOL, face_edge_keys, key_ends, midpoints, splittable, triangle_angles
+from prt.refine.subdivide import (MIN_EDGE_RTOL, edge_keys, face_edge_keys, key_ends, midpoints, splittable,
+                                  triangle_angles)
 
 
 def mesh_edges(faces):
@@ -215,6 +216,104 @@ class EdgeMesh:
         self.positions = np.concatenate([self.positions, p])
         self.normals = np.concatenate([self.normals, nn])
         return ids
+
+
+#: ``flip``: a flip may not make a triangle angle below this (degrees), nor below ``edge_min_angle_deg``. Measured on
+#: issue 13's equal-quality test (quick default scene, ±45°/91@9, 3,060 vertices, a prototype of the flips; ratio to
+#: uniform 101 x 101 mean / largest): no flip 0.920 / 1.062; flips with 5 degrees 0.821 / 0.949 (docs/criteria.md)
+FLIP_MIN_ANGLE_DEG = 5.0
+
+#: ``flip``: the largest angle (degrees) between the normals of the two triangles beside an edge that a flip may
+#: take: a flip moves the surface where the two are not coplanar, so on a curved mesh only the nearly flat quads flip
+FLIP_MAX_DIHEDRAL_DEG = 1.0
+
+#: ``flip``: an edge flips only when the new diagonal's term is below ``1 - FLIP_RTOL`` of the old one's, so the sum
+#: of the mesh's edge terms falls with every flip and the rounds end
+FLIP_RTOL = 1e-6
+
+#: ``flip``: at most this many rounds of independent flips (each round flips edges no two beside one face)
+FLIP_ROUNDS = 32
+
+
+def flip_quads(positions, faces, face_edges, faces_of_edge, min_angle_deg: float = FLIP_MIN_ANGLE_DEG):
+    """The interior edges a flip may replace by the quad's other diagonal: ``(edges (k,) int64, a, b, c, d (k,)
+    int64)``, edge ``edges[i]`` = ``(a, b)`` as its first face ``(a, b, c)`` runs, ``d`` the second face's third
+    vertex, so that the flip makes the faces ``(a, d, c)`` and ``(d, b, c)`` (same orientation). Kept only where
+    the two new faces turn the way the old ones do (a convex quad), the old faces' normals are within
+    :data:`FLIP_MAX_DIHEDRAL_DEG`, ``c != d`` and the edge ``(c, d)`` is not in the mesh already, and the new
+    faces' smallest angle is at least ``min_angle_deg``.
+
+    positions (n, 3); faces (m, 3) int64; face_edges (m, 3), faces_of_edge (E, 2) as :func:`mesh_edges` and
+    :func:`edge_faces` give them."""
+    p = np.asarray(positions, np.float64)
+    f = np.asarray(faces, np.int64)
+    fe = np.asarray(face_edges, np.int64)
+    fof = np.asarray(faces_of_edge, np.int64)
+    inner = np.flatnonzero(fof[:, 1] >= 0)
+    f1, f2 = fof[inner, 0], fof[inner, 1]
+    j1 = np.argmax(fe[f1] == inner[:, None], axis=1)
+    j2 = np.argmax(fe[f2] == inner[:, None], axis=1)
+    a, b, c = f[f1, j1], f[f1, (j1 + 1) % 3], f[f1, (j1 + 2) % 3]
+    d = f[f2, (j2 + 2) % 3]
+    n1 = np.cross(p[b] - p[a], p[c] - p[a])
+    n2 = np.cross(p[a] - p[b], p[d] - p[b])
+    l1, l2 = np.linalg.norm(n1, axis=1), np.linalg.norm(n2, axis=1)
+    ok = (c != d) & (l1 > 0) & (l2 > 0)
+    cos = np.einsum("ij,ij->i", n1, n2) / np.maximum(l1 * l2, 1e-300)
+    ok &= cos >= np.cos(np.radians(FLIP_MAX_DIHEDRAL_DEG))
+    up = n1 / np.maximum(l1, 1e-300)[:, None] + n2 / np.maximum(l2, 1e-300)[:, None]
+    m1 = np.cross(p[d] - p[a], p[c] - p[a])
+    m2 = np.cross(p[b] - p[d], p[c] - p[d])
+    ok &= (np.einsum("ij,ij->i", m1, up) > 0) & (np.einsum("ij,ij->i", m2, up) > 0)
+    keys = np.unique(face_edge_keys(f).ravel())
+    new = edge_keys(c, d)
+    i = np.searchsorted(keys, new).clip(0, max(len(keys) - 1, 0))
+    ok &= keys[i] != new
+    if ok.any():
+        quads = np.concatenate([np.stack([a, d, c], 1)[ok], np.stack([d, b, c], 1)[ok]])
+        ang = triangle_angles(p, quads).min(axis=1)
+        k = int(ok.sum())
+        ok[np.flatnonzero(ok)] = np.minimum(ang[:k], ang[k:]) >= float(min_angle_deg)
+    return inner[ok], a[ok], b[ok], c[ok], d[ok]
+
+
+def flip_edges(faces, faces_of_edge, edges, a, b, c, d) -> np.ndarray:
+    """``(m, 3) int64``: ``faces`` with each of ``edges`` (no two beside one face; :func:`flip_quads`' arrays for
+    them) replaced by its quad's other diagonal: its first face becomes ``(a, d, c)``, its second ``(d, b, c)``."""
+    out = np.array(faces, np.int64, copy=True)
+    fof = np.asarray(faces_of_edge, np.int64)[np.asarray(edges, np.int64)]
+    out[fof[:, 0]] = np.stack([a, d, c], 1)
+    out[fof[:, 1]] = np.stack([d, b, c], 1)
+    return out
+
+
+def flip_pass(mesh: "EdgeMesh", terms_of, min_angle_deg: float = FLIP_MIN_ANGLE_DEG) -> int:
+    """Data-dependent flips (after Dyn, Levin and Rippa 1990, with the criterion's edge term as the cost): rounds of
+    flips of the interior edges whose quad's other diagonal has the smaller term, the largest drops first, no two
+    beside one face (:func:`choose_edges`), until none is left or :data:`FLIP_ROUNDS`. No vertex is added and none
+    moves, so no ray is traced. Under a lighting family the term is the RMS of an edge's radiance difference over
+    the members: the diagonal whose ends agree runs along the shadow boundaries rather than across them.
+    ``terms_of(a, b) -> (k,) float64`` gives the terms of edges ``(a, b)`` with ``a <= b``. Replaces
+    ``mesh.faces``; returns the number of flips."""
+    total = 0
+    for _ in range(FLIP_ROUNDS):
+        keys, fe = mesh_edges(mesh.faces)
+        fof = edge_faces(fe, len(keys))
+        e, a, b, c, d = flip_quads(mesh.positions, mesh.faces, fe, fof, min_angle_deg)
+        if not len(e):
+            break
+        old = np.asarray(terms_of(*key_ends(keys[e])), np.float64)
+        new = np.asarray(terms_of(np.minimum(c, d), np.maximum(c, d)), np.float64)
+        gain = np.where(new < (1.0 - FLIP_RTOL) * old, old - new, 0.0)
+        pri = np.zeros(len(keys))
+        pri[e] = gain
+        chosen = choose_edges(pri, fof, len(keys))
+        if not len(chosen):
+            break
+        at = np.searchsorted(e, chosen)
+        mesh.faces = flip_edges(mesh.faces, fof, chosen, a[at], b[at], c[at], d[at])
+        total += len(chosen)
+    return total
 
 
 #: a pass's band for edge splits (the red-green one is :data:`prt.refine.config.PASS_BAND`): a pass takes only

@@ -315,6 +315,7 @@ class RefineSpec(_Model):
     split: Literal["red_green", "edge"] | None = None
     edge_min_angle_deg: float | None = _finite(default=None, ge=0.0, lt=30.0)
     min_edge: float | None = _finite(default=None, ge=0.0)
+    flip: bool | None = None
     family: FamilySpec | None = None
 
 
