@@ -16,9 +16,20 @@ printed estimate is ``swept share x (b - 1)^2 4^l*`` plus the base's vertices ou
 transitions and closure come on top; a mesh may also trade a finer part of one boundary for a coarser part
 of another, so it is an estimate, not a bound).
 
-It also prints where uniform's own mesh error lies under the window's in-between rotations (those of the
-``--rotations`` family): the share of the receiver's pixels holding 90 % of its squared error, per rotation
-and over all of them together, and writes ``OUT/swept_boundary.png`` (the swept triangles on the receiver).
+It then measures how far a mesh could stretch its triangles along the boundaries: per uniform triangle the
+structure tensor ``J = sum over the rotations of g g^T`` of the gradient ``g`` of its linear luminance (over the
+lit level), summed over the triangles within ``--scale`` spacings of it (the size of the triangles a refined
+mesh would stretch), and ``sqrt(l1 / l2)`` of its two in-plane eigenvalues: 1 where the boundaries that cross
+there run every way, large where they all run one way (a mesh aligned with them could make its triangles that
+many times longer along them at uniform's spacing across). The printed estimate ``mean(1 / min(aspect, cap))``
+over the swept triangles is the share of the swept region's vertices such an aligned mesh would need, with its
+aspect capped at ``cap`` (an optimistic figure: it ignores where the direction turns between triangles).
+
+It also prints how much uniform owes the orientation of its triangles (the same vertices with the other
+diagonal in every quad, over uniform, under the window's in-between rotations) and where uniform's own mesh
+error lies under those rotations (the in-between ones of the ``--rotations`` family): the share of the
+receiver's pixels holding 90 % of its squared error, per rotation and over all of them together, and writes
+``OUT/swept_boundary.png`` (the swept triangles on the receiver).
 
 Run from the repository root, e.g.::
 
@@ -108,6 +119,29 @@ def swept_faces(run, u, angles, span: float = SPAN) -> tuple:
     return swept, J
 
 
+def other_diagonals(u, index: int):
+    """The variant ``u`` with every interior edge of its receiver (object ``index``) that :func:`prt.refine.edgesplit.
+    flip_quads` may flip and that is longer than the shortest edge by a fifth (a grid's quad diagonals) replaced by
+    its quad's other diagonal: the same vertices and transfer, the other triangulation."""
+    import dataclasses
+
+    from prt.refine.edgesplit import edge_faces, flip_edges, flip_quads, mesh_edges
+    from prt.refine.subdivide import key_ends
+
+    rec = u.receiver
+    P, F = rec.positions, rec.faces
+    keys, fe = mesh_edges(F)
+    fof = edge_faces(fe, len(keys))
+    e, a, b, c, d = flip_quads(P, F, fe, fof, 0.0)
+    ea, eb = key_ends(keys)
+    length = np.linalg.norm(P[ea] - P[eb], axis=1)
+    diag = length[e] > 1.2 * length.min()
+    faces = flip_edges(F, fof, e[diag], a[diag], b[diag], c[diag], d[diag])
+    objs = list(u.scene.objects)
+    objs[index] = dataclasses.replace(rec, faces=faces)
+    return dataclasses.replace(u, scene=dataclasses.replace(u.scene, objects=objs), key=u.key + ("other diagonals",))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", help="scene spec: default, or a scene file")
@@ -187,6 +221,13 @@ def main(argv=None) -> int:
         print(f"  uniform {a.side}x{a.side} under the {len(tests)} in-between rotations of ±{a.window:g}°/{a.rotations}: "
               f"{ERROR_SHARE:.0%} of its squared mesh error lies on {np.mean(per):.1%} of the receiver's pixels per "
               f"rotation (at most {np.max(per):.1%}), on {union[both].mean():.1%} over all of them together")
+    if tests:  # the same vertices with the other diagonal in every quad: how much uniform owes its orientation
+        flipped = other_diagonals(u, run.index)
+        r = np.array([run.mesh_rmse_under(flipped, t.environment)["mesh_rmse"] /
+                      run.mesh_rmse_under(u, t.environment)["mesh_rmse"] for t in tests])
+        print(f"  uniform {a.side}x{a.side} with the other diagonal in every quad, over uniform, under the same "
+              f"rotations: mean {r.mean():.3f}, min {r.min():.3f}, max {r.max():.3f}, worse on {int((r > 1).sum())} "
+              f"of {len(r)}")
     os.makedirs(a.out, exist_ok=True)
     import matplotlib
 

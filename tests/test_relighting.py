@@ -208,6 +208,6 @@ def test_reproduce_paper_checks_families_before_any_work():
     check_config(ReproduceConfig(families="45:19,180:72+alt,alt"))
     with pytest.raises(InputError, match="^--families: expected WINDOW:COUNT"):
         check_config(ReproduceConfig(families="45"))
-    with pytest.raises(InputError, match="^--splits: expected red_green or edge, got 'bisect'"):
+    with pytest.raises(InputError, match="^--splits: expected red_green, edge or edge_flip, got 'bisect'"):
         check_config(ReproduceConfig(splits="red_green,bisect"))
     check_config(ReproduceConfig(alpha=1.0))  # the edge meshes are made with alpha 0 (family_meshes)

@@ -52,7 +52,8 @@ class ReproduceConfig:
     splits: str = "red_green,edge"
     """how the relighting experiment's family meshes are split, comma-separated: red_green (the paper's 1-to-4
     splits), edge (edge splits, prt.refine.edgesplit: the mesh's column reads e.g. "family ±45°/19 edge"; made
-    with alpha 0, which edge splits do not take); one mesh per family and split"""
+    with alpha 0, which edge splits do not take), edge_flip (edge splits, then the data-dependent flips of
+    prt.refine.config.RefineConfig.flip: "family ±45°/19 edge flip"); one mesh per family and split"""
     families: str = "45:19,45:91@9"
     """lighting families of the relighting experiment's family meshes, comma-separated (default: the ±45° window
     sampled every 5° and every 1°, the environment 10 % of the prior in both, so the report shows what a finer

@@ -224,23 +224,23 @@ class Mesh(NamedTuple):
 
 
 FAMILY_CRITERIA = ("family", "midpoint")
-#: the splits whose name ends a family mesh's label (:func:`family_meshes`; red-green, the default, adds none)
-SPLIT_SUFFIXES = ("edge",)
+#: the experiment's splits (``--splits``): :attr:`prt.refine.config.RefineConfig.split`'s names, and ``edge_flip``,
+#: edge splits followed by :attr:`prt.refine.config.RefineConfig.flip` (:meth:`harness.experiments.run.SceneRun.refine_config`)
+SPLITS = ("red_green", "edge", "edge_flip")
+#: what ends a family mesh's label, per split (:func:`family_meshes`; red-green, the default, adds nothing), the
+#: longest first (:func:`claims_rows` strips them)
+SPLIT_SUFFIXES = {"edge_flip": "edge flip", "edge": "edge"}
 
 
 def parse_splits(text: str, option: str = "--splits") -> list:
-    """``"red_green,edge"`` -> ``["red_green", "edge"]`` (:attr:`prt.refine.config.RefineConfig.split`'s
-    names, each once); a one-line InputError naming ``option`` otherwise."""
-    from typing import get_args
-
-    from prt.refine.config import Split
-
+    """``"red_green,edge"`` -> ``["red_green", "edge"]`` (:data:`SPLITS`' names, each once); a one-line
+    InputError naming ``option`` otherwise."""
     names = [s.strip() for s in str(text).split(",") if s.strip()]
     if not names:
-        raise InputError(f"{option}: expected at least one of {', '.join(get_args(Split))}, got {text!r}")
+        raise InputError(f"{option}: expected at least one of {', '.join(SPLITS)}, got {text!r}")
     for s in names:
-        if s not in get_args(Split):
-            raise InputError(f"{option}: expected {' or '.join(get_args(Split))}, got {s!r}")
+        if s not in SPLITS:
+            raise InputError(f"{option}: expected {', '.join(SPLITS[:-1])} or {SPLITS[-1]}, got {s!r}")
     if len(set(names)) != len(names):
         raise InputError(f"{option}: the same split twice in {text!r}")
     return names
@@ -253,7 +253,7 @@ def family_meshes(criteria, families, splits=("red_green",)) -> list:
     for c in [c for c in criteria if c in FAMILY_CRITERIA] or ["family"]:
         for fam in families:
             for split in splits:
-                suffix = f" {split}" if split in SPLIT_SUFFIXES else ""
+                suffix = f" {SPLIT_SUFFIXES[split]}" if split in SPLIT_SUFFIXES else ""
                 out.append((c, fam, split, family_name(c, fam) + suffix))
     return out
 
@@ -261,7 +261,7 @@ def family_meshes(criteria, families, splits=("red_green",)) -> list:
 def split_alpha(split: str):
     """Eq. 4's alpha of a family mesh with ``split``: None (the run's ``--alpha``) for red-green, 0 for edge
     splits, which do not take the normal-angle term (:func:`prt.refine.edgesplit.check_edge_config`)."""
-    return 0.0 if split == "edge" else None
+    return 0.0 if split in ("edge", "edge_flip") else None
 
 
 def meshes(run, criteria, families, splits=("red_green",)) -> list:
@@ -412,8 +412,10 @@ def window_claims(run) -> list:
         worse = [r for r, _ in inside if worse_than_uniform(r, uni[r["environment"]])]
         mean, mx, n = _stats([x for _, x in inside])
         window = crit.split(" ", 1)[1] if crit.split(" ", 1)[0] in FAMILY_CRITERIA else f"{first} (the first family's)"
-        for split in SPLIT_SUFFIXES:  # "family ±45°/19 edge": the window is the family's, ±45°/19
-            window = window.removesuffix(f" {split}")
+        for suffix in SPLIT_SUFFIXES.values():  # "family ±45°/19 edge": the window is the family's, ±45°/19
+            if window.endswith(f" {suffix}"):
+                window = window.removesuffix(f" {suffix}")
+                break
         holds = "yes" if not worse else "no"
         out.append({"scene": run.scene.name, "claim": "better than uniform under every held-out lighting of its window",
                     "criterion": crit, "region": "whole", "judged_by": MESH_ERROR,

@@ -254,7 +254,8 @@ class SceneRun:
         constant (default ``cfg.alpha``; adaptive only); ``family``: the lighting family
         (:class:`prt.refine.config.Family`, default its defaults) of the family and midpoint criteria,
         over ``lighting_env`` (default the scene's environment); ``priority``: the face ranking; ``split``:
-        red-green or edge splits (:attr:`prt.refine.config.RefineConfig.split`).
+        red-green or edge splits (:attr:`prt.refine.config.RefineConfig.split`), or ``edge_flip``: edge splits, then
+        :attr:`prt.refine.config.RefineConfig.flip`.
         Adaptive meshes refine every object with ``refine`` under one budget."""
         env = lighting_env or self.scene.environment
         a = float(self.cfg.alpha if alpha is None else alpha)
@@ -264,7 +265,7 @@ class SceneRun:
                a if method == "adaptive" else None,
                (rc.family, rc.priority) if method == "adaptive" else None)
         if method == "adaptive" and rc.split != "red_green":
-            key = key + (rc.split,)
+            key = key + ((rc.split, "flip") if rc.flip else (rc.split,))
         if key in self._variants:
             return self._variants[key]
         others = self.other_transfers()
@@ -281,9 +282,10 @@ class SceneRun:
         from prt.refine.config import Family, RefineConfig
 
         fam = (family or Family()) if method == "adaptive" and criterion in ("family", "midpoint") else Family()
+        flip = method == "adaptive" and split == "edge_flip"  # the relighting experiment's edge splits with flips
         return RefineConfig(method=method, criterion=criterion if method == "adaptive" else "paper",
                             vertices=int(vertices), alpha=float(alpha), family=fam, priority=priority,
-                            split=split if method == "adaptive" else "red_green")
+                            split=("edge" if flip else split) if method == "adaptive" else "red_green", flip=flip)
 
     def refined_mesh(self, rc, env):
         """The mesh of ``rc`` (lighting ``env`` for the lighting, family and midpoint criteria), from the disk
