@@ -49,7 +49,7 @@ class ReproduceConfig:
     """comma-separated spp for Mitsuba's error-vs-time curve (default 1,4,16,64,256; quick 1,4,16,64)"""
     experiments: str = "fig2,fig3,sweep,mitsuba_time,relighting"
     """comma-separated experiments to run"""
-    splits: str = "red_green,edge"
+    splits: str = "red_green,edge,edge_flip"
     """how the relighting experiment's family meshes are split, comma-separated: red_green (the paper's 1-to-4
     splits), edge (edge splits, prt.refine.edgesplit: the mesh's column reads e.g. "family ±45°/19 edge"; made
     with alpha 0, which edge splits do not take), edge_flip (edge splits, then the data-dependent flips of
