@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from prt.basis import cubemap
+import numpy as np
+
 from prt.errors import InputError, check_choice
 from prt.lighting.coefficients import Weighting, check_k
 from prt.transfer.compact import DEFAULT_STORAGE, Storage
@@ -33,6 +35,24 @@ class PRTConfig:
     """renderer jitter seed"""
 
 
+#: the largest sampler seed and sample count: Mitsuba 3 takes both as 32-bit unsigned integers
+MAX_SEED = MAX_SPP = 2 ** 32 - 1
+
+
+def check_seed(seed, name: str = "--seed") -> int:
+    """``seed`` as an int when it is a whole number in ``0 .. MAX_SEED``; else an InputError naming ``name``."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) <= MAX_SEED:
+        raise InputError(f"{name}: must be a whole number in 0 .. {MAX_SEED}, got {seed!r}")
+    return int(seed)
+
+
+def check_spp(spp, name: str = "--spp") -> int:
+    """``spp`` as an int when it is a whole number in ``1 .. MAX_SPP``; else an InputError naming ``name``."""
+    if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or not 1 <= int(spp) <= MAX_SPP:
+        raise InputError(f"{name}: must be a whole number of samples in 1 .. {MAX_SPP}, got {spp!r}")
+    return int(spp)
+
+
 def check_config(cfg: PRTConfig, prefix: str = "--") -> PRTConfig:
     """Raise :class:`InputError` naming the option (``prefix`` + field) for any bad setting; return ``cfg``.
 
@@ -43,6 +63,7 @@ def check_config(cfg: PRTConfig, prefix: str = "--") -> PRTConfig:
     check_choice(f"{prefix}weighting", cfg.weighting, Weighting)
     check_rel_threshold(cfg.rel_threshold, f"{prefix}rel-threshold")
     check_choice(f"{prefix}storage", cfg.storage, Storage)
+    check_seed(cfg.seed, f"{prefix}seed")
     for name in ("spp_side", "env_supersample"):
         v = getattr(cfg, name)
         if int(v) < 1:

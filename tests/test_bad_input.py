@@ -177,7 +177,14 @@ CASES = {
     "render env negative": (["render", "{tmp}/env_negative.toml", *R], "negative.exr: "),
     "render mesh corrupt": (["render", "{tmp}/mesh_corrupt.toml", *R], "object[1].file: "),
     "render mesh empty": (["render", "{tmp}/mesh_empty.toml", *R], "has no triangle faces"),
-    "reference spp 0": (["reference", "default", "--spp", "0", "--width", "8"], "--spp: must be >= 1"),
+    "reference spp 0": (["reference", "default", "--spp", "0", "--width", "8"], "--spp: must be a whole number of samples in 1 .."),
+    "reference spp above uint32": (["reference", "default", "--spp", "100000000000", "--max-spp", "100000000000",
+                                    "--width", "8"], "--spp: must be a whole number of samples in 1 .. 4294967295"),
+    "reference seed negative": (["reference", "default", "--seed", "-1", "--width", "8"],
+                                "--seed: must be a whole number in 0 .. 4294967295, got -1"),
+    "render seed negative": (["render", "default", "--seed", "-1", *R], "--seed: must be a whole number in 0 .."),
+    "reference cache is a file": (["reference", "default", "--cache", "{tmp}/nan.exr", "--width", "8"],
+                                  "nan.exr exists and is not a folder"),
     "reference width 0": (["reference", "default", "--width", "0"], "--width: must be an integer"),
     "compare k negative": (["compare", "default", "--k", "-1", "--width", "8", "--R", "4"], "--k: expected a count >= 0 or 'all'"),
     "compare width 0": (["compare", "default", "--width", "0"], "--width: must be an integer"),
@@ -203,7 +210,17 @@ CASES = {
     "reproduce width 0": (["reproduce-paper", "--scene", "default", "--width", "0"], "--width: must be"),
     "reproduce width huge": (["reproduce-paper", "--scene", "default", "--width", "100000"], "--width: must be"),
     "reproduce R 12": (["reproduce-paper", "--scene", "default", "--R", "12"], "--R: must be a power of two"),
-    "reproduce spp 0": (["reproduce-paper", "--scene", "default", "--spp", "0"], "--spp: must be >= 1"),
+    "reproduce spp 0": (["reproduce-paper", "--scene", "default", "--spp", "0"], "--spp: must be a whole number of samples"),
+    "reproduce seed above uint32": (["reproduce-paper", "--scene", "default", "--seed", "99999999999"],
+                                    "--seed: must be a whole number in 0 .. 4294967295"),
+    "reproduce k 0": (["reproduce-paper", "--scene", "default", "--k", "0"],
+                      "--k: a reproduction relights with at least one lighting term"),
+    "reproduce families count huge": (["reproduce-paper", "--scene", "default", "--families", "45:100000000"],
+                                      "--families: count must be in 1 .. 720, got 100000000"),
+    "reproduce families window 0": (["reproduce-paper", "--scene", "default", "--families", "0:19"],
+                                    "--families: a window of 0 degrees holds one rotation (0:1), got 19"),
+    "reproduce spp sweep above uint32": (["reproduce-paper", "--scene", "default", "--spp-sweep", "4,100000000000"],
+                                         "--spp-sweep: each value must be <= 4294967295"),
     "reproduce k negative": (["reproduce-paper", "--scene", "default", "--k", "-1"], "--k: expected a count"),
     "reproduce alpha nan": (["reproduce-paper", "--scene", "default", "--alpha", "nan"], "--alpha: must be"),
     "reproduce criteria": (["reproduce-paper", "--scene", "default", "--criteria", "paper,foo"],
@@ -322,6 +339,29 @@ def test_bad_input_in_process(workdir, capsys, case):
     err = capsys.readouterr().err
     err = "\n".join(l for l in err.splitlines() if not l.startswith("  mitsuba "))  # variant notice
     _check(rc, err, out_dir, expected, before, workdir, listed)
+
+
+@pytest.mark.parametrize("argv, out, expected", [
+    (["render", "default", *R], "{tmp}/nan.exr", "--out: {tmp}/nan.exr exists and is not a folder"),
+    (["render", "default", *R], "{tmp}/nan.exr/sub", "--out: {tmp}/nan.exr/sub: {tmp}/nan.exr is a file"),
+    (["render", "default", *R], "", "--out: expected a folder, got an empty path"),
+    (["compare", "default", "--width", "8", "--R", "4"], "{tmp}/nan.exr", "--out: {tmp}/nan.exr exists and is not"),
+    (["viewer", "default", "--width", "8", "--R", "4"], "{tmp}/nan.exr", "--out: {tmp}/nan.exr exists and is not"),
+    (["reproduce-paper", "--scene", "default", *TINY], "{tmp}/nan.exr", "--out: {tmp}/nan.exr exists and is not"),
+])
+def test_an_output_folder_that_cannot_be_one(workdir, capsys, argv, out, expected):
+    """``--out`` a file, below a file, or empty: one line before any work (not a traceback once it is done)."""
+    from harness.cli import main
+
+    out = out.replace("{tmp}", os.fspath(workdir))
+    before = _tree_hash(workdir / ".cache")
+    listed = _listing(workdir)
+    try:
+        rc = main([*argv, "--out", out])
+    except SystemExit as e:
+        rc = e.code
+    err = "\n".join(l for l in capsys.readouterr().err.splitlines() if not l.startswith("  mitsuba "))
+    _check(rc, err, workdir / "out", expected.replace("{tmp}", os.fspath(workdir)), before, workdir, listed)
 
 
 @pytest.mark.parametrize("case", ["render width text", "reproduce looks at nothing", "render env nan",

@@ -44,6 +44,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    from harness.cli.options import check_out_dir
     from harness.cli.scenes import load_scene, uniform_level
     from harness.evaluation.agreement import decompose, format_terms, uniform_receiver, write_csv
     from harness.evaluation.metrics import all_metrics, comparison_mask, exposure_from, write_heatmap
@@ -57,6 +58,7 @@ def run(args) -> int:
     from prt.lighting.envmap import write_exr
     from prt.pipeline import render_prt
 
+    check_out_dir(args.out)  # before any work: a path that cannot be a folder is a one-line error
     k = check_k(args.k if args.k == "all" else _int(args.k, "--k"), "--k")
     R = 16 if args.quick and args.R == 32 else args.R
     check_resolution(R, "--R")

@@ -9,6 +9,30 @@ import textwrap
 import typing
 
 
+def check_out_dir(path, option: str = "--out") -> str:
+    """Check, before any work and without writing anything, that ``path`` can be an output or cache folder: not an
+    empty name, not a file, and either a writable folder or one that can be made in the nearest folder above it
+    that exists (no part of the path a file). Otherwise a one-line :class:`prt.errors.InputError` naming
+    ``option``, not a traceback once the work is done. Returns ``path``."""
+    import os
+
+    from prt.errors import InputError
+
+    p = os.fspath(path) if path is not None else ""
+    if not p:
+        raise InputError(f"{option}: expected a folder, got an empty path")
+    if os.path.exists(p) and not os.path.isdir(p):
+        raise InputError(f"{option}: {p} exists and is not a folder")
+    up = os.path.abspath(p)
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise InputError(f"{option}: {p}: {up} is a file, so no folder can be made there")
+    if not os.access(up, os.W_OK | os.X_OK):
+        raise InputError(f"{option}: {p}: {up} is not writable")
+    return p
+
+
 def field_docs(cls) -> dict:
     """``{field: docstring}`` from the string literal that follows each field in the class body."""
     docs = {}

@@ -36,20 +36,26 @@ def add_arguments(p):
 def run(args) -> int:
     import math
 
+    from harness.cli.options import check_out_dir
     from harness.cli.scenes import load_scene
     from harness.evaluation.metrics import exposure_from, reference_mask
     from harness.mitsuba.export_xml import export_mitsuba_xml
     from harness.mitsuba.reference import converged_reference
+    from prt.config import check_seed, check_spp
     from prt.errors import InputError
     from prt.io import tonemap, write_png
     from prt.lighting.envmap import write_exr
 
-    if args.spp < 1:
-        raise InputError(f"--spp: must be >= 1, got {args.spp}")
+    check_spp(args.spp, "--spp")
+    check_spp(args.max_spp, "--max-spp")
+    check_seed(args.seed, "--seed")
     if args.max_spp < args.spp:
         raise InputError(f"--max-spp: must be >= --spp {args.spp}, got {args.max_spp}")
     if not (math.isfinite(args.max_noise) and args.max_noise > 0):
         raise InputError(f"--max-noise: must be a finite number > 0, got {args.max_noise}")
+    check_out_dir(args.out)  # before any work: a path that cannot be a folder is a one-line error
+    if args.cache:
+        check_out_dir(args.cache, "--cache")
     scene = load_scene(args.scene, args.width, args.height, max_memory=args.max_memory)
     from prt import memory
 

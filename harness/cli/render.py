@@ -40,6 +40,7 @@ def add_arguments(p):
 def run(args) -> int:
     import time
 
+    from harness.cli.options import check_out_dir
     from harness.cli.scenes import load_scene
     from harness.report.figures import wireframe_png
     from prt.basis.cubemap import check_resolution
@@ -51,6 +52,7 @@ def run(args) -> int:
     from prt.refine.config import RefineConfig
     from prt.transfer.context import PrecomputeContext, occluders
 
+    check_out_dir(args.out)  # before any work: a path that cannot be a folder is a one-line error
     cfg = check_config(dataclass_from_args(PRTConfig, args))
     check_resolution(cfg.R, "--R")
     scene = load_scene(args.scene, args.width, args.height, max_memory=args.max_memory)

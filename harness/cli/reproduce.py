@@ -131,6 +131,14 @@ def run(args) -> int:
     from harness.experiments.memory_estimate import check_reproduce_memory
 
     check_reproduce_memory(scenes, cfg, args.max_memory)  # before any work
+    from harness.cli.options import check_out_dir
+    from harness.paths import output_path
+
+    check_out_dir(out)  # a folder that cannot be made, or a scene folder that leads out of it: before any work
+    for scene in scenes:
+        output_path(out, scene.name)
+    if cfg.cache_dir:
+        check_out_dir(cfg.cache_dir, "--cache-dir")
     from harness.sweep.drive import run_cells
 
     for s in skipped:
@@ -172,9 +180,14 @@ def check_config(cfg) -> None:
     check_size(cfg.width, "--width")
     if cfg.R is not None:
         check_resolution(cfg.R, "--R")
-    if cfg.spp is not None and int(cfg.spp) < 1:
-        raise InputError(f"--spp: must be >= 1, got {cfg.spp}")
+    from prt.config import MAX_SPP, check_seed, check_spp
+
+    if cfg.spp is not None:
+        check_spp(cfg.spp, "--spp")
+    check_seed(cfg.seed, "--seed")
     check_k(cfg.k, "--k")
+    if cfg.k == 0:
+        raise InputError("--k: a reproduction relights with at least one lighting term (a count >= 1 or 'all'), got 0")
     if not (math.isfinite(cfg.alpha) and cfg.alpha >= 0):
         raise InputError(f"--alpha: must be a finite number >= 0, got {cfg.alpha}")
     msg = unknown_choice(cfg.list("criteria"), CRITERIA, "criterion")
@@ -198,6 +211,8 @@ def check_config(cfg) -> None:
                 raise InputError(f"{opt}: expected comma-separated integers, got {v!r}") from None
             if iv < lo:
                 raise InputError(f"{opt}: each value must be >= {lo}, got {iv}")
+            if name == "spp_sweep" and iv > MAX_SPP:
+                raise InputError(f"{opt}: each value must be <= {MAX_SPP} (Mitsuba's sample count), got {iv}")
     from harness.experiments.relighting import parse_families, parse_splits
 
     parse_families(cfg.families)  # one line naming --families

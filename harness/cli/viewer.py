@@ -38,12 +38,14 @@ def add_arguments(p):
 def run(args) -> int:
     import time
 
+    from harness.cli.options import check_out_dir
     from harness.cli.render import check_render_memory
     from harness.cli.scenes import load_scene
     from harness.viewer.export import MB, ViewerConfig, build_viewer, check_viewer_config, mesh_count
     from prt.config import PRTConfig, check_config
     from prt.refine.config import RefineConfig
 
+    check_out_dir(args.out)  # before any work: a path that cannot be a folder is a one-line error
     cfg = check_config(dataclass_from_args(PRTConfig, args))
     vcfg = check_viewer_config(dataclass_from_args(ViewerConfig, args))
     scene = load_scene(args.scene, args.width, args.height, max_memory=args.max_memory)

@@ -104,8 +104,12 @@ def parse_families(text: str, option: str = "--families") -> list:
             raise InputError(f"{option}: expected WINDOW:COUNT[+alt] or alt (e.g. 45:19,180:72), got {tok!r}") from None
         if not (math.isfinite(window) and 0 <= window <= 180):
             raise InputError(f"{option}: window must be between 0 and 180 degrees, got {parts[0]!r} in {tok!r}")
-        if count < 1:
-            raise InputError(f"{option}: count must be >= 1, got {count} in {tok!r}")
+        from prt.refine.config import MAX_ROTATIONS
+
+        if not 1 <= count <= MAX_ROTATIONS:
+            raise InputError(f"{option}: count must be in 1 .. {MAX_ROTATIONS}, got {count} in {tok!r}")
+        if window == 0 and count > 1:
+            raise InputError(f"{option}: a window of 0 degrees holds one rotation (0:1), got {count} in {tok!r}")
         out.append(Family(rotations=count, window_deg=window, alternates=alt, **own))
     if not out:
         raise InputError(f"{option}: expected at least one family (e.g. 45:19), got {text!r}")

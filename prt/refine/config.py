@@ -30,6 +30,9 @@ SCREEN_PRIORITIES = ("screen",)
 #: window's middle angle of an odd count comes out of ``linspace`` within rounding of 0)
 OWN_ANGLE_DEG = 1e-9
 
+#: the most rotations a :class:`Family` takes (a scene file's ``[refine] family.rotations`` has the same cap)
+MAX_ROTATIONS = 720
+
 #: the largest :attr:`Family.own_weight` (members' worth): beyond it the family is the environment alone in all
 #: but rounding; the ``lighting`` criterion is that
 MAX_OWN_WEIGHT = 1e6
@@ -191,8 +194,8 @@ def check_family(f: Family) -> Family:
             or not (np.isfinite(f.own_weight) and 0 <= f.own_weight <= MAX_OWN_WEIGHT):
         raise InputError(f"family.own_weight: must be a count of members in [0, {MAX_OWN_WEIGHT:g}] (0: the members "
                          f"alone, 1: the environment once more), got {f.own_weight!r}")
-    if isinstance(f.rotations, bool) or int(f.rotations) != f.rotations or int(f.rotations) < 1:
-        raise InputError(f"family.rotations: must be a whole count >= 1, got {f.rotations!r}")
+    if isinstance(f.rotations, bool) or int(f.rotations) != f.rotations or not 1 <= int(f.rotations) <= MAX_ROTATIONS:
+        raise InputError(f"family.rotations: must be a whole count in 1 .. {MAX_ROTATIONS}, got {f.rotations!r}")
     if not (np.isfinite(f.window_deg) and 0 <= f.window_deg <= 180):
         raise InputError(f"family.window_deg: must be in [0, 180] degrees, got {f.window_deg!r}")
     for e in f.sun_elevations_deg:

@@ -182,7 +182,7 @@ class EnvSourceSpec(_Model):
 
     file: str | None = None
     sky: SkySpec | None = None
-    rotate_y: float = _finite(default=0.0)
+    rotate_y: float = _finite(default=0.0, ge=-1e6, le=1e6)
     name: Name | None = None
 
     @model_validator(mode="after")
@@ -262,7 +262,7 @@ class ObjectSpec(_Model):
     box: BoxSpec | None = None
     torus: TorusSpec | None = None
     scale: float = _finite(default=1.0, gt=0.0, le=1e9)
-    rotate_y: float = _finite(default=0.0)
+    rotate_y: float = _finite(default=0.0, ge=-1e6, le=1e6)
     translate: Vec3 = (0.0, 0.0, 0.0)
     place: Literal["none", "on_ground", "center"] = "none"
     albedo: Color = (0.8, 0.8, 0.8)
