@@ -134,6 +134,9 @@ def _files(tmp):
         "name_index": _named("index.html"),
         # environments too large for the memory (issue 15)
         "sky_huge": PAPER_TEXT.replace(SKY, "sky = { width = 8192, supersample = 64 }"),
+        # values whose lighting or rotation would overflow or lose every digit (a hostile-input audit)
+        "sky_radiance_huge": PAPER_TEXT.replace(SKY, "sky = { width = 64, sky_radiance = [1e300, 1.0, 1.0] }"),
+        "rotate_y_huge": PAPER_TEXT.replace("rotate_y = 0.0", "rotate_y = 1e18", 1),
         "skies_33": PAPER_TEXT + "".join("\n[[environment.alternates]]\nsky = { width = 4096 }\n" for _ in range(32)),
     }
     for k, v in scenes.items():
@@ -173,6 +176,11 @@ CASES = {
     "render env corrupt exr": (["render", "{tmp}/env_corrupt_exr.toml", *R], "environment.file: "),
     "render env corrupt hdr": (["render", "{tmp}/env_corrupt_hdr.toml", *R], "environment.file: "),
     "render env nan": (["render", "{tmp}/env_nan.toml", *R], "nan.exr: "),
+    "render sky radiance huge": (["render", "{tmp}/sky_radiance_huge.toml", *R],
+                                 "environment.sky.sky_radiance: expected 3 finite numbers in [0, 1e+12]"),
+    "render rotate_y huge": (["render", "{tmp}/rotate_y_huge.toml", *R], "environment.rotate_y: "),
+    "viewer rotations huge": (["viewer", "default", "--rotations", "100000000", *R],
+                              "--rotations: must be an integer in 1 .. 720, got 100000000"),
     "render env inf": (["render", "{tmp}/env_inf.toml", *R], "inf.exr: "),
     "render env negative": (["render", "{tmp}/env_negative.toml", *R], "negative.exr: "),
     "render mesh corrupt": (["render", "{tmp}/mesh_corrupt.toml", *R], "object[1].file: "),

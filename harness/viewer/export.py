@@ -70,10 +70,13 @@ def parse_criteria(text: str) -> list:
 def check_viewer_config(vcfg: ViewerConfig) -> ViewerConfig:
     """Raise :class:`InputError` naming the option for any bad setting; return ``vcfg``."""
     parse_criteria(vcfg.criteria)
-    for name, lo in (("rotations", 1), ("error_every", 1), ("error_width", 2)):
+    from prt.refine.config import MAX_ROTATIONS
+
+    for name, lo, hi in (("rotations", 1, MAX_ROTATIONS), ("error_every", 1, None), ("error_width", 2, None)):
         v = getattr(vcfg, name)
-        if isinstance(v, bool) or int(v) != v or int(v) < lo:
-            raise InputError(f"--{name.replace('_', '-')}: must be an integer >= {lo}, got {v}")
+        if isinstance(v, bool) or int(v) != v or int(v) < lo or (hi is not None and int(v) > hi):
+            bound = f"in {lo} .. {hi}" if hi is not None else f">= {lo}"
+            raise InputError(f"--{name.replace('_', '-')}: must be an integer {bound}, got {v}")
     if not (vcfg.max_mb > 0):
         raise InputError(f"--max-mb: must be > 0, got {vcfg.max_mb}")
     return vcfg

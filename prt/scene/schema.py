@@ -85,7 +85,11 @@ Vec3 = Annotated[tuple[float, float, float], _vec3(-MAX_COORD, MAX_COORD, f"fini
 Color = Annotated[tuple[float, float, float], _vec3(0.0, 1.0, "numbers in [0, 1]")]
 
 
-Radiance = Annotated[tuple[float, float, float], _vec3(0.0, math.inf, "finite numbers >= 0")]
+#: largest radiance a procedural sky's colours may take (as ``sun_irradiance``'s bound: the lighting's wavelet
+#: coefficients, sums over the map of radiance x solid angle, stay finite in float64 and the relit sums in float32)
+MAX_RADIANCE = 1e12
+
+Radiance = Annotated[tuple[float, float, float], _vec3(0.0, MAX_RADIANCE, f"finite numbers in [0, {MAX_RADIANCE:g}]")]
 
 
 Extents = Annotated[tuple[float, float, float], _vec3(0.0, math.inf, "finite numbers > 0", positive=True)]
