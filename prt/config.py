@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from prt.basis import cubemap
 import numpy as np
 
+from prt.basis import cubemap
 from prt.errors import InputError, check_choice
 from prt.lighting.coefficients import Weighting, check_k
 from prt.transfer.compact import DEFAULT_STORAGE, Storage
@@ -35,8 +35,11 @@ class PRTConfig:
     """renderer jitter seed"""
 
 
-#: the largest sampler seed and sample count: Mitsuba 3 takes both as 32-bit unsigned integers
-MAX_SEED = MAX_SPP = 2 ** 32 - 1
+#: the largest sample count: Mitsuba 3 takes it as a 32-bit unsigned integer
+MAX_SPP = 2 ** 32 - 1
+#: the largest sampler seed: Mitsuba's is a 32-bit unsigned integer too, and the harness renders a second image at
+#: the seed plus an offset of about 10^6 to measure a reference's noise, so the seed stays below 2^31
+MAX_SEED = 2 ** 31 - 1
 
 
 def check_seed(seed, name: str = "--seed") -> int:

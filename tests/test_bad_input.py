@@ -189,11 +189,13 @@ CASES = {
     "reference spp above uint32": (["reference", "default", "--spp", "100000000000", "--max-spp", "100000000000",
                                     "--width", "8"], "--spp: must be a whole number of samples in 1 .. 4294967295"),
     "reference seed negative": (["reference", "default", "--seed", "-1", "--width", "8"],
-                                "--seed: must be a whole number in 0 .. 4294967295, got -1"),
+                                "--seed: must be a whole number in 0 .. 2147483647, got -1"),
     "render seed negative": (["render", "default", "--seed", "-1", *R], "--seed: must be a whole number in 0 .."),
     "reference cache is a file": (["reference", "default", "--cache", "{tmp}/nan.exr", "--width", "8"],
                                   "nan.exr exists and is not a folder"),
     "reference width 0": (["reference", "default", "--width", "0"], "--width: must be an integer"),
+    "compare spp above uint32": (["compare", "default", "--spp", "100000000000", "--max-spp", "100000000000",
+                                  "--width", "8", "--R", "4"], "--spp: must be a whole number of samples in 1 .."),
     "compare k negative": (["compare", "default", "--k", "-1", "--width", "8", "--R", "4"], "--k: expected a count >= 0 or 'all'"),
     "compare width 0": (["compare", "default", "--width", "0"], "--width: must be an integer"),
     "compare old vertices spelling": (["compare", "default", "--vertices", "41", "--width", "8", "--R", "4"],
@@ -220,7 +222,7 @@ CASES = {
     "reproduce R 12": (["reproduce-paper", "--scene", "default", "--R", "12"], "--R: must be a power of two"),
     "reproduce spp 0": (["reproduce-paper", "--scene", "default", "--spp", "0"], "--spp: must be a whole number of samples"),
     "reproduce seed above uint32": (["reproduce-paper", "--scene", "default", "--seed", "99999999999"],
-                                    "--seed: must be a whole number in 0 .. 4294967295"),
+                                    "--seed: must be a whole number in 0 .. 2147483647"),
     "reproduce k 0": (["reproduce-paper", "--scene", "default", "--k", "0"],
                       "--k: a reproduction relights with at least one lighting term"),
     "reproduce families count huge": (["reproduce-paper", "--scene", "default", "--families", "45:100000000"],
@@ -351,7 +353,9 @@ def test_bad_input_in_process(workdir, capsys, case):
 
 @pytest.mark.parametrize("argv, out, expected", [
     (["render", "default", *R], "{tmp}/nan.exr", "--out: {tmp}/nan.exr exists and is not a folder"),
-    (["render", "default", *R], "{tmp}/nan.exr/sub", "--out: {tmp}/nan.exr/sub: {tmp}/nan.exr is a file"),
+    (["render", "default", *R], "{tmp}/nan.exr/sub", "--out: {tmp}/nan.exr/sub: {tmp}/nan.exr is not a folder"),
+    (["render", "default", *R], "{tmp}/nan.exr/../x", "--out: {tmp}/nan.exr/../x: {tmp}/nan.exr is not a folder"),
+    (["render", "default", *R], "{tmp}/dangling/sub", "--out: {tmp}/dangling/sub: {tmp}/dangling is not a folder"),
     (["render", "default", *R], "", "--out: expected a folder, got an empty path"),
     (["compare", "default", "--width", "8", "--R", "4"], "{tmp}/nan.exr", "--out: {tmp}/nan.exr exists and is not"),
     (["viewer", "default", "--width", "8", "--R", "4"], "{tmp}/nan.exr", "--out: {tmp}/nan.exr exists and is not"),
@@ -362,6 +366,8 @@ def test_an_output_folder_that_cannot_be_one(workdir, capsys, argv, out, expecte
     from harness.cli import main
 
     out = out.replace("{tmp}", os.fspath(workdir))
+    if not os.path.lexists(workdir / "dangling"):
+        os.symlink(workdir / "absent-target", workdir / "dangling")  # a link to nothing
     before = _tree_hash(workdir / ".cache")
     listed = _listing(workdir)
     try:

@@ -51,7 +51,7 @@ def test_a_step_along_the_present_diagonal_flips_nothing():
 
 
 @pytest.mark.parametrize("corner, why", [
-    ([0.8, 0.8, 0.0], "non-convex"),      # vertex 3 pulled inside: the other diagonal leaves the quad
+    ([-1.0, -0.1, 0.0], "non-convex"),    # vertex 3 swung round past vertex 0: the other diagonal leaves the quad
     ([0.0, 1.0, 0.5], "folded"),          # vertex 3 lifted: the faces' normals are 45 degrees apart
     ([1e-3, 1e-3 + 1e-4, 0.0], "thin"),   # a sliver: the new faces' smallest angle is below the floor
 ])
@@ -120,8 +120,22 @@ def test_refine_scene_flips_without_rays():
 @pytest.mark.parametrize("cfg, msg", [
     (dict(flip=True), "flip: applies to split edge only"),
     (dict(flip="yes", split="edge"), "flip: must be true or false"),
+    (dict(flip=True, split="edge", criterion="midpoint"), "flip: not with the midpoint criterion"),
 ])
 def test_flip_settings_it_does_not_take(cfg, msg):
     scene = default_scene(grid_vertices=11, width=24, height=24)
     with pytest.raises(InputError, match=msg):
         refine_scene(scene, RefineConfig(vertices=200, base_vertices=7, **cfg), PRT)
+
+
+def test_two_flips_of_a_round_never_draw_one_edge_twice():
+    """A thin closed sheet (a review's case): the top quad and a bottom quad share their far corners c, d, so both
+    would flip to the edge (c, d) in one round; one is kept and the mesh stays a manifold."""
+    p = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.4, 0.6, -0.003]])
+    c, q_, d, p_, r = 0, 1, 2, 3, 4
+    faces = np.array([[c, q_, p_], [q_, d, p_], [q_, c, r], [d, q_, r], [p_, d, r], [c, p_, r]])
+    mesh = EdgeMesh(p, np.tile([0.0, 0, 1], (5, 1)), faces)
+    flip_pass(mesh, diff_terms([0.0, 1.0, 0.0, -1.0, -1.0]))
+    _, count = edge_face_counts(mesh.faces)
+    assert count.max() <= 2
+    assert len({tuple(sorted(f)) for f in mesh.faces.tolist()}) == len(mesh.faces)  # no face twice

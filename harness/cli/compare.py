@@ -50,9 +50,9 @@ def run(args) -> int:
     from harness.evaluation.metrics import all_metrics, comparison_mask, exposure_from, write_heatmap
     from harness.mitsuba.reference import converged_reference
     from prt.basis.cubemap import check_resolution
-    from prt.config import PRTConfig
-    from prt.errors import InputError
     from harness.report.report import write_csv as write_rows
+    from prt.config import PRTConfig, check_spp
+    from prt.errors import InputError
     from prt.io import tonemap, write_png
     from prt.lighting.coefficients import check_k
     from prt.lighting.envmap import write_exr
@@ -63,8 +63,10 @@ def run(args) -> int:
     R = 16 if args.quick and args.R == 32 else args.R
     check_resolution(R, "--R")
     spp = args.spp if args.spp is not None else (64 if args.quick else 256)
-    if spp < 1:
-        raise InputError(f"--spp: must be >= 1, got {spp}")
+    check_spp(spp, "--spp")
+    check_spp(args.max_spp, "--max-spp")
+    if args.cache:
+        check_out_dir(args.cache, "--cache")
     if args.max_spp < spp:
         raise InputError(f"--max-spp: must be >= the starting spp {spp}, got {args.max_spp}")
     width = args.width if args.width is not None else (96 if args.quick else None)

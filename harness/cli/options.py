@@ -23,13 +23,19 @@ def check_out_dir(path, option: str = "--out") -> str:
         raise InputError(f"{option}: expected a folder, got an empty path")
     if os.path.exists(p) and not os.path.isdir(p):
         raise InputError(f"{option}: {p} exists and is not a folder")
-    up = os.path.abspath(p)
-    while not os.path.exists(up):
-        up = os.path.dirname(up)
-    if not os.path.isdir(up):
-        raise InputError(f"{option}: {p}: {up} is a file, so no folder can be made there")
-    if not os.access(up, os.W_OK | os.X_OK):
-        raise InputError(f"{option}: {p}: {up} is not writable")
+    # every leading part of the path as given (a '..' after a file, a dangling link): each must be a folder where
+    # it exists; the deepest that exists must be writable
+    parts = p.split(os.sep)
+    last = "." if not os.path.isabs(p) else os.sep
+    for i in range(1, len(parts) + 1):
+        prefix = os.sep.join(parts[:i]) or os.sep
+        if not os.path.lexists(prefix):
+            break
+        if not os.path.isdir(prefix):
+            raise InputError(f"{option}: {p}: {prefix} is not a folder, so no folder can be made there")
+        last = prefix
+    if not os.access(last, os.W_OK | os.X_OK):
+        raise InputError(f"{option}: {p}: {last} is not writable")
     return p
 
 

@@ -257,6 +257,8 @@ def family_meshes(criteria, families, splits=("red_green",)) -> list:
     for c in [c for c in criteria if c in FAMILY_CRITERIA] or ["family"]:
         for fam in families:
             for split in splits:
+                if c == "midpoint" and split == "edge_flip":  # RefineConfig.flip does not take the midpoint criterion
+                    continue
                 suffix = f" {SPLIT_SUFFIXES[split]}" if split in SPLIT_SUFFIXES else ""
                 out.append((c, fam, split, family_name(c, fam) + suffix))
     return out

@@ -345,3 +345,6 @@ def _check(cfg: RefineConfig):
         raise InputError(f"flip: must be true or false, got {cfg.flip!r}")
     if cfg.method == "adaptive" and cfg.flip and cfg.split != "edge":
         raise InputError(f"flip: applies to split edge only (got split {cfg.split}); set split edge or leave it out")
+    if cfg.method == "adaptive" and cfg.flip and cfg.criterion == "midpoint":
+        raise InputError("flip: not with the midpoint criterion, which probes the midpoint of every edge of the mesh "
+                         "(each flipped diagonal would be probed anew, with rays); use criterion family")

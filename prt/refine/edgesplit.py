@@ -311,6 +311,11 @@ def flip_pass(mesh: "EdgeMesh", terms_of, min_angle_deg: float = FLIP_MIN_ANGLE_
         if not len(chosen):
             break
         at = np.searchsorted(e, chosen)
+        # two flips of one round may draw the same new edge (two quads with the same far corners, e.g. the two sides
+        # of a thin sheet): keep one of them, so every edge stays in at most two faces
+        _, first = np.unique(edge_keys(c[at], d[at]), return_index=True)
+        keep = np.sort(first)
+        chosen, at = chosen[keep], at[keep]
         mesh.faces = flip_edges(mesh.faces, fof, chosen, a[at], b[at], c[at], d[at])
         total += len(chosen)
     return total
