@@ -132,7 +132,7 @@ def other_diagonals(u, index: int):
     P, F = rec.positions, rec.faces
     keys, fe = mesh_edges(F)
     fof = edge_faces(fe, len(keys))
-    e, a, b, c, d = flip_quads(P, F, fe, fof, 0.0)
+    e, a, b, c, d = flip_quads(P, F, keys, fe, fof, 0.0)
     ea, eb = key_ends(keys)
     length = np.linalg.norm(P[ea] - P[eb], axis=1)
     diag = length[e] > 1.2 * length.min()

@@ -59,14 +59,14 @@ def test_quads_that_never_flip(corner, why):
     p = SQUARE_P.copy()
     p[3] = corner
     keys, fe = mesh_edges(SQUARE)
-    e, *_ = flip_quads(p, SQUARE, fe, edge_faces(fe, len(keys)))
+    e, *_ = flip_quads(p, SQUARE, keys, fe, edge_faces(fe, len(keys)))
     assert len(e) == 0, why
 
 
 def test_flip_quads_and_flip_edges_in_closed_form():
     keys, fe = mesh_edges(SQUARE)
     fof = edge_faces(fe, len(keys))
-    e, a, b, c, d = flip_quads(SQUARE_P, SQUARE, fe, fof)
+    e, a, b, c, d = flip_quads(SQUARE_P, SQUARE, keys, fe, fof)
     assert len(e) == 1 and keys[e[0]] == edge_keys(0, 2)
     assert sorted([int(a[0]), int(b[0])]) == [0, 2] and sorted([int(c[0]), int(d[0])]) == [1, 3]
     out = flip_edges(SQUARE, fof, e, a, b, c, d)

@@ -18,6 +18,7 @@ from typing import Annotated
 
 from pydantic import AfterValidator, Field, ValidationError, field_validator
 
+from prt.config import MAX_SEED, MAX_SPP
 from prt.errors import InputError, unknown_choice
 from prt.scene.schema import EnvSourceSpec, Name, _Model
 
@@ -41,8 +42,8 @@ class SweepSettings(_Model):
     alpha: float | None = Field(None, ge=0.0, allow_inf_nan=False)
     experiments: Annotated[list[str], AfterValidator(_experiments)] = Field(
         default_factory=lambda: ["fig2", "fig3", "sweep"], min_length=1)
-    seed: int = Field(0, ge=0, le=2 ** 31 - 1)  # prt.config.MAX_SEED
-    spp_sweep: list[Annotated[int, Field(ge=1, le=2 ** 32 - 1)]] | None = None  # prt.config.MAX_SPP
+    seed: int = Field(0, ge=0, le=MAX_SEED)
+    spp_sweep: list[Annotated[int, Field(ge=1, le=MAX_SPP)]] | None = None
     no_exr: bool = False
 
     @field_validator("k")

@@ -10,6 +10,7 @@ from prt.errors import InputError, check_choice
 from prt.refine import criteria as _crit
 from prt.refine.criteria import Criterion
 from prt.scene.model import Scene
+from prt.scene.schema import MAX_FAMILY_ROTATIONS as MAX_ROTATIONS  # the most rotations a Family takes
 from prt.transfer.matrix import Transfer
 
 
@@ -30,8 +31,6 @@ SCREEN_PRIORITIES = ("screen",)
 #: window's middle angle of an odd count comes out of ``linspace`` within rounding of 0)
 OWN_ANGLE_DEG = 1e-9
 
-#: the most rotations a :class:`Family` takes (a scene file's ``[refine] family.rotations`` has the same cap)
-MAX_ROTATIONS = 720
 
 #: the largest :attr:`Family.own_weight` (members' worth): beyond it the family is the environment alone in all
 #: but rounding; the ``lighting`` criterion is that

@@ -235,7 +235,7 @@ FLIP_RTOL = 1e-6
 FLIP_ROUNDS = 32
 
 
-def flip_quads(positions, faces, face_edges, faces_of_edge, min_angle_deg: float = FLIP_MIN_ANGLE_DEG):
+def flip_quads(positions, faces, keys, face_edges, faces_of_edge, min_angle_deg: float = FLIP_MIN_ANGLE_DEG):
     """The interior edges a flip may replace by the quad's other diagonal: ``(edges (k,) int64, a, b, c, d (k,)
     int64)``, edge ``edges[i]`` = ``(a, b)`` as its first face ``(a, b, c)`` runs, ``d`` the second face's third
     vertex, so that the flip makes the faces ``(a, d, c)`` and ``(d, b, c)`` (same orientation). Kept only where
@@ -243,8 +243,8 @@ def flip_quads(positions, faces, face_edges, faces_of_edge, min_angle_deg: float
     :data:`FLIP_MAX_DIHEDRAL_DEG`, ``c != d`` and the edge ``(c, d)`` is not in the mesh already, and the new
     faces' smallest angle is at least ``min_angle_deg``.
 
-    positions (n, 3); faces (m, 3) int64; face_edges (m, 3), faces_of_edge (E, 2) as :func:`mesh_edges` and
-    :func:`edge_faces` give them."""
+    positions (n, 3); faces (m, 3) int64; keys (E,), face_edges (m, 3), faces_of_edge (E, 2) as :func:`mesh_edges`
+    and :func:`edge_faces` give them."""
     p = np.asarray(positions, np.float64)
     f = np.asarray(faces, np.int64)
     fe = np.asarray(face_edges, np.int64)
@@ -265,7 +265,7 @@ def flip_quads(positions, faces, face_edges, faces_of_edge, min_angle_deg: float
     m1 = np.cross(p[d] - p[a], p[c] - p[a])
     m2 = np.cross(p[b] - p[d], p[c] - p[d])
     ok &= (np.einsum("ij,ij->i", m1, up) > 0) & (np.einsum("ij,ij->i", m2, up) > 0)
-    keys = np.unique(face_edge_keys(f).ravel())
+    keys = np.asarray(keys, np.int64)
     new = edge_keys(c, d)
     i = np.searchsorted(keys, new).clip(0, max(len(keys) - 1, 0))
     ok &= keys[i] != new
@@ -299,7 +299,7 @@ def flip_pass(mesh: "EdgeMesh", terms_of, min_angle_deg: float = FLIP_MIN_ANGLE_
     for _ in range(FLIP_ROUNDS):
         keys, fe = mesh_edges(mesh.faces)
         fof = edge_faces(fe, len(keys))
-        e, a, b, c, d = flip_quads(mesh.positions, mesh.faces, fe, fof, min_angle_deg)
+        e, a, b, c, d = flip_quads(mesh.positions, mesh.faces, keys, fe, fof, min_angle_deg)
         if not len(e):
             break
         old = np.asarray(terms_of(*key_ends(keys[e])), np.float64)

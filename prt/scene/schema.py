@@ -89,6 +89,10 @@ Color = Annotated[tuple[float, float, float], _vec3(0.0, 1.0, "numbers in [0, 1]
 #: coefficients, sums over the map of radiance x solid angle, stay finite in float64 and the relit sums in float32)
 MAX_RADIANCE = 1e12
 
+#: largest |rotate_y| in degrees: beyond it a float's rotation keeps too few digits of the angle (1e18 turned a sky
+#: black)
+MAX_ROTATE_DEG = 1e6
+
 Radiance = Annotated[tuple[float, float, float], _vec3(0.0, MAX_RADIANCE, f"finite numbers in [0, {MAX_RADIANCE:g}]")]
 
 
@@ -186,7 +190,7 @@ class EnvSourceSpec(_Model):
 
     file: str | None = None
     sky: SkySpec | None = None
-    rotate_y: float = _finite(default=0.0, ge=-1e6, le=1e6)
+    rotate_y: float = _finite(default=0.0, ge=-MAX_ROTATE_DEG, le=MAX_ROTATE_DEG)
     name: Name | None = None
 
     @model_validator(mode="after")
@@ -266,7 +270,7 @@ class ObjectSpec(_Model):
     box: BoxSpec | None = None
     torus: TorusSpec | None = None
     scale: float = _finite(default=1.0, gt=0.0, le=1e9)
-    rotate_y: float = _finite(default=0.0, ge=-1e6, le=1e6)
+    rotate_y: float = _finite(default=0.0, ge=-MAX_ROTATE_DEG, le=MAX_ROTATE_DEG)
     translate: Vec3 = (0.0, 0.0, 0.0)
     place: Literal["none", "on_ground", "center"] = "none"
     albedo: Color = (0.8, 0.8, 0.8)
