@@ -137,8 +137,6 @@ def run(args) -> int:
     check_out_dir(out)  # a folder that cannot be made, or a scene folder that leads out of it: before any work
     for scene in scenes:
         output_path(out, scene.name)
-    if cfg.cache_dir:
-        check_out_dir(cfg.cache_dir, "--cache-dir")
     from harness.sweep.drive import run_cells
 
     for s in skipped:
@@ -217,8 +215,10 @@ def check_config(cfg) -> None:
 
     parse_families(cfg.families)  # one line naming --families
     parse_splits(cfg.splits)  # one line naming --splits
-    if os.path.exists(cfg.cache_dir) and not os.path.isdir(cfg.cache_dir):
-        raise InputError(f"--cache-dir: {cfg.cache_dir} exists and is not a directory")
+    if cfg.cache_dir:
+        from harness.cli.options import check_out_dir
+
+        check_out_dir(cfg.cache_dir, "--cache-dir")
 
 
 def check_camera_sees_geometry(scene, width: int) -> None:
